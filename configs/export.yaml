@@ -1,0 +1,14 @@
+# lm-export settings. Override any key with --set key=value, e.g. --set parity.samples=16.
+
+# ONNX opset of the exported graphs (TensorRT 8.6+ and onnxruntime 1.16+ read 17-20).
+opset: 18
+
+parity:
+  # Random inputs on which onnxruntime must agree with PyTorch before a bundle is written.
+  samples: 8
+  # Largest allowed |logit difference| between onnxruntime and PyTorch, fp32.
+  max_abs_logit_diff: 1.0e-4
+  # Seed of the random inputs, so that a parity failure can be reproduced.
+  seed: 0
+  # Threads of the onnxruntime sessions used for the checks (0 = onnxruntime's default).
+  threads: 0

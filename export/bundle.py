@@ -1,0 +1,169 @@
+"""Writes a model bundle: exported graphs, their checks, and ``manifest.json``.
+
+Everything is written to a hidden sibling directory first and moved into place only when every
+check passed, so a failed export never leaves a half-written bundle that a robot could load.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+import onnx
+import onnxruntime
+import torch
+
+from export.graphs import ENCODER_INPUT, ENCODER_OUTPUT, HEAD_INPUTS, HEAD_OUTPUT, export_encoder, export_head
+from export.parity import ParityReport, check_onnx, check_parity
+from export.progress import Progress
+from export.settings import ExportConfig
+from policy.config import IMAGENET_MEAN, IMAGENET_STD, PolicyConfig
+from policy.model import NavigationPolicy
+from runtime.errors import UserError
+from runtime.manifest import BUNDLE_FORMAT, ENCODER_FILE, HEAD_FILE, MANIFEST_NAME, action_table, sha256_file
+
+
+def check_output_dir(out_dir: Path) -> None:
+    """Refuse a path that is a file, or a directory that holds something other than a bundle."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise UserError(f"output {out_dir} is a file: pass a directory path for the bundle")
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not (out_dir / MANIFEST_NAME).is_file():
+        raise UserError(
+            f"output directory {out_dir} already holds files that are not a model bundle: "
+            "choose an empty or new directory"
+        )
+
+
+def _io_specs(path: Path) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    model = onnx.load(str(path), load_external_data=False)
+
+    def spec(value: onnx.ValueInfoProto) -> dict[str, Any]:
+        tensor = value.type.tensor_type
+        dims = [d.dim_param if d.dim_param else d.dim_value for d in tensor.shape.dim]
+        return {"name": value.name, "shape": dims, "dtype": onnx.helper.tensor_dtype_to_np_dtype(tensor.elem_type).name}
+
+    return [spec(v) for v in model.graph.input], [spec(v) for v in model.graph.output]
+
+
+def _stamp_metadata(path: Path, role: str, config: PolicyConfig) -> None:
+    """Each graph carries its own contract in ``metadata_props`` as well as in the manifest."""
+    model = onnx.load(str(path))
+    props = {
+        "lastmeter.format": BUNDLE_FORMAT,
+        "lastmeter.role": role,
+        "lastmeter.encoder": config.encoder,
+        "lastmeter.attention": config.attention,
+        "lastmeter.policy_config": json.dumps(config.to_dict(), sort_keys=True),
+    }
+    del model.metadata_props[:]
+    for key, value in props.items():
+        model.metadata_props.append(onnx.StringStringEntryProto(key=key, value=value))
+    onnx.save(model, str(path))
+
+
+def _versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        lastmeter = version("lastmeter")
+    except PackageNotFoundError:
+        lastmeter = "unknown"
+    return {"lastmeter": lastmeter, "torch": torch.__version__, "onnx": onnx.__version__, "onnxruntime": onnxruntime.__version__}
+
+
+def build_manifest(
+    config: PolicyConfig,
+    graphs: dict[str, Path],
+    opset: int,
+    parity: ParityReport,
+    source: dict[str, Any] | None,
+) -> dict[str, Any]:
+    height, width = config.image_size
+    graph_specs = {}
+    for role, path in graphs.items():
+        inputs, outputs = _io_specs(path)
+        graph_specs[role] = {"file": path.name, "sha256": sha256_file(path), "inputs": inputs, "outputs": outputs}
+    return {
+        "format": BUNDLE_FORMAT,
+        "created": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "encoder": config.encoder,
+        "attention": config.attention,
+        "policy_config": config.to_dict(),
+        "views": list(config.views),
+        "input": (
+            {"height": height, "width": width, "channels": 3, "dtype": "uint8", "layout": "NHWC", "color": "RGB"}
+            if config.encoder != "gsam2-head"
+            else {"height": height, "width": width, "channels": 3, "dtype": "float32", "layout": "features"}
+        ),
+        "normalization": {
+            "scale": 1.0 / 255.0,
+            "mean": list(IMAGENET_MEAN),
+            "std": list(IMAGENET_STD),
+            "in_graph": config.encoder != "gsam2-head",
+        },
+        "tokens": {"shape": list(config.token_shape), "dtype": "float32", "layout": "VCHW"},
+        "action": action_table(),
+        "opset": opset,
+        "graphs": graph_specs,
+        "io_names": {
+            "encoder": {"input": ENCODER_INPUT, "output": ENCODER_OUTPUT},
+            "head": {"inputs": list(HEAD_INPUTS), "output": HEAD_OUTPUT},
+        },
+        "versions": _versions(),
+        "parity": parity.to_dict(),
+        "source": source or {},
+    }
+
+
+def export_bundle(
+    policy: NavigationPolicy,
+    out_dir: str | Path,
+    settings: ExportConfig | None = None,
+    source: dict[str, Any] | None = None,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Export ``policy`` into ``out_dir`` and return the manifest; raise ``UserError`` on any failed check."""
+    settings = settings or ExportConfig()
+    out_dir = Path(out_dir)
+    config = policy.config
+    has_encoder = policy.encoder is not None
+    progress = progress or Progress(quiet=True)
+    check_output_dir(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    staging = out_dir.parent / f".{out_dir.name}.partial-{os.getpid()}"
+    shutil.rmtree(staging, ignore_errors=True)
+    staging.mkdir()
+    try:
+        policy.eval()
+        graphs: dict[str, Path] = {}
+        if has_encoder:
+            with progress.step(f"exporting {ENCODER_FILE} ({config.encoder}, {config.image_size[0]}x{config.image_size[1]})"):
+                graphs["encoder"] = export_encoder(policy, staging / ENCODER_FILE, settings.opset)
+        with progress.step(f"exporting {HEAD_FILE} ({config.attention} attention)"):
+            graphs["head"] = export_head(policy, staging / HEAD_FILE, settings.opset)
+        with progress.step("checking graphs with onnx.checker (full shape inference)"):
+            for role, path in graphs.items():
+                _stamp_metadata(path, role, config)
+                check_onnx(path)
+        with progress.step(f"comparing onnxruntime with PyTorch on {settings.parity.samples} random inputs"):
+            parity = check_parity(policy, graphs.get("encoder"), graphs["head"], settings.parity)
+        progress.note(
+            f"max |logit diff| {parity.max_abs_logit_diff:.2e} (limit {parity.tolerance:.0e}), "
+            f"argmax agreement {parity.argmax_agreement:.0%}"
+            + (f", max |token diff| {parity.max_abs_token_diff:.2e}" if parity.max_abs_token_diff is not None else "")
+        )
+        if not parity.passed:
+            raise UserError(f"onnxruntime disagrees with PyTorch, bundle not written: {parity.failure()}")
+        with progress.step(f"writing {out_dir}"):
+            manifest = build_manifest(config, graphs, settings.opset, parity, source)
+            (staging / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2) + "\n")
+            if out_dir.exists():
+                shutil.rmtree(out_dir)  # a previous bundle, checked by check_output_dir
+            staging.rename(out_dir)
+        return manifest
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)

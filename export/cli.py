@@ -1,0 +1,109 @@
+"""``lm-export CKPT -o BUNDLE``: freeze a policy checkpoint into a checked ONNX model bundle."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import re
+import sys
+from pathlib import Path
+
+from configs import default_config_path
+from runtime.config import load_config
+from runtime.errors import UserError
+
+log = logging.getLogger("lm-export")
+
+
+def parse_image_size(text: str) -> tuple[int, int]:
+    """``224``, ``224x224`` or ``480x640`` (height x width)."""
+    match = re.fullmatch(r"\s*(\d+)\s*(?:[x,]\s*(\d+))?\s*", text)
+    if not match:
+        raise UserError(f"--image-size {text!r} is not HEIGHTxWIDTH (e.g. 224x224 or 480x640)")
+    height = int(match.group(1))
+    width = int(match.group(2)) if match.group(2) else height
+    return height, width
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="lm-export",
+        description="Freeze a lastmeter policy checkpoint into ONNX graphs, check them against "
+        "PyTorch, and write a model bundle with a manifest.",
+    )
+    parser.add_argument("checkpoint", help="a lastmeter.policy/1 checkpoint or a bare state_dict (.pt)")
+    parser.add_argument("-o", "--output", help="bundle directory to write (default: CKPT name + '.bundle')")
+    arch = parser.add_argument_group("architecture (for bare state_dicts; a checkpoint carries its own)")
+    arch.add_argument("--encoder", choices=["resnet18", "dinov2-s", "gsam2-head"])
+    arch.add_argument("--attention", choices=["uni", "bi"])
+    arch.add_argument("--image-size", help="HEIGHTxWIDTH of every view, e.g. 224x224 (also re-sizes a checkpoint)")
+    weights = parser.add_argument_group("frozen encoder weights (for checkpoints that do not carry them)")
+    weights.add_argument("--resnet-weights", metavar="PATH", help="torchvision resnet18 file, e.g. resnet18-f37072fd.pth")
+    weights.add_argument("--dinov2-dir", metavar="PATH", help="local Hugging Face directory of facebook/dinov2-small")
+    parser.add_argument("--opset", type=int, help="ONNX opset (default from configs/export.yaml)")
+    parser.add_argument("--config", metavar="FILE", help="YAML file layered over configs/export.yaml")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config value, e.g. --set parity.samples=16")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress display")
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    # Imported here so that `lm-export --help` answers at once, before torch loads.
+    from export.bundle import check_output_dir, export_bundle
+    from export.progress import Progress
+    from export.settings import ExportConfig
+    from policy.checkpoint import load_checkpoint
+    from policy.config import PolicyConfig
+    from runtime.manifest import sha256_file
+
+    settings = load_config(ExportConfig, default_config_path("export"), args.config, args.overrides)
+    if args.opset is not None:
+        try:
+            settings = dataclasses.replace(settings, opset=args.opset)
+        except ValueError as exc:
+            raise UserError(f"--opset: {exc}") from None
+    checkpoint = Path(args.checkpoint)
+    out_dir = Path(args.output) if args.output else checkpoint.with_suffix(".bundle")
+    check_output_dir(out_dir)  # fail before the slow part
+    image_size = parse_image_size(args.image_size) if args.image_size else None
+    given = {k: v for k, v in {"encoder": args.encoder, "attention": args.attention}.items() if v}
+    # The image size is applied after loading, so it is checked against the checkpoint's encoder.
+    architecture = PolicyConfig(**given) if given else None
+
+    progress = Progress(quiet=args.quiet)
+    with progress.step(f"loading {checkpoint}"):
+        model, config = load_checkpoint(
+            checkpoint,
+            config=architecture,
+            resnet_weights=args.resnet_weights,
+            dinov2_dir=args.dinov2_dir,
+            image_size=image_size,
+        )
+    source = {"checkpoint": str(checkpoint.resolve()), "sha256": sha256_file(checkpoint)}
+    manifest = export_bundle(model, out_dir, settings, source=source, progress=progress)
+    parity = manifest["parity"]
+    print(
+        f"wrote {out_dir}: {config.encoder}-{config.attention} at {config.image_size[0]}x{config.image_size[1]}, "
+        f"graphs {', '.join(spec['file'] for spec in manifest['graphs'].values())}, "
+        f"parity max |logit diff| {parity['max_abs_logit_diff']:.1e} on {parity['samples']} inputs"
+    )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.WARNING, format="lm-export: %(levelname)s: %(message)s")
+    args = build_parser().parse_args(argv)
+    try:
+        return run(args)
+    except UserError as exc:
+        print(f"lm-export: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("lm-export: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,118 @@
+"""The policy's architecture as one dataclass, saved inside every checkpoint and bundle."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from runtime.config import build_dataclass, to_dict
+from runtime.errors import UserError
+
+ENCODERS = ("resnet18", "dinov2-s", "gsam2-head")
+ATTENTIONS = ("uni", "bi")
+VIEWS = ("front", "left", "right", "back")
+
+#: Channels of each encoder's tokens.
+ENCODER_CHANNELS = {"resnet18": 512, "dinov2-s": 384, "gsam2-head": 256}
+#: ImageNet statistics, which both ResNet18 and DINOv2 were trained with.
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+DINOV2_PATCH = 14
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """Architecture of pi(current views, goal views) -> logits (B, 3, 3).
+
+    The defaults are the thesis' ResNet18 with unidirectional cross-attention at 224x224.
+    """
+
+    # Vision encoder shared by all views: resnet18, dinov2-s, or gsam2-head (the second stage of
+    # Grounded SAM2, fed with masked SAM2 features already pooled to a grid).
+    encoder: Literal["resnet18", "dinov2-s", "gsam2-head"] = "resnet18"
+    # Cross-attention: "uni" (current queries goal) or "bi" (also goal queries current).
+    attention: Literal["uni", "bi"] = "uni"
+    # Input image size (height, width) of every view, in pixels.
+    image_size: tuple[int, int] = (224, 224)
+    # Camera views in the order they are stacked, concatenated along width into one panorama.
+    views: tuple[str, ...] = VIEWS
+    # Heads of torch.nn.MultiheadAttention.
+    num_heads: int = 8
+    # Hidden units of the decoder MLP.
+    hidden_dim: int = 1024
+    # Linear layers of the decoder MLP (ReLU between them).
+    decoder_layers: int = 5
+    # Transformer layers of DINOv2 (12 for ViT-S/14; fewer only for tiny test models).
+    dinov2_layers: int = 12
+    # gsam2-head: the grid (height, width) the masked SAM2 panorama is pooled to.
+    gsam2_grid: tuple[int, int] = (16, 16)
+
+    def __post_init__(self) -> None:
+        if self.encoder not in ENCODERS:
+            raise UserError(f"unknown encoder {self.encoder!r}: choose one of {', '.join(ENCODERS)}")
+        if self.attention not in ATTENTIONS:
+            raise UserError(f"unknown attention {self.attention!r}: choose uni or bi")
+        height, width = self.image_size
+        if height <= 0 or width <= 0:
+            raise UserError(f"image size {height}x{width} must be positive")
+        if self.encoder == "resnet18" and (height < 32 or width < 32):
+            raise UserError(f"image size {height}x{width} is too small for resnet18: use at least 32x32")
+        if self.encoder == "dinov2-s" and (height % DINOV2_PATCH or width % DINOV2_PATCH):
+            raise UserError(
+                f"image size {height}x{width} is not a multiple of 14, which dinov2-s needs: "
+                f"use e.g. {_round14(height)}x{_round14(width)}"
+            )
+        if self.channels % self.num_heads:
+            raise UserError(f"{self.channels} channels cannot be split into {self.num_heads} attention heads")
+        if self.decoder_layers < 1 or self.hidden_dim < 1:
+            raise UserError("decoder_layers and hidden_dim must be positive")
+        if any(g <= 0 for g in self.gsam2_grid):
+            raise UserError("gsam2_grid must be positive")
+        if len(set(self.views)) != len(self.views) or not self.views:
+            raise UserError(f"views {self.views} must be a non-empty list of distinct names")
+
+    @property
+    def channels(self) -> int:
+        """Channels C of the tokens the encoder produces."""
+        return ENCODER_CHANNELS[self.encoder]
+
+    @property
+    def feature_grid(self) -> tuple[int, int]:
+        """Spatial size (h, w) of one view's feature map (or of the gsam2 panorama grid)."""
+        height, width = self.image_size
+        if self.encoder == "resnet18":
+            return _resnet_out(height), _resnet_out(width)
+        if self.encoder == "dinov2-s":
+            return height // DINOV2_PATCH, width // DINOV2_PATCH
+        return self.gsam2_grid
+
+    @property
+    def token_views(self) -> int:
+        """Views in the head's token input: one per camera, or 1 for the gsam2 panorama."""
+        return 1 if self.encoder == "gsam2-head" else len(self.views)
+
+    @property
+    def token_shape(self) -> tuple[int, int, int, int]:
+        """Shape (V, C, h, w) of one sample's tokens as the head takes them."""
+        h, w = self.feature_grid
+        return (self.token_views, self.channels, h, w)
+
+    def to_dict(self) -> dict[str, Any]:
+        return to_dict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "PolicyConfig":
+        return build_dataclass(cls, data, "config")
+
+
+def _round14(side: int) -> int:
+    return max(DINOV2_PATCH, round(side / DINOV2_PATCH) * DINOV2_PATCH)
+
+
+def _resnet_out(side: int) -> int:
+    # conv1 (stride 2, pad 3, k 7), maxpool (stride 2, pad 1, k 3), then three stride-2 stages.
+    side = (side + 2 * 3 - 7) // 2 + 1
+    side = (side + 2 * 1 - 3) // 2 + 1
+    for _ in range(3):
+        side = (side + 2 * 1 - 3) // 2 + 1
+    return side

@@ -1,0 +1,120 @@
+"""The thesis' policy: shared encoder -> panoramic tokens -> cross-attention -> pooled MLP heads."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from policy.config import IMAGENET_MEAN, IMAGENET_STD, PolicyConfig
+
+#: Heads of the action output, in order, and what each class means.
+HEADS = ("x", "y", "yaw")
+NUM_CLASSES = 3
+
+
+def panorama_tokens(tokens: torch.Tensor) -> torch.Tensor:
+    """(B, V, C, h, w) per-view feature maps -> (B, h * V * w, C) tokens of one panorama.
+
+    The views are concatenated along width (front | left | right | back) before flattening.
+    """
+    batch, views, channels, height, width = tokens.shape
+    panorama = tokens.permute(0, 2, 3, 1, 4).reshape(batch, channels, height, views * width)
+    return panorama.flatten(2).transpose(1, 2)
+
+
+class CrossAttention(nn.Module):
+    """Current tokens query goal tokens (uni); with ``bi`` goal tokens also query current ones."""
+
+    def __init__(self, channels: int, num_heads: int, bidirectional: bool) -> None:
+        super().__init__()
+        self.current_to_goal = nn.MultiheadAttention(channels, num_heads, batch_first=True)
+        self.goal_to_current = nn.MultiheadAttention(channels, num_heads, batch_first=True) if bidirectional else None
+
+    def forward(self, current: torch.Tensor, goal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        attended, _ = self.current_to_goal(current, goal, goal, need_weights=False)
+        current_out = current + attended
+        if self.goal_to_current is None:
+            return current_out, goal
+        attended_goal, _ = self.goal_to_current(goal, current, current, need_weights=False)
+        return current_out, goal + attended_goal
+
+
+def action_decoder(in_features: int, hidden: int, layers: int) -> nn.Sequential:
+    """``layers`` Linear layers with ReLU between them, ending in 3 heads x 3 classes."""
+    modules: list[nn.Module] = []
+    width = in_features
+    for _ in range(layers - 1):
+        modules += [nn.Linear(width, hidden), nn.ReLU(inplace=True)]
+        width = hidden
+    modules.append(nn.Linear(width, len(HEADS) * NUM_CLASSES))
+    return nn.Sequential(*modules)
+
+
+class NavigationPolicy(nn.Module):
+    """pi(current views, goal views) -> logits (B, 3, 3) over x, y, yaw x {negative, none, positive}.
+
+    ``forward`` takes float views (B, V, 3, H, W) in [0, 1] and normalises them inside the model,
+    as the authors' code does. The gsam2-head variant has no image encoder: its inputs are the
+    masked SAM2 panoramas already pooled to a grid, (B, 1, 256, gh, gw).
+    """
+
+    def __init__(self, config: PolicyConfig, encoder: nn.Module | None) -> None:
+        super().__init__()
+        self.config = config
+        self.encoder = encoder
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        self.attention = CrossAttention(config.channels, config.num_heads, config.attention == "bi")
+        self.decoder = action_decoder(2 * config.channels, config.hidden_dim, config.decoder_layers)
+
+    def encode_images(self, images: torch.Tensor) -> torch.Tensor:
+        """Float images (N, 3, H, W) in [0, 1] -> feature maps (N, C, h, w)."""
+        if self.encoder is None:
+            raise TypeError("the gsam2-head policy takes SAM2 features, not images")
+        return self.encoder((images - self.mean) / self.std)
+
+    def encode(self, views: torch.Tensor) -> torch.Tensor:
+        """Views (B, V, 3, H, W) -> tokens (B, V, C, h, w); gsam2-head features pass through."""
+        if self.encoder is None:
+            return views
+        batch, num_views = views.shape[:2]
+        features = self.encode_images(views.flatten(0, 1))
+        return features.view(batch, num_views, *features.shape[1:])
+
+    def head(self, current_tokens: torch.Tensor, goal_tokens: torch.Tensor) -> torch.Tensor:
+        """Tokens (B, V, C, h, w) of current and goal views -> logits (B, 3, 3)."""
+        current, goal = self.attention(panorama_tokens(current_tokens), panorama_tokens(goal_tokens))
+        pooled = torch.cat([current.mean(dim=1), goal.mean(dim=1)], dim=-1)
+        return self.decoder(pooled).view(-1, len(HEADS), NUM_CLASSES)
+
+    def forward(self, current_views: torch.Tensor, goal_views: torch.Tensor) -> torch.Tensor:
+        return self.head(self.encode(current_views), self.encode(goal_views))
+
+
+def build_policy(
+    config: PolicyConfig | None = None,
+    resnet_weights: str | Path | None = None,
+    dinov2_dir: str | Path | None = None,
+) -> NavigationPolicy:
+    """Build the policy; encoder weights come from local files only, or are random.
+
+    Args:
+        config: the architecture (defaults: ResNet18, uni attention, 224x224).
+        resnet_weights: a torchvision ``resnet18`` weight file such as ``resnet18-f37072fd.pth``.
+        dinov2_dir: a local Hugging Face directory of ``facebook/dinov2-small``.
+    """
+    config = config or PolicyConfig()
+    encoder: nn.Module | None
+    if config.encoder == "resnet18":
+        from policy.resnet import ResNet18Trunk, load_torchvision_resnet18
+
+        encoder = load_torchvision_resnet18(resnet_weights) if resnet_weights else ResNet18Trunk()
+    elif config.encoder == "dinov2-s":
+        from policy.dinov2 import Dinov2Encoder
+
+        encoder = Dinov2Encoder(config, pretrained_dir=dinov2_dir)
+    else:
+        encoder = None
+    return NavigationPolicy(config, encoder)

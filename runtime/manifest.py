@@ -1,0 +1,129 @@
+"""The bundle contract: ``manifest.json`` beside ``encoder.onnx`` and ``head.onnx``.
+
+``lm-export`` writes it and the runtime refuses any bundle whose manifest or graphs do not
+match it, so a robot never runs a model with the wrong preprocessing, view order or weights.
+Both sides import this module; it needs only the standard library.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from runtime.errors import UserError
+
+BUNDLE_FORMAT = "lastmeter.bundle/1"
+MANIFEST_NAME = "manifest.json"
+ENCODER_FILE = "encoder.onnx"
+HEAD_FILE = "head.onnx"
+
+#: What the three heads' classes mean: class k moves by ACTION_SIGNS[k] along its axis.
+ACTION_HEADS = ("x", "y", "yaw")
+ACTION_SIGNS = (-1, 0, 1)
+STOP_ACTION = (1, 1, 1)
+
+
+def action_table() -> dict[str, Any]:
+    """The action table stored in every manifest."""
+    return {
+        "heads": list(ACTION_HEADS),
+        "class_to_sign": list(ACTION_SIGNS),
+        "class_names": ["negative", "none", "positive"],
+        "stop": list(STOP_ACTION),
+    }
+
+
+def sha256_file(path: str | Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+@dataclass(frozen=True)
+class GraphSpec:
+    """One ONNX graph of the bundle, with the inputs and outputs the runtime relies on."""
+
+    file: str
+    sha256: str
+    inputs: list[dict[str, Any]]
+    outputs: list[dict[str, Any]]
+
+
+@dataclass(frozen=True)
+class Manifest:
+    """The parts of ``manifest.json`` the runtime reads; ``raw`` holds the whole document."""
+
+    format: str
+    encoder: str
+    attention: str
+    views: tuple[str, ...]
+    image_size: tuple[int, int]
+    token_shape: tuple[int, ...]
+    mean: tuple[float, ...]
+    std: tuple[float, ...]
+    graphs: dict[str, GraphSpec]
+    raw: dict[str, Any]
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = "manifest") -> "Manifest":
+        fmt = data.get("format")
+        if fmt != BUNDLE_FORMAT:
+            raise UserError(
+                f"{source} has bundle format {fmt!r} but this lastmeter reads {BUNDLE_FORMAT}: "
+                "re-export the checkpoint with this version's lm-export"
+            )
+        try:
+            graphs = {name: GraphSpec(**spec) for name, spec in data["graphs"].items()}
+            return cls(
+                format=fmt,
+                encoder=data["encoder"],
+                attention=data["attention"],
+                views=tuple(data["views"]),
+                image_size=(int(data["input"]["height"]), int(data["input"]["width"])),
+                token_shape=tuple(int(v) for v in data["tokens"]["shape"]),
+                mean=tuple(float(v) for v in data["normalization"]["mean"]),
+                std=tuple(float(v) for v in data["normalization"]["std"]),
+                graphs=graphs,
+                raw=data,
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise UserError(f"{source} is incomplete ({type(exc).__name__}: {exc}): re-export the bundle") from None
+
+
+def read_manifest(bundle_dir: str | Path) -> Manifest:
+    """Read a bundle's manifest, with a one-line error for a missing or malformed one."""
+    bundle_dir = Path(bundle_dir)
+    if not bundle_dir.exists():
+        raise UserError(f"model bundle {bundle_dir} does not exist: export one with lm-export CKPT -o {bundle_dir}")
+    path = bundle_dir / MANIFEST_NAME
+    if not path.is_file():
+        raise UserError(f"{bundle_dir} is not a model bundle (no {MANIFEST_NAME}): pass a directory written by lm-export")
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise UserError(f"{path} is not valid JSON ({exc}): re-export the bundle") from None
+    if not isinstance(data, dict):
+        raise UserError(f"{path} does not hold a JSON object: re-export the bundle")
+    return Manifest.from_dict(data, source=str(path))
+
+
+def verify_bundle(bundle_dir: str | Path) -> Manifest:
+    """Read the manifest and check every graph file against its sha256."""
+    bundle_dir = Path(bundle_dir)
+    manifest = read_manifest(bundle_dir)
+    for name, spec in manifest.graphs.items():
+        path = bundle_dir / spec.file
+        if not path.is_file():
+            raise UserError(f"bundle {bundle_dir} lacks its {name} graph {spec.file}: re-export the bundle")
+        actual = sha256_file(path)
+        if actual != spec.sha256:
+            raise UserError(
+                f"{path} does not match the manifest (sha256 {actual[:12]}... != {spec.sha256[:12]}...): "
+                "the file was changed or damaged, re-export the bundle"
+            )
+    return manifest
