@@ -44,3 +44,13 @@ def example_inputs(policy, batch: int = 1, seed: int = 0):
 @pytest.fixture
 def tiny():
     return tiny_policy
+
+
+@pytest.fixture(scope="session")
+def tiny_bundle(tmp_path_factory):
+    """A ResNet18-uni bundle at 64x64 with seeded random weights, exported once per session."""
+    from export.bundle import export_bundle
+
+    out = tmp_path_factory.mktemp("bundle") / "tiny-resnet18-uni"
+    export_bundle(tiny_policy("resnet18", "uni", seed=2), out)
+    return out

@@ -1,0 +1,84 @@
+# lm-run settings. Every key can be overridden with --set section.key=value
+# (e.g. --set loop.rate_hz=10) or by a YAML file given with --config.
+
+inference:
+  # Execution providers in order of preference; missing ones are skipped with a warning.
+  providers: [TensorrtExecutionProvider, CUDAExecutionProvider, CPUExecutionProvider]
+  # onnxruntime intra-op threads per session (0 = one per core).
+  threads: 0
+  # Graph optimisation: disable, basic, extended, all.
+  optimization: all
+  # Spinning idle worker threads steal the cores from the other session: keep off on a shared CPU.
+  spinning: false
+  # Warm-up inferences at start.
+  warmup_runs: 3
+  # TensorRT engine cache directory (empty = none).
+  trt_cache_dir: ""
+
+action:
+  # velocity (hold for ttl_s, re-sent every period) or displacement (one relative move per decision).
+  mode: velocity
+  # Speed per axis for a +-1 decision: m/s, m/s, rad/s.
+  vx: 0.2
+  vy: 0.2
+  wz: 0.3
+  # Limits of the commanded vector: above them the whole vector is scaled down.
+  max_linear_speed: 0.25
+  max_angular_speed: 0.35
+  # displacement mode: one relative move (m, m, rad), as the thesis authors' robot code does.
+  step_x: 0.2
+  step_y: 0.2
+  step_yaw: 0.2
+  # displacement mode: time one move may take (s); run the loop at <= 1 / step_time_s Hz.
+  step_time_s: 1.0
+  # Lifetime of every motion command (s): a dead runtime stops the robot within it.
+  ttl_s: 0.6
+
+loop:
+  # Control rate (Hz).
+  rate_hz: 5.0
+  # Latency budget of one step in ms (0 = one period).
+  budget_ms: 0
+  # Steps to run (0 = until the episode ends).
+  max_steps: 0
+
+safety:
+  # A frame older than this (s), or a missing camera, stops the robot.
+  max_frame_age_s: 0.5
+  # Consecutive steps over budget that abort the episode.
+  max_consecutive_misses: 3
+  # Top-class probability below this stops the robot (0 = off).
+  min_confidence: 0.0
+  # Consecutive [1, 1, 1] decisions that end the episode as reached.
+  stop_after: 2
+  # Episode time limit (s).
+  max_episode_s: 100.0
+
+zenoh:
+  # Key prefix of the robot's topics.
+  robot: lastmeter/mock
+  # Endpoints to listen on / connect to. Loopback only by default; to reach a robot on
+  # another machine change only these.
+  listen: []
+  connect: [tcp/127.0.0.1:7448]
+  mode: peer
+  # Transport lease (ms): a frozen peer is declared dead after about this long.
+  link_lease_ms: 2000
+  # Frames on the wire: raw or jpeg.
+  encoding: raw
+  jpeg_quality: 80
+
+mock:
+  # Frames per second per camera.
+  rate_hz: 15.0
+  # Size (height, width) of the mock's camera images.
+  image_size: [224, 224]
+  # Seconds to wait for lm-mock-robot to come up.
+  start_timeout_s: 30.0
+  # Start pose (x m, y m, yaw rad).
+  start_pose: [-0.6, 0.4, 0.5]
+  # Steps of `lm-run --mock` when neither --steps nor loop.max_steps is set (30 s at 5 Hz).
+  default_steps: 150
+
+# Seconds to wait for the robot's link at start.
+connect_timeout_s: 10.0

@@ -1,0 +1,134 @@
+"""The one robot interface the control loop uses; Spot, Zenoh and the mock implement it.
+
+A driver delivers the newest frame of each camera with its capture stamp, sends motion commands
+that expire by themselves after a TTL, and stops. ``stop()`` is idempotent, works in any state
+and never raises, so every failure path of the loop can end in it.
+"""
+
+from __future__ import annotations
+
+import abc
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class DriverError(Exception):
+    """Base of the two kinds of failure at the driver boundary."""
+
+
+class RetryableDriverError(DriverError):
+    """A transient failure (one lost RPC, a busy link): retry while the command TTL allows."""
+
+
+class PersistentDriverError(DriverError):
+    """The link or robot is gone or refuses us (lease lost, e-stopped, peer dead): stop."""
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One camera image and when it was captured."""
+
+    # RGB (H, W, 3) or greyscale (H, W) uint8 image.
+    image: np.ndarray
+    # Capture time on this computer's wall clock (time.time()), converted from robot time.
+    stamp_s: float
+    # The camera's frame counter, to count drops.
+    seq: int = 0
+
+
+@dataclass
+class FrameSet:
+    """The newest frame of each camera at one instant; a camera may be missing."""
+
+    frames: dict[str, Frame] = field(default_factory=dict)
+    # Cameras whose newest frame could not be decoded, with the reason.
+    invalid: dict[str, str] = field(default_factory=dict)
+
+    def oldest_stamp_s(self) -> float | None:
+        return min((f.stamp_s for f in self.frames.values()), default=None)
+
+
+class CommandMode(str, enum.Enum):
+    VELOCITY = "velocity"
+    DISPLACEMENT = "displacement"
+
+
+@dataclass(frozen=True)
+class Command:
+    """A motion command in the body frame.
+
+    ``velocity``: (vx m/s, vy m/s, wz rad/s), held by the robot for ``ttl_s`` then dropped.
+    ``displacement``: a relative move (dx m, dy m, dyaw rad) that must finish within ``ttl_s``.
+    """
+
+    mode: CommandMode
+    x: float
+    y: float
+    yaw: float
+    ttl_s: float
+
+    @property
+    def is_zero(self) -> bool:
+        return self.x == 0.0 and self.y == 0.0 and self.yaw == 0.0
+
+    @classmethod
+    def zero(cls, ttl_s: float) -> "Command":
+        return cls(CommandMode.VELOCITY, 0.0, 0.0, 0.0, ttl_s)
+
+
+class RobotDriver(abc.ABC):
+    """Lifecycle: ``with driver: ...`` connects and always stops and closes on the way out."""
+
+    #: Camera names this driver delivers, in no particular order.
+    cameras: tuple[str, ...] = ()
+
+    @abc.abstractmethod
+    def connect(self) -> None:
+        """Open the link; raise ``PersistentDriverError`` with a clear reason when impossible."""
+
+    @abc.abstractmethod
+    def latest_frames(self) -> FrameSet:
+        """The newest frame of each camera, without waiting for new ones."""
+
+    @abc.abstractmethod
+    def send(self, command: Command) -> None:
+        """Send one motion command; raise a ``DriverError`` when it cannot be sent."""
+
+    @abc.abstractmethod
+    def stop(self) -> None:
+        """Command zero velocity now. Idempotent; works in any state; never raises."""
+
+    @abc.abstractmethod
+    def link_ok(self) -> tuple[bool, str]:
+        """Whether the robot is still there, and if not, why."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Release every resource (sessions, leases); never raises."""
+
+    def wait_for_frames(self, timeout_s: float) -> bool:
+        """Wait until every camera has delivered a frame (before the first step); False on timeout."""
+        import time
+
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if set(self.latest_frames().frames) >= set(self.cameras):
+                return True
+            time.sleep(0.02)
+        return False
+
+    def goal_frames(self) -> FrameSet | None:
+        """Goal views the robot itself can provide (the mock renders them); None for real robots."""
+        return None
+
+    def __enter__(self) -> "RobotDriver":
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            self.stop()
+        finally:
+            self.close()

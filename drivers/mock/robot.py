@@ -1,0 +1,233 @@
+"""``lm-mock-robot``: a separate process that behaves like a robot on the Zenoh link.
+
+It publishes the four views at a fixed rate, rendered by MuJoCo from its planar pose, applies
+the velocity commands it receives until their TTL runs out, publishes its pose, answers goal-view
+queries, and injects faults on request (``<robot>/sim/fault``, or ``--fault`` at start):
+
+- ``stop_publishing``: no more frames from any camera;
+- ``delay:SECONDS``: frames arrive SECONDS after their capture stamp;
+- ``drop_camera:VIEW``: one camera goes silent;
+- ``corrupt:VIEW``: that camera's frames are truncated;
+- ``die``: the process exits at once, without closing anything;
+- ``clear``: back to normal.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+
+from drivers.mock.kinematics import PlanarBody, Pose
+from drivers.zenoh_link import CommandMessage, Keys, ZenohConfig, encode_frame, open_session
+from runtime.errors import UserError
+from runtime.rate import RateKeeper
+
+log = logging.getLogger("lm-mock-robot")
+
+VIEWS = ("front", "left", "right", "back")
+#: Pose in front of the default scene's chair, facing it, at a manipulation distance.
+DEFAULT_GOAL_POSE = (0.5, 0.0, 0.0)
+
+
+@dataclass
+class Faults:
+    stop_publishing: bool = False
+    delay_s: float = 0.0
+    dropped: set[str] = field(default_factory=set)
+    corrupt: set[str] = field(default_factory=set)
+
+    def apply(self, spec: str) -> bool:
+        """Apply ``kind[:arg]``; returns False for ``die`` (the caller exits)."""
+        kind, _, arg = spec.partition(":")
+        if kind == "clear":
+            self.__init__()  # type: ignore[misc]
+        elif kind == "stop_publishing":
+            self.stop_publishing = True
+        elif kind == "delay":
+            self.delay_s = float(arg or 1.0)
+        elif kind == "drop_camera":
+            self.dropped.add(arg or "front")
+        elif kind == "corrupt":
+            self.corrupt.add(arg or "front")
+        elif kind == "die":
+            return False
+        else:
+            raise ValueError(f"unknown fault {spec!r}")
+        return True
+
+
+def parse_pose(text: str) -> tuple[float, float, float]:
+    try:
+        x, y, yaw = (float(v) for v in text.split(","))
+    except ValueError:
+        raise UserError(f"pose {text!r} is not x,y,yaw (metres, metres, radians)") from None
+    return x, y, yaw
+
+
+class MockRobot:
+    """The mock robot's main loop: commands -> kinematics -> render -> publish."""
+
+    def __init__(self, zenoh_config: ZenohConfig, listen: tuple[str, ...], rate_hz: float,
+                 image_size: tuple[int, int], start_pose: tuple[float, float, float],
+                 goal_pose: tuple[float, float, float] = DEFAULT_GOAL_POSE, scene: str | None = None,
+                 scheduled_faults: list[tuple[float, str]] | None = None) -> None:
+        from drivers.mock.scene import SceneRenderer
+
+        self.config = zenoh_config
+        self.listen = listen
+        self.keys = Keys(zenoh_config.robot)
+        self.rate_hz = rate_hz
+        self.renderer = SceneRenderer(scene, image_size, VIEWS)
+        self.body = PlanarBody(Pose(*start_pose))
+        self.goal_pose = goal_pose
+        self.faults = Faults()
+        self.scheduled = sorted(scheduled_faults or [])
+        self.running = True
+        self.seq = 0
+
+    def run(self) -> None:
+        import zenoh
+
+        session = open_session(self.config, listen=self.listen)
+        declared = []
+        try:
+            publishers = {
+                view: session.declare_publisher(self.keys.image(view), congestion_control=zenoh.CongestionControl.DROP)
+                for view in VIEWS
+            }
+            pose_pub = session.declare_publisher(self.keys.pose)
+            commands = session.declare_subscriber(self.keys.cmd_vel, zenoh.handlers.FifoChannel(256))
+            faults = session.declare_subscriber(self.keys.fault, zenoh.handlers.FifoChannel(16))
+            goal = session.declare_queryable(f"{self.keys.goal}/*", zenoh.handlers.FifoChannel(4))
+            token = session.liveliness().declare_token(self.keys.alive("robot"))
+            declared = [*publishers.values(), pose_pub, commands, faults, goal, token]
+            log.info("mock robot up: %s, %d Hz, listening on %s", self.keys.robot, self.rate_hz, ", ".join(self.listen))
+            rate = RateKeeper(self.rate_hz)
+            started = time.time()
+            while self.running:
+                now = time.time()
+                while self.scheduled and now - started >= self.scheduled[0][0]:
+                    if not self._fault(self.scheduled.pop(0)[1]):
+                        os._exit(3)
+                while (sample := faults.try_recv()) is not None:
+                    if not self._fault(sample.payload.to_bytes().decode()):
+                        os._exit(3)  # die: no cleanup, like a crashed robot process
+                while (sample := commands.try_recv()) is not None:
+                    try:
+                        self.body.command(CommandMessage.decode(sample.payload.to_bytes()), time.time())
+                    except (ValueError, KeyError) as exc:
+                        log.warning("bad command ignored: %s", exc)
+                self.body.advance(time.time())
+                while (query := goal.try_recv()) is not None:
+                    self._answer_goal(query)
+                self._publish_frames(publishers)
+                pose_pub.put(json.dumps(self._state()).encode())
+                rate.keep_time()
+        finally:
+            for entity in declared:
+                try:
+                    entity.undeclare()
+                except Exception:  # noqa: BLE001
+                    pass
+            session.close()
+            self.renderer.close()
+
+    def _fault(self, spec: str) -> bool:
+        log.warning("fault injected: %s", spec)
+        try:
+            return self.faults.apply(spec.strip())
+        except ValueError as exc:
+            log.error("%s", exc)
+            return True
+
+    def _state(self) -> dict:
+        pose = self.body.pose
+        return {
+            "x": pose.x, "y": pose.y, "yaw": pose.yaw, "stamp": time.time(),
+            "velocity": list(self.body.velocity), "moving": self.body.moving,
+            "end_time": self.body.end_time_s, "last_seq": self.body.last_seq,
+            "rejected": self.body.rejected, "expiries": self.body.expiries,
+        }
+
+    def _publish_frames(self, publishers) -> None:
+        if self.faults.stop_publishing:
+            return
+        pose = self.body.pose
+        stamp = time.time()
+        images = self.renderer.render(pose.x, pose.y, pose.yaw)
+        self.seq += 1
+        for view, image in images.items():
+            if view in self.faults.dropped:
+                continue
+            payload, attachment = encode_frame(image, self.seq, stamp - self.faults.delay_s,
+                                               self.config.encoding, self.config.jpeg_quality)
+            if view in self.faults.corrupt:
+                payload = payload[: len(payload) // 2]
+            publishers[view].put(payload, attachment=attachment)
+
+    def _answer_goal(self, query) -> None:
+        images = self.renderer.render(*self.goal_pose)
+        for view, image in images.items():
+            payload, attachment = encode_frame(image, 0, time.time())
+            query.reply(f"{self.keys.goal}/{view}", payload, attachment=attachment)
+        query.drop()
+
+
+def parse_fault(text: str) -> tuple[float, str]:
+    """``kind[:arg][@seconds]`` -> (seconds after start, spec)."""
+    spec, _, at = text.partition("@")
+    try:
+        return float(at or 0.0), spec
+    except ValueError:
+        raise UserError(f"--fault {text!r}: the time after @ must be seconds") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="lm-mock-robot", description=__doc__.splitlines()[0])
+    parser.add_argument("--robot", default="lastmeter/mock", help="key prefix of the robot's topics")
+    parser.add_argument("--listen", action="append", default=[], help="endpoint to listen on (default tcp/127.0.0.1:7448)")
+    parser.add_argument("--rate", type=float, default=15.0, help="frames per second per camera")
+    parser.add_argument("--image-size", default="224x224", help="HEIGHTxWIDTH of the camera images")
+    parser.add_argument("--start-pose", default="-0.6,0.4,0.5", help="x,y,yaw (m, m, rad)")
+    parser.add_argument("--goal-pose", default=",".join(map(str, DEFAULT_GOAL_POSE)), help="x,y,yaw of the goal views")
+    parser.add_argument("--scene", help="MuJoCo scene XML (default: the built-in room)")
+    parser.add_argument("--encoding", choices=["raw", "jpeg"], default="raw")
+    parser.add_argument("--fault", action="append", default=[], help="kind[:arg][@seconds], e.g. drop_camera:left@3")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="lm-mock-robot: %(message)s")
+    args = build_parser().parse_args(argv)
+    try:
+        height, _, width = args.image_size.partition("x")
+        image_size = (int(height), int(width or height))
+        listen = tuple(args.listen or ["tcp/127.0.0.1:7448"])
+        config = ZenohConfig(robot=args.robot, listen=listen, connect=(), encoding=args.encoding)
+        robot = MockRobot(config, listen, args.rate, image_size, parse_pose(args.start_pose),
+                          parse_pose(args.goal_pose), args.scene, [parse_fault(f) for f in args.fault])
+    except (UserError, ValueError) as exc:
+        print(f"lm-mock-robot: error: {exc}", file=sys.stderr)
+        return 2
+
+    def shutdown(signum, _frame):
+        robot.running = False
+
+    signal.signal(signal.SIGTERM, shutdown)
+    signal.signal(signal.SIGINT, shutdown)
+    try:
+        robot.run()
+    except UserError as exc:
+        print(f"lm-mock-robot: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

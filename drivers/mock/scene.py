@@ -1,0 +1,83 @@
+"""MuJoCo rendering of the mock robot's four camera views from a planar pose."""
+
+from __future__ import annotations
+
+import math
+import os
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from runtime.errors import UserError
+
+VIEW_CAMERAS = {"front": "cam_front", "left": "cam_left", "right": "cam_right", "back": "cam_back"}
+
+
+def default_scene_path() -> Path:
+    return Path(str(resources.files("drivers.mock") / "scenes" / "room.xml"))
+
+
+def _import_mujoco():
+    # Offscreen through EGL with Mesa's software renderer; osmesa crashed at exit with mujoco 4.
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        import mujoco
+    except ImportError:
+        raise UserError("the mock robot renders with MuJoCo: pip install 'lastmeter[sim]'") from None
+    return mujoco
+
+
+class SceneRenderer:
+    """Renders the named views at a pose (x, y, yaw) of the robot body in the world."""
+
+    def __init__(self, scene: str | Path | None = None, image_size: tuple[int, int] = (224, 224),
+                 views: tuple[str, ...] = tuple(VIEW_CAMERAS)) -> None:
+        mujoco = _import_mujoco()
+        self._mujoco = mujoco
+        path = Path(scene) if scene else default_scene_path()
+        if not path.is_file():
+            raise UserError(f"scene file {path} does not exist: check --scene")
+        try:
+            self.model = mujoco.MjModel.from_xml_path(str(path))
+        except ValueError as exc:
+            raise UserError(f"scene {path} does not load: {str(exc).splitlines()[0]}") from None
+        self.data = mujoco.MjData(self.model)
+        body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "robot")
+        if body < 0 or self.model.body_mocapid[body] < 0:
+            raise UserError(f"scene {path} has no mocap body named 'robot'")
+        self._mocap = int(self.model.body_mocapid[body])
+        self.views = views
+        self._cameras = {}
+        for view in views:
+            name = VIEW_CAMERAS.get(view, f"cam_{view}")
+            cam = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, name)
+            if cam < 0:
+                raise UserError(f"scene {path} has no camera {name} for view {view}")
+            self._cameras[view] = cam
+        height, width = image_size
+        try:
+            self._renderer = mujoco.Renderer(self.model, height=height, width=width)
+        except Exception as exc:  # EGL or GL missing
+            raise UserError(
+                f"MuJoCo cannot render offscreen ({type(exc).__name__}: {exc}): install the Debian "
+                "packages libegl1 libegl-mesa0 libgl1-mesa-dri and keep MUJOCO_GL=egl"
+            ) from None
+
+    def set_pose(self, x: float, y: float, yaw: float) -> None:
+        self.data.mocap_pos[self._mocap] = (x, y, 0.0)
+        self.data.mocap_quat[self._mocap] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        self._mujoco.mj_kinematics(self.model, self.data)
+        self._mujoco.mj_camlight(self.model, self.data)
+
+    def render(self, x: float, y: float, yaw: float) -> dict[str, np.ndarray]:
+        """RGB uint8 (H, W, 3) image of each view at the pose."""
+        self.set_pose(x, y, yaw)
+        images = {}
+        for view, cam in self._cameras.items():
+            self._renderer.update_scene(self.data, camera=cam)
+            images[view] = self._renderer.render().copy()
+        return images
+
+    def close(self) -> None:
+        self._renderer.close()

@@ -1,0 +1,201 @@
+"""The bundle on the robot: onnxruntime sessions that honour the manifest's contract.
+
+``Policy.load`` verifies the manifest (format, sha256 of each graph, input names and shapes),
+opens the sessions with the configured providers, reports which provider each session really
+got (onnxruntime falls back to CPU silently when CUDA/TensorRT libraries are missing), and warms
+up. ``set_goal`` encodes the goal views once per episode; ``step`` reuses those tokens.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+from runtime.errors import UserError
+from runtime.manifest import Manifest, verify_bundle
+from runtime.preprocess import stack_views
+from runtime.settings import InferenceConfig
+
+log = logging.getLogger(__name__)
+
+_OPT_LEVELS = {
+    "disable": ort.GraphOptimizationLevel.ORT_DISABLE_ALL,
+    "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
+    "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED,
+    "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL,
+}
+
+
+@dataclass(frozen=True)
+class Decision:
+    """One step's output: raw logits (3, 3), per-head probabilities, and the chosen classes."""
+
+    logits: np.ndarray
+    probabilities: np.ndarray
+    classes: tuple[int, int, int]
+
+    @property
+    def confidence(self) -> float:
+        """The smallest of the three heads' top-class probabilities."""
+        return float(self.probabilities.max(axis=-1).min())
+
+    @classmethod
+    def from_logits(cls, logits: np.ndarray) -> "Decision":
+        shifted = logits - logits.max(axis=-1, keepdims=True)
+        exp = np.exp(shifted)
+        probs = exp / exp.sum(axis=-1, keepdims=True)
+        classes = tuple(int(c) for c in logits.argmax(axis=-1))
+        return cls(logits=logits, probabilities=probs, classes=classes)  # type: ignore[arg-type]
+
+
+def session_options(config: InferenceConfig) -> ort.SessionOptions:
+    options = ort.SessionOptions()
+    options.graph_optimization_level = _OPT_LEVELS[config.optimization]
+    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    if config.threads:
+        options.intra_op_num_threads = config.threads
+    options.inter_op_num_threads = 1
+    options.add_session_config_entry("session.intra_op.allow_spinning", "1" if config.spinning else "0")
+    options.log_severity_level = 3
+    return options
+
+
+def provider_list(config: InferenceConfig) -> list:
+    """The configured providers that this onnxruntime build has, with their options."""
+    available = set(ort.get_available_providers())
+    chosen = []
+    for name in config.providers:
+        if name not in available:
+            log.info("execution provider %s is not in this onnxruntime build: skipped", name)
+            continue
+        if name == "TensorrtExecutionProvider" and config.trt_cache_dir:
+            chosen.append((name, {"trt_engine_cache_enable": True, "trt_engine_cache_path": config.trt_cache_dir}))
+        else:
+            chosen.append(name)
+    if not chosen:
+        raise UserError(
+            f"none of the execution providers {', '.join(config.providers)} is available "
+            f"(this onnxruntime has {', '.join(sorted(available))}): fix inference.providers"
+        )
+    return chosen
+
+
+def _check_io(session: ort.InferenceSession, spec, name: str, bundle: Path) -> None:
+    """The graph's inputs must be the ones the manifest promises (names, dtypes, static dims)."""
+    actual = {i.name: i for i in session.get_inputs()}
+    for expected in spec.inputs:
+        got = actual.get(expected["name"])
+        if got is None:
+            raise UserError(
+                f"{bundle / spec.file} has no input {expected['name']!r} (it has {', '.join(actual)}): "
+                "the manifest and graph disagree, re-export the bundle"
+            )
+        static_expected = [d for d in expected["shape"] if isinstance(d, int)]
+        static_got = [d for d in got.shape if isinstance(d, int)]
+        if static_expected != static_got:
+            raise UserError(
+                f"{name} input {got.name} has shape {got.shape} but the manifest says {expected['shape']}: "
+                "re-export the bundle"
+            )
+
+
+class Policy:
+    """A loaded, verified bundle ready to step; the robot side of ``lm-export``'s output."""
+
+    def __init__(self, bundle: Path, manifest: Manifest, sessions: dict[str, ort.InferenceSession]) -> None:
+        self.bundle = bundle
+        self.manifest = manifest
+        self._sessions = sessions
+        self._goal_tokens: np.ndarray | None = None
+        self.prompt: str | None = None
+        io = manifest.raw.get("io_names", {})
+        self._encoder_input = io.get("encoder", {}).get("input", "views")
+        self._head_inputs = tuple(io.get("head", {}).get("inputs", ("current_tokens", "goal_tokens")))
+
+    @classmethod
+    def load(cls, bundle: str | Path, config: InferenceConfig | None = None) -> "Policy":
+        config = config or InferenceConfig()
+        bundle = Path(bundle)
+        manifest = verify_bundle(bundle)
+        if manifest.encoder == "gsam2-head":
+            raise UserError(
+                f"{bundle} is a gsam2-head bundle without its Grounded SAM2 first stage: "
+                "the runtime cannot feed it images yet"
+            )
+        if "encoder" not in manifest.graphs or "head" not in manifest.graphs:
+            raise UserError(f"{bundle} lacks an encoder or head graph: re-export the bundle")
+        providers = provider_list(config)
+        options = session_options(config)
+        sessions = {}
+        for name in ("encoder", "head"):
+            spec = manifest.graphs[name]
+            try:
+                session = ort.InferenceSession(str(bundle / spec.file), options, providers=providers)
+            except Exception as exc:  # onnxruntime raises its own types for broken graphs
+                raise UserError(f"onnxruntime cannot load {bundle / spec.file}: {str(exc).splitlines()[0]}") from None
+            _check_io(session, spec, name, bundle)
+            wanted = providers[0] if isinstance(providers[0], str) else providers[0][0]
+            got = session.get_providers()
+            if got[0] != wanted:
+                log.warning("%s runs on %s, not %s: onnxruntime fell back (missing libraries?)", name, got[0], wanted)
+            sessions[name] = session
+        policy = cls(bundle, manifest, sessions)
+        policy.warm_up(config.warmup_runs)
+        return policy
+
+    @property
+    def providers(self) -> dict[str, str]:
+        """The execution provider each session really runs on."""
+        return {name: session.get_providers()[0] for name, session in self._sessions.items()}
+
+    @property
+    def views(self) -> tuple[str, ...]:
+        return self.manifest.views
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return self.manifest.image_size
+
+    def warm_up(self, runs: int) -> None:
+        height, width = self.image_size
+        views = np.zeros((len(self.views), height, width, 3), np.uint8)
+        for _ in range(runs):
+            tokens = self.encode(views)
+            self._head(tokens, tokens)
+
+    def encode(self, views: np.ndarray) -> np.ndarray:
+        """(V, H, W, 3) uint8 views in the manifest's order -> tokens (1, V, C, h, w)."""
+        tokens = self._sessions["encoder"].run(None, {self._encoder_input: views})[0]
+        return tokens.reshape(1, *self.manifest.token_shape)
+
+    def _head(self, current: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        return self._sessions["head"].run(None, {self._head_inputs[0]: current, self._head_inputs[1]: goal})[0]
+
+    def prepare(self, images: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Camera images by view name -> the encoder's input."""
+        return stack_views(images, self.views, self.image_size)
+
+    def set_goal(self, goal_views: Mapping[str, np.ndarray], prompt: str | None = None) -> None:
+        """Encode the goal views once for this episode."""
+        self._goal_tokens = self.encode(self.prepare(goal_views))
+        self.prompt = prompt
+
+    @property
+    def has_goal(self) -> bool:
+        return self._goal_tokens is not None
+
+    def infer(self, views: np.ndarray) -> np.ndarray:
+        """Prepared current views -> raw logits, as the graph returns them."""
+        if self._goal_tokens is None:
+            raise RuntimeError("set_goal() must be called before step()")
+        return self._head(self.encode(views), self._goal_tokens)
+
+    def step(self, images: Mapping[str, np.ndarray]) -> Decision:
+        """Camera images -> the decision, with the goal tokens of ``set_goal``."""
+        logits = self.infer(self.prepare(images))
+        return Decision.from_logits(np.asarray(logits)[0])

@@ -1,0 +1,44 @@
+"""Frame preprocessing with OpenCV: one function from a camera image to the bundle's input.
+
+Used by the runtime every step and by training-data preparation, so the model sees the same
+pixels in deployment as in training.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import cv2
+import numpy as np
+
+
+def prepare_view(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Any uint8 camera image -> RGB uint8 (H, W, 3) at ``size`` (height, width).
+
+    Greyscale (H, W) or (H, W, 1) images become three equal channels; downscaling uses area
+    interpolation (no aliasing), upscaling bilinear.
+    """
+    if image.dtype != np.uint8:
+        raise ValueError(f"frames must be uint8, not {image.dtype}")
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim == 2:
+        image = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
+    elif image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(f"frames must be (H, W), (H, W, 1) or (H, W, 3), not {image.shape}")
+    height, width = size
+    if image.shape[:2] != (height, width):
+        shrinking = image.shape[0] > height or image.shape[1] > width
+        image = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR)
+    return np.ascontiguousarray(image)
+
+
+def stack_views(images: Mapping[str, np.ndarray], order: Sequence[str], size: tuple[int, int]) -> np.ndarray:
+    """The views in the bundle's order as one (V, H, W, 3) uint8 array (the encoder's input)."""
+    missing = [view for view in order if view not in images]
+    if missing:
+        raise KeyError(f"missing views: {', '.join(missing)}")
+    out = np.empty((len(order), size[0], size[1], 3), dtype=np.uint8)
+    for index, view in enumerate(order):
+        out[index] = prepare_view(images[view], size)
+    return out

@@ -1,0 +1,81 @@
+"""The latency report of a run: per-stage percentiles, loop rate, misses, safety stops."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from runtime.loop import STAGES, EpisodeResult
+
+LATENCY_KEYS = (*STAGES, "frame_age")
+
+
+def percentiles(values: list[float]) -> dict[str, float | None]:
+    if not values:
+        return {"p50": None, "p95": None, "p99": None, "max": None}
+    array = np.asarray(values, dtype=float)
+    return {
+        "p50": float(np.percentile(array, 50)),
+        "p95": float(np.percentile(array, 95)),
+        "p99": float(np.percentile(array, 99)),
+        "max": float(array.max()),
+    }
+
+
+def build_report(result: EpisodeResult, model: str, providers: dict[str, str], extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    steps = result.steps
+    latency = {}
+    for key in LATENCY_KEYS:
+        if key == "frame_age":
+            values = [s.frame_age_ms for s in steps if s.frame_age_ms is not None]
+        else:
+            values = [s.timings_ms[key] for s in steps if key in s.timings_ms]
+        latency[key] = percentiles(values)
+    span = steps[-1].stamp_s - steps[0].stamp_s if len(steps) > 1 else 0.0
+    loop_hz = (len(steps) - 1) / span if span > 0 else 0.0
+    overhead = [s.timings_ms["total"] - s.timings_ms["infer"] for s in steps if "infer" in s.timings_ms]
+    report = {
+        "steps": len(steps),
+        "duration_s": result.duration_s,
+        "loop_hz": loop_hz,
+        "outcome": result.outcome,
+        "reason": result.reason,
+        "latency_ms": latency,
+        "loop_overhead_ms": percentiles(overhead),
+        "deadline_misses": result.deadline_misses,
+        "safety_stops": dict(sorted(result.safety_stops.items())),
+        "provider": providers.get("encoder") or next(iter(providers.values()), ""),
+        "providers": providers,
+        "model": model,
+    }
+    report.update(extra or {})
+    return report
+
+
+def format_report(report: dict[str, Any]) -> str:
+    def cell(value: float | None) -> str:
+        return "      -" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:7.1f}"
+
+    lines = [
+        f"{report['steps']} steps in {report['duration_s']:.1f} s ({report['loop_hz']:.2f} Hz), "
+        f"outcome: {report['outcome']}" + (f" ({report['reason']})" if report["reason"] else ""),
+        f"model {report['model']} on {report['provider']}",
+        f"{'latency ms':<12}{'p50':>7}{'p95':>7}{'p99':>7}{'max':>7}",
+    ]
+    for key in (*LATENCY_KEYS, ):
+        row = report["latency_ms"][key]
+        lines.append(f"{key:<12}{cell(row['p50'])}{cell(row['p95'])}{cell(row['p99'])}{cell(row['max'])}")
+    row = report["loop_overhead_ms"]
+    lines.append(f"{'total-infer':<12}{cell(row['p50'])}{cell(row['p95'])}{cell(row['p99'])}{cell(row['max'])}")
+    stops = ", ".join(f"{k} x{v}" for k, v in report["safety_stops"].items()) or "none"
+    lines.append(f"deadline misses: {report['deadline_misses']}; safety stops: {stops}")
+    return "\n".join(lines)
+
+
+def write_report(report: dict[str, Any], path: str | Path) -> None:
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(report, indent=2) + "\n")

@@ -1,0 +1,142 @@
+"""``lm-run``'s tunable numbers as dataclasses; the defaults live in ``configs/runtime.yaml``.
+
+The defaults are the safe ones: slow speeds, a short command TTL, a frame-age limit, a
+latency budget of one period, and an episode time limit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from drivers.zenoh_link import ZenohConfig
+
+
+@dataclass(frozen=True)
+class InferenceConfig:
+    # Execution providers in order of preference; unavailable ones are skipped with a warning.
+    providers: tuple[str, ...] = ("TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider")
+    # onnxruntime intra-op threads per session (0 = one per core).
+    threads: int = 0
+    # Graph optimisation level: disable, basic, extended or all.
+    optimization: str = "all"
+    # Let idle worker threads spin; off by default because the encoder and head sessions
+    # alternate on the same cores and a spinning idle pool steals them from the busy one.
+    spinning: bool = False
+    # Warm-up inferences at start, so the first real step is not the slow one.
+    warmup_runs: int = 3
+    # TensorRT engine cache directory (empty = no cache).
+    trt_cache_dir: str = ""
+
+    def __post_init__(self) -> None:
+        if self.optimization not in ("disable", "basic", "extended", "all"):
+            raise ValueError(f"inference.optimization must be disable, basic, extended or all, not {self.optimization!r}")
+        if self.threads < 0 or self.warmup_runs < 0:
+            raise ValueError("inference.threads and inference.warmup_runs must be >= 0")
+        if not self.providers:
+            raise ValueError("inference.providers must name at least one execution provider")
+
+
+@dataclass(frozen=True)
+class ActionConfig:
+    # velocity: hold the command for ttl_s and re-send it every period;
+    # displacement: one relative move per decision, as the thesis authors' robot code does.
+    mode: str = "velocity"
+    # Speed per axis for a +-1 decision: forward (m/s), sideways (m/s), turning (rad/s).
+    vx: float = 0.2
+    vy: float = 0.2
+    wz: float = 0.3
+    # Limits of the commanded vector; a command above them is scaled down as a whole.
+    max_linear_speed: float = 0.25
+    max_angular_speed: float = 0.35
+    # displacement mode: the size of one relative move (m, m, rad).
+    step_x: float = 0.2
+    step_y: float = 0.2
+    step_yaw: float = 0.2
+    # displacement mode: the time one move may take (s); the robot stops at its end. Run the
+    # loop at most at 1 / step_time_s Hz in this mode.
+    step_time_s: float = 1.0
+    # Lifetime of every motion command (s): if the runtime dies, the robot stops by itself.
+    ttl_s: float = 0.6
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("velocity", "displacement"):
+            raise ValueError(f"action.mode must be velocity or displacement, not {self.mode!r}")
+        for name in ("vx", "vy", "wz", "max_linear_speed", "max_angular_speed", "step_x", "step_y", "step_yaw"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"action.{name} must be >= 0")
+        if not 0 < self.ttl_s <= 5 or not 0 < self.step_time_s <= 10:
+            raise ValueError("action.ttl_s must be in (0, 5] s and action.step_time_s in (0, 10] s")
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    # Control rate (Hz).
+    rate_hz: float = 5.0
+    # Latency budget of one step (ms); 0 = one period.
+    budget_ms: float = 0.0
+    # Steps to run (0 = until the episode ends).
+    max_steps: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.rate_hz <= 100:
+            raise ValueError("loop.rate_hz must be in (0, 100]")
+        if self.budget_ms < 0 or self.max_steps < 0:
+            raise ValueError("loop.budget_ms and loop.max_steps must be >= 0")
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def budget_s(self) -> float:
+        return self.budget_ms / 1e3 if self.budget_ms > 0 else self.period_s
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    # A frame older than this (s) stops the robot.
+    max_frame_age_s: float = 0.5
+    # This many consecutive steps over budget abort the episode.
+    max_consecutive_misses: int = 3
+    # Top-class probability under this stops the robot (0 = off).
+    min_confidence: float = 0.0
+    # Consecutive [1, 1, 1] decisions that end the episode as reached.
+    stop_after: int = 2
+    # Episode time limit (s).
+    max_episode_s: float = 100.0
+
+    def __post_init__(self) -> None:
+        if self.max_frame_age_s <= 0:
+            raise ValueError("safety.max_frame_age_s must be positive")
+        if self.max_consecutive_misses < 1 or self.stop_after < 1:
+            raise ValueError("safety.max_consecutive_misses and safety.stop_after must be >= 1")
+        if not 0 <= self.min_confidence < 1:
+            raise ValueError("safety.min_confidence must be in [0, 1)")
+        if self.max_episode_s <= 0:
+            raise ValueError("safety.max_episode_s must be positive")
+
+
+@dataclass(frozen=True)
+class MockConfig:
+    # Frames per second the mock robot publishes per camera.
+    rate_hz: float = 15.0
+    # Size (height, width) of the mock's camera images.
+    image_size: tuple[int, int] = (224, 224)
+    # Seconds to wait for the mock robot to come up.
+    start_timeout_s: float = 30.0
+    # Start pose of the mock robot (x m, y m, yaw rad) in its world.
+    start_pose: tuple[float, float, float] = (-0.6, 0.4, 0.5)
+    # Steps of `lm-run --mock` when neither --steps nor loop.max_steps says otherwise.
+    default_steps: int = 150
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    inference: InferenceConfig = field(default_factory=InferenceConfig)
+    action: ActionConfig = field(default_factory=ActionConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    mock: MockConfig = field(default_factory=MockConfig)
+    # Seconds to wait for the robot's link (Zenoh liveliness) at start.
+    connect_timeout_s: float = 10.0

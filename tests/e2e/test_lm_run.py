@@ -1,0 +1,119 @@
+"""``lm-run --mock`` as a user runs it: a process, a report, signals, a kill, bad input."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+REPORT_KEYS = {"steps", "loop_hz", "latency_ms", "deadline_misses", "safety_stops", "provider", "model"}
+STAGES = {"acquire", "preprocess", "infer", "command", "total", "frame_age"}
+
+
+def lm_run(*args, **kwargs):
+    return subprocess.run([sys.executable, "-m", "runtime.cli", *map(str, args)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=kwargs.pop("timeout", 120), **kwargs)
+
+
+def start_lm_run(*args):
+    return subprocess.Popen([sys.executable, "-m", "runtime.cli", *map(str, args)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def wait_until(predicate, timeout_s):
+    deadline = time.time() + timeout_s
+    while time.time() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def test_lm_run_mock_starts_its_mock_drives_it_and_reports_every_key(tiny_bundle, tmp_path):
+    report = tmp_path / "report.json"
+    result = lm_run("--mock", "--model", tiny_bundle, "--steps", 12, "--report", report,
+                    "--set", f"zenoh.robot=test/{tmp_path.name}")
+    assert result.returncode == 0, result.stderr
+    data = json.loads(report.read_text())
+    assert REPORT_KEYS <= set(data)
+    assert set(data["latency_ms"]) >= STAGES
+    assert all(set(row) == {"p50", "p95", "p99", "max"} for row in data["latency_ms"].values())
+    assert data["steps"] == 12 and data["provider"] == "CPUExecutionProvider"
+    assert 3.0 < data["loop_hz"] < 6.0
+    assert "p99" in result.stdout and "deadline misses" in result.stdout  # the printed table
+
+
+def test_a_killed_runtime_leaves_the_mock_stopped_within_the_ttl(mock_robot, observer, tiny_bundle):
+    process = start_lm_run("--mock", "--connect", mock_robot.endpoint, "--connect", observer.endpoint,
+                           "--model", tiny_bundle, "--steps", 500, "--set", f"zenoh.robot={mock_robot.robot}")
+    try:
+        assert wait_until(lambda: observer.state()["moving"], 30), "the mock never moved"
+        process.send_signal(signal.SIGKILL)
+        killed = time.time()
+        process.wait(5)
+        assert wait_until(lambda: not observer.state()["moving"], 2.0)
+        stopped = time.time()
+    finally:
+        process.kill()
+    # The last command's TTL (0.6 s) plus one mock tick and the pose message's trip.
+    assert stopped - killed <= 0.6 + 1 / 15 + 0.1
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_signal_stops_the_robot_then_shuts_down_cleanly(mock_robot, observer, tiny_bundle, sig):
+    process = start_lm_run("--mock", "--connect", mock_robot.endpoint, "--connect", observer.endpoint,
+                           "--model", tiny_bundle, "--steps", 500, "--set", f"zenoh.robot={mock_robot.robot}")
+    try:
+        assert wait_until(lambda: observer.state()["moving"], 30), "the mock never moved"
+        process.send_signal(sig)
+        sent = time.time()
+        out, err = process.communicate(timeout=10)
+        exited = time.time()
+    finally:
+        process.kill()
+    assert process.returncode == 130, err
+    assert exited - sent < 3.0
+    last = observer.drain()[-1].message
+    assert (last.x, last.y, last.yaw) == (0.0, 0.0, 0.0)
+    assert "signal" in out and "Traceback" not in err
+
+
+def assert_refused(result, fragment):
+    assert result.returncode == 2, result.stderr
+    errors = [line for line in result.stderr.splitlines() if line.startswith("lm-run: error:")]
+    assert len(errors) == 1 and fragment in errors[0], result.stderr
+    assert "Traceback" not in result.stderr
+    assert "started lm-mock-robot" not in result.stderr  # refused before anything could move
+
+
+def test_a_missing_bundle_is_refused(tmp_path):
+    assert_refused(lm_run("--mock", "--model", tmp_path / "nope"), "does not exist")
+
+
+def test_a_tampered_graph_is_refused(tiny_bundle, tmp_path):
+    import shutil
+
+    copy = tmp_path / "b"
+    shutil.copytree(tiny_bundle, copy)
+    with open(copy / "head.onnx", "ab") as handle:
+        handle.write(b"tampered")
+    assert_refused(lm_run("--mock", "--model", copy), "sha256")
+
+
+def test_a_manifest_from_another_format_version_is_refused(tiny_bundle, tmp_path):
+    import shutil
+
+    copy = tmp_path / "b"
+    shutil.copytree(tiny_bundle, copy)
+    manifest = json.loads((copy / "manifest.json").read_text())
+    manifest["format"] = "lastmeter.bundle/7"
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    assert_refused(lm_run("--mock", "--model", copy), "lastmeter.bundle/7")
+
+
+def test_a_malformed_config_value_is_refused(tiny_bundle):
+    assert_refused(lm_run("--mock", "--model", tiny_bundle, "--set", "action.ttl_s=forever"), "action.ttl_s must be a number")

@@ -1,0 +1,102 @@
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from runtime.errors import UserError
+from runtime.policy import Decision, Policy
+from runtime.settings import InferenceConfig
+
+
+@pytest.fixture
+def bundle_copy(tiny_bundle, tmp_path):
+    copy = tmp_path / "bundle"
+    shutil.copytree(tiny_bundle, copy)
+    return copy
+
+
+def frames(seed=0, size=(64, 64)):
+    rng = np.random.default_rng(seed)
+    return {v: rng.integers(0, 256, (*size, 3), dtype=np.uint8) for v in ("front", "left", "right", "back")}
+
+
+def test_a_bundle_loads_and_reports_the_provider_each_session_got(tiny_bundle):
+    policy = Policy.load(tiny_bundle, InferenceConfig(warmup_runs=1))
+    assert policy.providers == {"encoder": "CPUExecutionProvider", "head": "CPUExecutionProvider"}
+    assert policy.views == ("front", "left", "right", "back") and policy.image_size == (64, 64)
+
+
+def test_a_step_reuses_the_goal_tokens_encoded_once(tiny_bundle, monkeypatch):
+    policy = Policy.load(tiny_bundle, InferenceConfig(warmup_runs=0))
+    policy.set_goal(frames(1))
+    calls = []
+    original = policy.encode
+    monkeypatch.setattr(policy, "encode", lambda views: calls.append(len(views)) or original(views))
+    decision = policy.step(frames(2))
+    policy.step(frames(3))
+    assert calls == [4, 4]  # only the current views, once per step
+    assert decision.logits.shape == (3, 3) and len(decision.classes) == 3
+    assert np.allclose(decision.probabilities.sum(-1), 1.0)
+
+
+def test_frames_of_another_size_and_greyscale_are_prepared(tiny_bundle):
+    policy = Policy.load(tiny_bundle, InferenceConfig(warmup_runs=0))
+    policy.set_goal(frames(1, (120, 160)))
+    grey = {v: f[..., 0] for v, f in frames(2, (480, 640)).items()}
+    assert policy.step(grey).logits.shape == (3, 3)
+
+
+def test_the_policy_matches_a_manual_onnxruntime_run(tiny_bundle):
+    import onnxruntime as ort
+
+    policy = Policy.load(tiny_bundle, InferenceConfig(warmup_runs=0))
+    goal, current = frames(4), frames(5)
+    policy.set_goal(goal)
+    enc = ort.InferenceSession(str(tiny_bundle / "encoder.onnx"), providers=["CPUExecutionProvider"])
+    head = ort.InferenceSession(str(tiny_bundle / "head.onnx"), providers=["CPUExecutionProvider"])
+    stack = lambda fs: np.stack([fs[v] for v in ("front", "left", "right", "back")])  # noqa: E731
+    tokens = lambda fs: enc.run(None, {"views": stack(fs)})[0][None]  # noqa: E731
+    expected = head.run(None, {"current_tokens": tokens(current), "goal_tokens": tokens(goal)})[0][0]
+    assert np.allclose(policy.step(current).logits, expected, atol=1e-5)
+
+
+def test_decisions_pick_the_top_class_of_each_head():
+    decision = Decision.from_logits(np.array([[0, 0, 3.0], [2.0, 0, 0], [0, 1.0, 0]]))
+    assert decision.classes == (2, 0, 1)
+    assert 0.33 < decision.confidence < 0.6
+
+
+def test_a_missing_bundle_is_refused(tmp_path):
+    with pytest.raises(UserError, match="does not exist"):
+        Policy.load(tmp_path / "nope")
+
+
+def test_a_tampered_graph_is_refused(bundle_copy):
+    with open(bundle_copy / "encoder.onnx", "ab") as handle:
+        handle.write(b"\0")
+    with pytest.raises(UserError, match="sha256"):
+        Policy.load(bundle_copy)
+
+
+def test_a_manifest_from_another_format_version_is_refused(bundle_copy):
+    manifest = json.loads((bundle_copy / "manifest.json").read_text())
+    manifest["format"] = "lastmeter.bundle/0"
+    (bundle_copy / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(UserError, match="lastmeter.bundle/0"):
+        Policy.load(bundle_copy)
+
+
+def test_a_manifest_whose_input_shape_disagrees_with_the_graph_is_refused(bundle_copy):
+    manifest = json.loads((bundle_copy / "manifest.json").read_text())
+    manifest["graphs"]["encoder"]["inputs"][0]["shape"] = ["batch", 96, 96, 3]
+    (bundle_copy / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(UserError, match="manifest says"):
+        Policy.load(bundle_copy)
+
+
+def test_unavailable_providers_are_skipped_and_none_at_all_is_an_error(tiny_bundle):
+    policy = Policy.load(tiny_bundle, InferenceConfig(providers=("NoSuchExecutionProvider", "CPUExecutionProvider"), warmup_runs=0))
+    assert policy.providers["head"] == "CPUExecutionProvider"
+    with pytest.raises(UserError, match="none of the execution providers"):
+        Policy.load(tiny_bundle, InferenceConfig(providers=("NoSuchExecutionProvider",)))
