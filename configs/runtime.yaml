@@ -80,5 +80,29 @@ mock:
   # Steps of `lm-run --mock` when neither --steps nor loop.max_steps is set (30 s at 5 Hz).
   default_steps: 150
 
+spot:
+  # Robot hostname or IP (or --hostname).
+  hostname: ""
+  # Secure-channel port for a robot behind a forwarded port (0 = default 443), and its CA file.
+  port: 0
+  cert: ""
+  # Our own e-stop endpoint's timeout (s): a dead or hung runtime cuts motor power after it.
+  estop_timeout_s: 2.0
+  # false only when another e-stop endpoint is known to hold the robot (--no-estop).
+  use_estop: true
+  # Take the lease by force (--take-lease) instead of acquiring it.
+  take_lease: false
+  # Power on and stand at start; sit and power off gently at the end.
+  power_on_and_stand: true
+  sit_and_power_off: true
+  time_sync_timeout_s: 5.0
+  power_timeout_s: 20.0
+  # Stitched front view: size [height, width], horizontal field of view (deg), plane distance (m).
+  front_size: [240, 480]
+  front_fov_deg: 120.0
+  front_plane_m: 2.0
+  # Timeout of one RPC (s).
+  rpc_timeout_s: 1.0
+
 # Seconds to wait for the robot's link at start.
 connect_timeout_s: 10.0

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import abc
 import enum
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -110,8 +111,6 @@ class RobotDriver(abc.ABC):
 
     def wait_for_frames(self, timeout_s: float) -> bool:
         """Wait until every camera has delivered a frame (before the first step); False on timeout."""
-        import time
-
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if set(self.latest_frames().frames) >= set(self.cameras):

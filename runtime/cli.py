@@ -1,9 +1,12 @@
 """``lm-run``: run a model bundle in the fixed-rate control loop and report its latency.
 
     lm-run --mock [--model BUNDLE] [--steps N] [--report out.json]
+    lm-run --robot spot --hostname HOST --goal DIR [--model BUNDLE]
+    lm-run --robot spot --hostname HOST --record-goal DIR
 
 ``--mock`` starts ``lm-mock-robot`` (or uses one given by ``--connect``) and drives it over
-Zenoh on loopback. Every exit path sends a zero-velocity command first.
+Zenoh on loopback; ``--robot spot`` drives a Spot through bosdyn-client. Every exit path sends
+a zero-velocity command first.
 """
 
 from __future__ import annotations
@@ -33,6 +36,14 @@ def build_parser() -> argparse.ArgumentParser:
                         help="with --mock: use a running lm-mock-robot at ENDPOINT (repeatable)")
     parser.add_argument("--goal", metavar="DIR", help="goal views as images named by view (default with --mock: rendered by the mock)")
     parser.add_argument("--prompt", help="text naming the target object (used by Grounded SAM2 bundles)")
+    parser.add_argument("--record-goal", metavar="DIR", help="save the current views as a goal set in DIR, then exit")
+    spot = parser.add_argument_group("Spot (with --robot spot)")
+    spot.add_argument("--hostname", help="robot hostname or IP (spot.hostname)")
+    spot.add_argument("--port", type=int, help="secure-channel port, for a robot behind a forwarded port (spot.port)")
+    spot.add_argument("--cert", help="robot CA certificate file (spot.cert)")
+    spot.add_argument("--take-lease", action="store_true", help="take the lease by force instead of acquiring it")
+    spot.add_argument("--no-estop", action="store_true",
+                      help="do not register our own e-stop endpoint (another one must hold the robot)")
     parser.add_argument("--steps", type=int, help="steps to run (loop.max_steps; --mock default: mock.default_steps)")
     parser.add_argument("--rate", type=float, help="control rate in Hz (loop.rate_hz)")
     parser.add_argument("--budget-ms", type=float, help="latency budget per step in ms (loop.budget_ms)")
@@ -88,31 +99,98 @@ class ProgressLine:
             sys.stderr.write("\n")
 
 
-def run_mock(args: argparse.Namespace, config) -> int:
-    from drivers.mock.launch import MockRobotProcess
-    from drivers.zenoh_robot import ZenohRobot
-    from runtime.default_model import default_bundle
-    from runtime.goal import load_goal_dir
-    from runtime.loop import ControlLoop
-    from runtime.policy import Policy
-    from runtime.report import build_report, format_report, write_report
+def _say(args: argparse.Namespace):
+    return (lambda text: None) if args.quiet else (lambda text: print(f"lm-run: {text}", file=sys.stderr))
 
-    say = (lambda text: None) if args.quiet else (lambda text: print(f"lm-run: {text}", file=sys.stderr))
+
+def load_policy(args: argparse.Namespace, config, say):
+    from runtime.default_model import default_bundle
+    from runtime.policy import Policy
+
     model = Path(args.model) if args.model else default_bundle(log=say)
     policy = Policy.load(model, config.inference)
     say(f"loaded {model} ({policy.manifest.encoder}-{policy.manifest.attention}, "
         f"{policy.image_size[0]}x{policy.image_size[1]}) on {policy.providers['encoder']}")
+    return model, policy
 
-    mock = None
-    zenoh_config = config.zenoh
-    if args.connect:
-        zenoh_config = dataclasses.replace(zenoh_config, connect=tuple(args.connect))
+
+def prompt_credentials() -> tuple[str, str] | None:
+    """Ask for the robot's credentials, but only on a terminal (never in scripts or CI)."""
+    import getpass
+
+    if not sys.stdin.isatty():
+        return None
+    return input("Spot username: "), getpass.getpass("Spot password: ")
+
+
+def spot_config_from_args(args: argparse.Namespace, config):
+    spot = config.spot
+    changes = {"hostname": args.hostname or spot.hostname, "port": args.port if args.port is not None else spot.port,
+               "cert": args.cert or spot.cert}
+    if args.take_lease:
+        changes["take_lease"] = True
+    if args.no_estop:
+        changes["use_estop"] = False
+    return dataclasses.replace(spot, **changes)
+
+
+def record_goal(args: argparse.Namespace, config) -> int:
+    """Save the robot's current views as a goal set: park it at the manipulation-ready pose first."""
+    from runtime.goal import save_goal_dir
+
+    say = _say(args)
+    if args.mock:
+        from drivers.zenoh_robot import ZenohRobot
+
+        if not args.connect:
+            raise UserError("--record-goal with --mock needs a running lm-mock-robot: pass --connect ENDPOINT")
+        driver = ZenohRobot(dataclasses.replace(config.zenoh, connect=tuple(args.connect)), ("front", "left", "right", "back"),
+                            connect_timeout_s=config.connect_timeout_s)
     else:
-        mock = MockRobotProcess(robot=zenoh_config.robot, rate_hz=config.mock.rate_hz,
-                                image_size=config.mock.image_size, start_pose=config.mock.start_pose).start()
-        zenoh_config = dataclasses.replace(zenoh_config, connect=(mock.endpoint,))
-        say(f"started lm-mock-robot on {mock.endpoint}")
-    driver = ZenohRobot(zenoh_config, policy.views, connect_timeout_s=config.mock.start_timeout_s)
+        from drivers.spot import SpotRobot
+
+        # Cameras only: no e-stop, lease or power, so it works while the tablet drives the robot.
+        driver = SpotRobot(spot_config_from_args(args, config), credentials=prompt_credentials, say=say, cameras_only=True)
+    try:
+        driver.connect()
+        if not driver.wait_for_frames(config.connect_timeout_s):
+            raise UserError("not every camera delivered a frame: check the robot's cameras")
+        frames = driver.latest_frames()
+        path = save_goal_dir({view: frame.image for view, frame in frames.frames.items()}, args.record_goal)
+    finally:
+        driver.close()
+    say(f"saved the goal views {', '.join(sorted(frames.frames))} to {path}: use them with --goal {path}")
+    return 0
+
+
+def run(args: argparse.Namespace, config) -> int:
+    from runtime.goal import load_goal_dir
+    from runtime.loop import ControlLoop
+    from runtime.report import build_report, format_report, write_report
+
+    say = _say(args)
+    model, policy = load_policy(args, config, say)
+    mock = None
+    if args.mock:
+        from drivers.mock.launch import MockRobotProcess
+        from drivers.zenoh_robot import ZenohRobot
+
+        zenoh_config = config.zenoh
+        if args.connect:
+            zenoh_config = dataclasses.replace(zenoh_config, connect=tuple(args.connect))
+        else:
+            mock = MockRobotProcess(robot=zenoh_config.robot, rate_hz=config.mock.rate_hz,
+                                    image_size=config.mock.image_size, start_pose=config.mock.start_pose).start()
+            zenoh_config = dataclasses.replace(zenoh_config, connect=(mock.endpoint,))
+            say(f"started lm-mock-robot on {mock.endpoint}")
+        driver = ZenohRobot(zenoh_config, policy.views, connect_timeout_s=config.mock.start_timeout_s)
+    else:
+        from drivers.spot import SpotRobot
+
+        if not args.goal:
+            raise UserError("--robot spot needs --goal DIR (record one with --record-goal DIR at the goal pose)")
+        driver = SpotRobot(spot_config_from_args(args, config), credentials=prompt_credentials, say=say)
+    goal = load_goal_dir(args.goal, policy.views) if args.goal else None
     loop = None
     previous = {}
 
@@ -134,9 +212,7 @@ def run_mock(args: argparse.Namespace, config) -> int:
         say(f"connected to {driver}")
         if not driver.wait_for_frames(config.connect_timeout_s):
             say("not every camera has sent a frame yet: the loop starts, and holds the robot until they do")
-        if args.goal:
-            goal = load_goal_dir(args.goal, policy.views)
-        else:
+        if goal is None:
             frames = driver.goal_frames()
             if frames is None or set(frames.frames) < set(policy.views):
                 raise UserError("the robot provided no goal views: pass --goal DIR")
@@ -153,8 +229,8 @@ def run_mock(args: argparse.Namespace, config) -> int:
             signal.signal(sig, handler)
         if mock is not None:
             mock.stop()
-    report = build_report(result, str(model), policy.providers, {"robot": "mock", "rate_hz": config.loop.rate_hz,
-                                                                 "budget_ms": config.loop.budget_s * 1e3})
+    report = build_report(result, str(model), policy.providers, {
+        "robot": "mock" if args.mock else "spot", "rate_hz": config.loop.rate_hz, "budget_ms": config.loop.budget_s * 1e3})
     print(format_report(report))
     if args.report:
         write_report(report, args.report)
@@ -168,9 +244,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         config = load_runtime_config(args)
-        if args.robot == "spot":
-            raise UserError("--robot spot needs the Spot driver, which is not in this build yet: use --mock")
-        return run_mock(args, config)
+        if args.record_goal:
+            return record_goal(args, config)
+        return run(args, config)
     except UserError as exc:
         print(f"lm-run: error: {exc}", file=sys.stderr)
         return exc.exit_code

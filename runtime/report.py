@@ -66,7 +66,7 @@ def format_report(report: dict[str, Any]) -> str:
         f"model {report['model']} on {report['provider']}",
         f"{'latency ms':<12}{'p50':>7}{'p95':>7}{'p99':>7}{'max':>7}",
     ]
-    for key in (*LATENCY_KEYS, ):
+    for key in LATENCY_KEYS:
         row = report["latency_ms"][key]
         lines.append(f"{key:<12}{cell(row['p50'])}{cell(row['p95'])}{cell(row['p99'])}{cell(row['max'])}")
     row = report["loop_overhead_ms"]

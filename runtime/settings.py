@@ -131,6 +131,40 @@ class MockConfig:
 
 
 @dataclass(frozen=True)
+class SpotConfig:
+    # Robot hostname or IP (also --hostname).
+    hostname: str = ""
+    # Secure-channel port, for a robot behind a forwarded port (0 = the default 443).
+    port: int = 0
+    # Robot CA certificate file (empty = the one shipped with bosdyn-client).
+    cert: str = ""
+    # Timeout of our own e-stop endpoint (s): a dead or hung runtime cuts motor power after it.
+    estop_timeout_s: float = 2.0
+    # Register our own e-stop endpoint; false only when another endpoint is known to hold it.
+    use_estop: bool = True
+    # Take the lease by force instead of acquiring it (only when you mean to).
+    take_lease: bool = False
+    # Power on and stand at start; sit and power off gently at the end.
+    power_on_and_stand: bool = True
+    sit_and_power_off: bool = True
+    # Seconds to wait for time sync, power-on and stand.
+    time_sync_timeout_s: float = 5.0
+    power_timeout_s: float = 20.0
+    # Stitched front view: size (height, width), horizontal field of view (deg), plane distance (m).
+    front_size: tuple[int, int] = (240, 480)
+    front_fov_deg: float = 120.0
+    front_plane_m: float = 2.0
+    # Timeout of one RPC (s).
+    rpc_timeout_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.estop_timeout_s <= 30:
+            raise ValueError("spot.estop_timeout_s must be in (0, 30]")
+        if not 0 <= self.port <= 65535:
+            raise ValueError("spot.port must be a TCP port")
+
+
+@dataclass(frozen=True)
 class RuntimeConfig:
     inference: InferenceConfig = field(default_factory=InferenceConfig)
     action: ActionConfig = field(default_factory=ActionConfig)
@@ -138,5 +172,6 @@ class RuntimeConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     mock: MockConfig = field(default_factory=MockConfig)
+    spot: SpotConfig = field(default_factory=SpotConfig)
     # Seconds to wait for the robot's link (Zenoh liveliness) at start.
     connect_timeout_s: float = 10.0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
@@ -14,13 +15,26 @@ from runtime.errors import UserError
 VIEW_CAMERAS = {"front": "cam_front", "left": "cam_left", "right": "cam_right", "back": "cam_back"}
 
 
+@dataclass(frozen=True)
+class CameraSpec:
+    """An extra camera on the robot body: position (m), orientation (w, x, y, z), vertical FOV (deg)."""
+
+    name: str
+    pos: tuple[float, float, float]
+    quat: tuple[float, float, float, float]
+    fovy_deg: float
+
+
 def default_scene_path() -> Path:
     return Path(str(resources.files("drivers.mock") / "scenes" / "room.xml"))
 
 
+# Offscreen through EGL with Mesa's software renderer (osmesa crashed at exit with mujoco 4).
+# Set at import, before anything imports mujoco: it reads the variable once.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
 def _import_mujoco():
-    # Offscreen through EGL with Mesa's software renderer; osmesa crashed at exit with mujoco 4.
-    os.environ.setdefault("MUJOCO_GL", "egl")
     try:
         import mujoco
     except ImportError:
@@ -32,14 +46,21 @@ class SceneRenderer:
     """Renders the named views at a pose (x, y, yaw) of the robot body in the world."""
 
     def __init__(self, scene: str | Path | None = None, image_size: tuple[int, int] = (224, 224),
-                 views: tuple[str, ...] = tuple(VIEW_CAMERAS)) -> None:
+                 views: tuple[str, ...] = tuple(VIEW_CAMERAS), extra_cameras: tuple[CameraSpec, ...] = ()) -> None:
         mujoco = _import_mujoco()
         self._mujoco = mujoco
         path = Path(scene) if scene else default_scene_path()
         if not path.is_file():
             raise UserError(f"scene file {path} does not exist: check --scene")
         try:
-            self.model = mujoco.MjModel.from_xml_path(str(path))
+            if extra_cameras:
+                spec = mujoco.MjSpec.from_file(str(path))
+                body = spec.body("robot")
+                for cam in extra_cameras:
+                    body.add_camera(name=cam.name, pos=list(cam.pos), quat=list(cam.quat), fovy=cam.fovy_deg)
+                self.model = spec.compile()
+            else:
+                self.model = mujoco.MjModel.from_xml_path(str(path))
         except ValueError as exc:
             raise UserError(f"scene {path} does not load: {str(exc).splitlines()[0]}") from None
         self.data = mujoco.MjData(self.model)
@@ -50,7 +71,7 @@ class SceneRenderer:
         self.views = views
         self._cameras = {}
         for view in views:
-            name = VIEW_CAMERAS.get(view, f"cam_{view}")
+            name = VIEW_CAMERAS.get(view, view)
             cam = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, name)
             if cam < 0:
                 raise UserError(f"scene {path} has no camera {name} for view {view}")

@@ -1,0 +1,38 @@
+"""The fake Spot on 127.0.0.1 over TLS, and a driver config that reaches it."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from runtime.settings import SpotConfig
+from tests.fake_spot.certs import make_certs
+from tests.fake_spot.server import FakeSpot, FakeSpotState
+
+
+@pytest.fixture(scope="session")
+def certs(tmp_path_factory):
+    return make_certs(tmp_path_factory.mktemp("certs"))
+
+
+@pytest.fixture
+def credentials(monkeypatch):
+    monkeypatch.setenv("BOSDYN_CLIENT_USERNAME", "user")
+    monkeypatch.setenv("BOSDYN_CLIENT_PASSWORD", "secret")
+
+
+@pytest.fixture
+def fake_state():
+    return FakeSpotState()
+
+
+@pytest.fixture
+def fake_spot(certs, fake_state):
+    with FakeSpot(certs, fake_state) as spot:
+        yield spot
+
+
+def spot_config(spot, certs, **overrides) -> SpotConfig:
+    return dataclasses.replace(SpotConfig(hostname="127.0.0.1", port=spot.port, cert=str(certs.ca_cert),
+                                          estop_timeout_s=1.0, power_timeout_s=5.0), **overrides)

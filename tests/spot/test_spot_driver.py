@@ -1,0 +1,164 @@
+"""The Spot driver against the fake Spot, through the unmodified bosdyn-client."""
+
+import time
+
+import numpy as np
+import pytest
+
+from drivers.base import Command, CommandMode, PersistentDriverError
+from drivers.spot import SpotRobot
+from tests.spot.conftest import spot_config
+
+
+def test_start_up_authenticates_syncs_time_registers_estop_takes_lease_and_stands(fake_spot, certs, credentials):
+    said = []
+    robot = SpotRobot(spot_config(fake_spot, certs), say=said.append)
+    robot.connect()
+    try:
+        assert fake_spot.state.lease_holder and fake_spot.state.powered and fake_spot.state.estop_endpoint
+        kinds = [c.kind for c in fake_spot.state.commands]
+        assert "stand" in kinds
+        text = " | ".join(said)
+        for step in ("connecting", "time sync", "e-stop", "lease", "powering on", "standing"):
+            assert step in text, text
+        skew = robot.robot.time_sync.get_robot_clock_skew()
+        assert abs(skew.seconds + skew.nanos / 1e9 - fake_spot.state.clock_skew_s) < 0.05
+    finally:
+        robot.stop()
+        robot.close()
+    assert fake_spot.state.lease_holder is None  # returned
+    assert not fake_spot.state.powered
+
+
+def test_velocity_commands_carry_robot_time_end_times_within_the_ttl(fake_spot, certs, credentials):
+    robot = SpotRobot(spot_config(fake_spot, certs))
+    robot.connect()
+    try:
+        start = fake_spot.state.body.pose.x, fake_spot.state.body.pose.y
+        for _ in range(5):
+            robot.send(Command(CommandMode.VELOCITY, 0.3, 0.0, 0.0, ttl_s=0.6))
+            time.sleep(0.1)
+        velocity = [c for c in fake_spot.state.commands if c.kind == "velocity"]
+        assert len(velocity) == 5 and all(c.accepted for c in velocity)
+        for c in velocity:
+            # end time is in the robot's clock (skewed), TTL ahead of when it arrived
+            assert 0.45 < c.end_time_s - c.robot_time_s <= 0.61
+        robot.stop()
+        assert fake_spot.state.commands[-1].kind == "stop"
+        moved = np.hypot(fake_spot.state.body.pose.x - start[0], fake_spot.state.body.pose.y - start[1])
+        assert moved > 0.1
+    finally:
+        robot.close()
+
+
+def test_a_wrong_password_is_a_clear_error(fake_spot, certs, monkeypatch):
+    monkeypatch.setenv("BOSDYN_CLIENT_USERNAME", "user")
+    monkeypatch.setenv("BOSDYN_CLIENT_PASSWORD", "wrong")
+    with pytest.raises(PersistentDriverError, match="authentication failed for user 'user'"):
+        SpotRobot(spot_config(fake_spot, certs)).connect()
+    assert fake_spot.state.lease_holder is None and not fake_spot.state.commands
+
+
+def test_a_lease_held_by_the_tablet_is_a_clear_error_and_nothing_moves(fake_spot, certs, credentials):
+    fake_spot.state.lease_holder = "tablet"
+    with pytest.raises(PersistentDriverError, match="held by another client"):
+        SpotRobot(spot_config(fake_spot, certs)).connect()
+    assert fake_spot.state.commands == [] and not fake_spot.state.powered
+
+
+def test_take_lease_takes_it_deliberately(fake_spot, certs, credentials):
+    fake_spot.state.lease_holder = "tablet"
+    robot = SpotRobot(spot_config(fake_spot, certs, take_lease=True, power_on_and_stand=False))
+    robot.connect()
+    try:
+        assert fake_spot.state.lease_holder != "tablet"
+    finally:
+        robot.close()
+
+
+def test_no_estop_needs_an_endpoint_that_someone_else_holds(fake_spot, certs, credentials):
+    with pytest.raises(PersistentDriverError, match="no e-stop endpoint is configured"):
+        SpotRobot(spot_config(fake_spot, certs, use_estop=False)).connect()
+
+
+def test_greyscale_only_cameras_fall_back_to_three_channel_frames(certs, credentials, fake_state):
+    from tests.fake_spot.server import FakeSpot
+
+    fake_state.greyscale_only = True
+    with FakeSpot(certs, fake_state) as spot:
+        robot = SpotRobot(spot_config(spot, certs, power_on_and_stand=False))
+        robot.connect()
+        try:
+            assert robot.rgb_supported is False
+            assert robot.wait_for_frames(5.0)
+            frames = robot.latest_frames()
+        finally:
+            robot.close()
+    assert set(frames.frames) == {"front", "left", "right", "back"}
+    assert frames.frames["left"].image.ndim == 2  # greyscale; prepare_view makes it 3 channels
+
+
+def test_frame_stamps_come_from_acquisition_time_through_time_sync(fake_spot, certs, credentials):
+    robot = SpotRobot(spot_config(fake_spot, certs, power_on_and_stand=False))
+    robot.connect()
+    try:
+        assert robot.wait_for_frames(5.0)
+        frames = robot.latest_frames()
+        ages = [time.time() - f.stamp_s for f in frames.frames.values()]
+        assert all(0 <= age < 0.5 for age in ages), ages  # the 3.25 s skew is removed
+    finally:
+        robot.close()
+
+
+def test_the_stitched_front_view_is_continuous_across_the_seam(fake_spot, certs, credentials):
+    from drivers.spot_images import FRONT_LEFT, FRONT_RIGHT
+
+    fake_spot.state.body.pose.x, fake_spot.state.body.pose.y, fake_spot.state.body.pose.yaw = 1.9, 0.0, 0.0  # 2 m from the wall
+    robot = SpotRobot(spot_config(fake_spot, certs, power_on_and_stand=False))
+    robot.connect()
+    try:
+        assert robot.wait_for_frames(5.0)
+        stitcher = robot._stitcher
+        assert stitcher is not None
+        responses = robot._image_client.get_image(robot._request(True))
+        raw = {r.source.name: np.frombuffer(r.shot.image.data, np.uint8).reshape(r.shot.image.rows, r.shot.image.cols, 3)
+               for r in responses}
+    finally:
+        robot.close()
+    left_view = stitcher.warp(FRONT_LEFT, raw[FRONT_LEFT]).astype(int)
+    right_view = stitcher.warp(FRONT_RIGHT, raw[FRONT_RIGHT]).astype(int)
+    overlap = stitcher.overlap
+    assert overlap.sum() > 1000  # the cameras share a strip around the seam
+    agree = np.abs(left_view - right_view)[overlap].mean()
+    # A wrong geometry (here: the two cameras' maps swapped) disagrees by far more.
+    swapped = np.abs(stitcher.warp(FRONT_LEFT, raw[FRONT_RIGHT]).astype(int) - stitcher.warp(FRONT_RIGHT, raw[FRONT_LEFT]).astype(int))
+    assert agree < 12 and swapped[overlap].mean() > 3 * agree
+
+
+def test_the_fake_rejects_a_too_distant_command_and_the_driver_stops_the_loop(fake_spot, certs, credentials):
+    robot = SpotRobot(spot_config(fake_spot, certs))
+    robot.connect()
+    try:
+        with pytest.raises(PersistentDriverError, match="robot_command failed"):
+            robot.send(Command(CommandMode.VELOCITY, 0.3, 0.0, 0.0, ttl_s=30.0))
+        assert fake_spot.state.commands[-1].accepted is False
+        assert robot.link_ok()[0] is False  # the loop ends with the reason
+    finally:
+        robot.close()
+
+
+def test_displacement_mode_sends_a_relative_move_in_the_odom_frame(fake_spot, certs, credentials):
+    import math
+
+    fake_spot.state.body.pose.x, fake_spot.state.body.pose.y, fake_spot.state.body.pose.yaw = 0.0, 0.0, math.pi / 2
+    robot = SpotRobot(spot_config(fake_spot, certs))
+    robot.connect()
+    try:
+        robot.send(Command(CommandMode.DISPLACEMENT, 0.2, 0.0, 0.0, ttl_s=1.0))
+        time.sleep(1.2)
+        fake_spot.state.body.advance(fake_spot.state.robot_now())
+    finally:
+        robot.close()
+    assert any(c.kind == "trajectory" and c.accepted for c in fake_spot.state.commands)
+    pose = fake_spot.state.body.pose
+    assert abs(pose.x) < 0.02 and abs(pose.y - 0.2) < 0.02  # forward in the body frame = +y in odom

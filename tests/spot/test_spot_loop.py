@@ -1,0 +1,137 @@
+"""``lm-run --robot spot`` and the control loop against the fake Spot: motion, faults, kills."""
+
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from drivers.spot import SpotRobot
+from runtime.loop import ControlLoop
+from runtime.policy import Policy
+from runtime.settings import InferenceConfig, RuntimeConfig
+from tests.e2e.conftest import ScriptedPolicy
+from tests.spot.conftest import spot_config
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def run_loop(fake_spot, certs, tiny_bundle, steps, during=None, **spot_overrides):
+    policy = ScriptedPolicy(Policy.load(tiny_bundle, InferenceConfig(warmup_runs=1)))
+    config = RuntimeConfig()
+    config = dataclasses.replace(config, loop=dataclasses.replace(config.loop, max_steps=steps))
+    robot = SpotRobot(spot_config(fake_spot, certs, **spot_overrides))
+    robot.connect()
+    try:
+        assert robot.wait_for_frames(5.0)
+        policy.set_goal({v: f.image for v, f in robot.latest_frames().frames.items()})
+        loop = ControlLoop(policy, robot, config)
+        if during:
+            threading.Timer(1.0, during).start()
+        return loop.run()
+    finally:
+        robot.stop()
+        robot.close()
+
+
+def test_a_run_moves_the_robot_with_ttl_commands_then_stops_and_returns_the_lease(fake_spot, certs, credentials, tiny_bundle):
+    start = (fake_spot.state.body.pose.x, fake_spot.state.body.pose.y)
+    result = run_loop(fake_spot, certs, tiny_bundle, steps=8)
+    assert result.outcome == "max_steps" and result.safety_stops == {}
+    velocity = [c for c in fake_spot.state.commands if c.kind == "velocity"]
+    assert len(velocity) == 8 and all(c.accepted for c in velocity)
+    assert all(0.45 < c.end_time_s - c.robot_time_s <= 0.61 for c in velocity)  # robot time, within the TTL
+    after_last_move = [c.kind for c in fake_spot.state.commands[fake_spot.state.commands.index(velocity[-1]) + 1:]]
+    assert after_last_move[0] == "stop"
+    assert fake_spot.state.lease_holder is None
+    pose = fake_spot.state.body.pose
+    assert abs(pose.x - start[0]) + abs(pose.y - start[1]) > 0.1
+
+
+@pytest.mark.parametrize("fault, reason", [("image_error", "frame_invalid"), ("stale_images_s", "frame_stale")])
+def test_an_image_fault_stops_the_robot(fake_spot, certs, credentials, tiny_bundle, fault, reason):
+    def inject():
+        setattr(fake_spot.state, fault, True if fault == "image_error" else 1.0)
+
+    result = run_loop(fake_spot, certs, tiny_bundle, steps=12, during=inject)
+    assert reason in result.safety_stops
+    kinds = [c.kind for c in fake_spot.state.commands]
+    last_velocity = max(i for i, k in enumerate(kinds) if k == "velocity")
+    assert "stop" in kinds[last_velocity:]
+
+
+def test_an_estopped_robot_is_refused_before_anything_moves(fake_spot, certs, credentials):
+    fake_spot.state.estop_cut = True
+    fake_spot.state.estop_endpoint = "someone-else"
+    fake_spot.state.estop_last_checkin = time.time()
+    from drivers.base import PersistentDriverError
+
+    robot = SpotRobot(spot_config(fake_spot, certs, use_estop=False))
+    with pytest.raises(PersistentDriverError, match="e-stopped"):
+        robot.connect()
+    assert fake_spot.state.commands == []
+
+
+def lm_run_spot(fake_spot, certs, *args):
+    env = {**os.environ, "BOSDYN_CLIENT_USERNAME": "user", "BOSDYN_CLIENT_PASSWORD": "secret"}
+    return subprocess.Popen(
+        [sys.executable, "-m", "runtime.cli", "--robot", "spot", "--hostname", "127.0.0.1", "--port", str(fake_spot.port),
+         "--cert", str(certs.ca_cert), "--set", "spot.estop_timeout_s=1.0", *map(str, args)],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+
+
+def test_record_goal_then_run_prints_each_start_up_step(fake_spot, certs, tiny_bundle, tmp_path):
+    record = lm_run_spot(fake_spot, certs, "--record-goal", tmp_path / "goal")
+    out, err = record.communicate(timeout=60)
+    assert record.returncode == 0, err
+    assert sorted(p.name for p in (tmp_path / "goal").iterdir()) == ["back.png", "front.png", "left.png", "right.png"]
+    assert fake_spot.state.commands == [] and fake_spot.state.lease_holder is None  # recording moves nothing
+
+    run = lm_run_spot(fake_spot, certs, "--goal", tmp_path / "goal", "--model", tiny_bundle, "--steps", 5)
+    out, err = run.communicate(timeout=60)
+    assert run.returncode == 0, err
+    for step in ("connecting", "time synced", "e-stop", "acquiring the lease", "powering on", "standing", "lease returned"):
+        assert step in err, err
+    assert "5 steps" in out
+    assert fake_spot.state.lease_holder is None and not fake_spot.state.powered
+
+
+def test_a_killed_runtime_lets_the_estop_time_out_and_cut_power(fake_spot, certs, tiny_bundle, tmp_path):
+    from runtime.goal import save_goal_dir
+    import numpy as np
+
+    save_goal_dir({v: np.zeros((64, 64, 3), np.uint8) for v in ("front", "left", "right", "back")}, tmp_path / "goal")
+    process = lm_run_spot(fake_spot, certs, "--goal", tmp_path / "goal", "--model", tiny_bundle, "--steps", 1000)
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline and not any(c.kind == "velocity" for c in fake_spot.state.commands):
+            time.sleep(0.05)
+        assert fake_spot.state.powered
+        process.send_signal(signal.SIGKILL)
+        process.wait(5)
+        killed = time.time()
+        while time.time() - killed < 3 and not fake_spot.estop_cut:
+            time.sleep(0.05)
+        assert fake_spot.estop_cut and not fake_spot.state.powered
+        assert time.time() - killed <= 1.0 + 0.6  # the 1 s e-stop timeout, plus check-in slack
+        assert not fake_spot.state.body.moving
+    finally:
+        process.kill()
+
+
+def test_a_lease_held_elsewhere_is_a_one_line_error(fake_spot, certs, tiny_bundle, tmp_path):
+    from runtime.goal import save_goal_dir
+    import numpy as np
+
+    save_goal_dir({v: np.zeros((64, 64, 3), np.uint8) for v in ("front", "left", "right", "back")}, tmp_path / "goal")
+    fake_spot.state.lease_holder = "tablet"
+    process = lm_run_spot(fake_spot, certs, "--goal", tmp_path / "goal", "--model", tiny_bundle)
+    out, err = process.communicate(timeout=60)
+    assert process.returncode == 1
+    errors = [line for line in err.splitlines() if "error" in line]
+    assert len(errors) == 1 and "--take-lease" in errors[0] and "Traceback" not in err
+    assert not any(c.kind == "velocity" for c in fake_spot.state.commands)
