@@ -104,5 +104,19 @@ spot:
   # Timeout of one RPC (s).
   rpc_timeout_s: 1.0
 
+expert:
+  # The demonstration expert moves along an axis while the goal is further than this (m) ...
+  deadband_m: 0.05
+  # ... and turns while the heading error exceeds this (deg); both inside the strict tolerance.
+  deadband_deg: 4.0
+
+eval:
+  # SR / OSR distance threshold (m): the relaxed translation tolerance.
+  success_radius_m: 0.30
+  # Wait after an episode before reading the final pose (s): the last command's TTL.
+  settle_s: 0.7
+  # Seconds to wait for the mock to report the reset pose and fresh frames.
+  reset_timeout_s: 5.0
+
 # Seconds to wait for the robot's link at start.
 connect_timeout_s: 10.0

@@ -101,6 +101,10 @@ class Keys:
     def fault(self) -> str:
         return f"{self.robot}/sim/fault"
 
+    @property
+    def sim_info(self) -> str:
+        return f"{self.robot}/sim/info"
+
 
 def encode_frame(image: np.ndarray, seq: int, stamp_s: float, encoding: str = "raw",
                  jpeg_quality: int = 80) -> tuple[bytes, bytes]:

@@ -165,6 +165,28 @@ class SpotConfig:
 
 
 @dataclass(frozen=True)
+class ExpertConfig:
+    # The expert moves along an axis while the goal is further than this (m) along it.
+    deadband_m: float = 0.05
+    # ... and turns while the heading error exceeds this (deg).
+    deadband_deg: float = 4.0
+
+    def __post_init__(self) -> None:
+        if self.deadband_m <= 0 or self.deadband_deg <= 0:
+            raise ValueError("expert dead-bands must be positive")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    # SR/OSR distance threshold (m): the relaxed translation tolerance.
+    success_radius_m: float = 0.30
+    # Wait after an episode before reading the final pose (s): the last command's TTL.
+    settle_s: float = 0.7
+    # Seconds to wait for the robot to report the reset pose and fresh frames.
+    reset_timeout_s: float = 5.0
+
+
+@dataclass(frozen=True)
 class RuntimeConfig:
     inference: InferenceConfig = field(default_factory=InferenceConfig)
     action: ActionConfig = field(default_factory=ActionConfig)
@@ -173,5 +195,7 @@ class RuntimeConfig:
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     mock: MockConfig = field(default_factory=MockConfig)
     spot: SpotConfig = field(default_factory=SpotConfig)
+    expert: ExpertConfig = field(default_factory=ExpertConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
     # Seconds to wait for the robot's link (Zenoh liveliness) at start.
     connect_timeout_s: float = 10.0

@@ -22,13 +22,13 @@ class MockRobotProcess:
 
     def __init__(self, robot: str = "lastmeter/mock", rate_hz: float = 15.0,
                  image_size: tuple[int, int] = (224, 224), start_pose: tuple[float, float, float] | None = None,
-                 faults: list[str] | None = None, extra_args: list[str] | None = None,
+                 faults: list[str] | None = None, extra_args: list[str] | None = None, world: str = "map1",
                  log_file: str | Path | None = None) -> None:
         self.port = free_loopback_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.robot = robot
         args = [sys.executable, "-m", "drivers.mock.robot", "--listen", self.endpoint, "--robot", robot,
-                "--rate", str(rate_hz), "--image-size", f"{image_size[0]}x{image_size[1]}"]
+                "--rate", str(rate_hz), "--image-size", f"{image_size[0]}x{image_size[1]}", "--world", world]
         if start_pose is not None:
             args.append("--start-pose=" + ",".join(str(v) for v in start_pose))  # "=": it may start with "-"
         for fault in faults or []:

@@ -9,7 +9,12 @@ queries, and injects faults on request (``<robot>/sim/fault``, or ``--fault`` at
 - ``drop_camera:VIEW``: one camera goes silent;
 - ``corrupt:VIEW``: that camera's frames are truncated;
 - ``die``: the process exits at once, without closing anything;
-- ``clear``: back to normal.
+- ``clear``: back to normal;
+- ``reset:X,Y,YAW``: put the robot at a pose, stopped (how ``lm-eval`` starts each episode).
+
+``<robot>/sim/info`` answers with the world, the goal and target poses, the current pose, and
+the centre of mass of the target's mask (MuJoCo segmentation) in the current and the goal front
+views, which ``lm-eval`` scores.
 """
 
 from __future__ import annotations
@@ -31,8 +36,6 @@ from runtime.rate import RateKeeper
 log = logging.getLogger("lm-mock-robot")
 
 VIEWS = ("front", "left", "right", "back")
-#: Pose in front of the default scene's chair, facing it, at a manipulation distance.
-DEFAULT_GOAL_POSE = (0.5, 0.0, 0.0)
 
 
 @dataclass
@@ -45,6 +48,8 @@ class Faults:
     def apply(self, spec: str) -> bool:
         """Apply ``kind[:arg]``; returns False for ``die`` (the caller exits)."""
         kind, _, arg = spec.partition(":")
+        if kind == "reset":
+            return True  # handled by the robot: it moves the body
         if kind == "clear":
             self.__init__()  # type: ignore[misc]
         elif kind == "stop_publishing":
@@ -74,18 +79,22 @@ class MockRobot:
     """The mock robot's main loop: commands -> kinematics -> render -> publish."""
 
     def __init__(self, zenoh_config: ZenohConfig, listen: tuple[str, ...], rate_hz: float,
-                 image_size: tuple[int, int], start_pose: tuple[float, float, float],
-                 goal_pose: tuple[float, float, float] = DEFAULT_GOAL_POSE, scene: str | None = None,
+                 image_size: tuple[int, int], start_pose: tuple[float, float, float], world: str = "map1",
                  scheduled_faults: list[tuple[float, str]] | None = None) -> None:
         from drivers.mock.scene import SceneRenderer
+        from drivers.mock.world import load_world
 
         self.config = zenoh_config
         self.listen = listen
         self.keys = Keys(zenoh_config.robot)
         self.rate_hz = rate_hz
-        self.renderer = SceneRenderer(scene, image_size, VIEWS)
+        self.world = load_world(world)
+        placed = {self.world.target_body: self.world.target_pose} if self.world.target_pose else None
+        self.renderer = SceneRenderer(self.world.scene, image_size, VIEWS, body_poses=placed,
+                                      target_body=self.world.target_body)
+        self.target_pose = self.renderer.body_pose(self.world.target_body)
+        self.goal_pose = self.world.goal_pose(self.target_pose)
         self.body = PlanarBody(Pose(*start_pose))
-        self.goal_pose = goal_pose
         self.faults = Faults()
         self.scheduled = sorted(scheduled_faults or [])
         self.running = True
@@ -105,8 +114,9 @@ class MockRobot:
             commands = session.declare_subscriber(self.keys.cmd_vel, zenoh.handlers.FifoChannel(256))
             faults = session.declare_subscriber(self.keys.fault, zenoh.handlers.FifoChannel(16))
             goal = session.declare_queryable(f"{self.keys.goal}/*", zenoh.handlers.FifoChannel(4))
+            info = session.declare_queryable(self.keys.sim_info, zenoh.handlers.FifoChannel(4))
             token = session.liveliness().declare_token(self.keys.alive("robot"))
-            declared = [*publishers.values(), pose_pub, commands, faults, goal, token]
+            declared = [*publishers.values(), pose_pub, commands, faults, goal, info, token]
             log.info("mock robot up: %s, %d Hz, listening on %s", self.keys.robot, self.rate_hz, ", ".join(self.listen))
             rate = RateKeeper(self.rate_hz)
             started = time.time()
@@ -126,6 +136,8 @@ class MockRobot:
                 self.body.advance(time.time())
                 while (query := goal.try_recv()) is not None:
                     self._answer_goal(query)
+                while (query := info.try_recv()) is not None:
+                    self._answer_info(query)
                 self._publish_frames(publishers)
                 pose_pub.put(json.dumps(self._state()).encode())
                 rate.keep_time()
@@ -139,9 +151,19 @@ class MockRobot:
             self.renderer.close()
 
     def _fault(self, spec: str) -> bool:
+        spec = spec.strip()
+        if spec.startswith("reset:"):
+            try:
+                x, y, yaw = parse_pose(spec.partition(":")[2])
+            except UserError as exc:
+                log.error("%s", exc)
+                return True
+            self.body.stop()
+            self.body.pose.x, self.body.pose.y, self.body.pose.yaw = x, y, yaw
+            return True
         log.warning("fault injected: %s", spec)
         try:
-            return self.faults.apply(spec.strip())
+            return self.faults.apply(spec)
         except ValueError as exc:
             log.error("%s", exc)
             return True
@@ -171,6 +193,20 @@ class MockRobot:
                 payload = payload[: len(payload) // 2]
             publishers[view].put(payload, attachment=attachment)
 
+    def _answer_info(self, query) -> None:
+        from runtime.metrics import mask_centre_of_mass
+
+        pose = self.body.pose
+        achieved = mask_centre_of_mass(self.renderer.target_mask("front", pose.x, pose.y, pose.yaw))
+        goal = mask_centre_of_mass(self.renderer.target_mask("front", *self.goal_pose))
+        info = {
+            "world": self.world.name, "prompt": self.world.prompt, "goal_pose": list(self.goal_pose),
+            "target_pose": list(self.target_pose), "pose": [pose.x, pose.y, pose.yaw],
+            "front_com_px": achieved, "goal_front_com_px": goal, "front_width_px": self.renderer.image_size[1],
+        }
+        query.reply(self.keys.sim_info, json.dumps(info).encode())
+        query.drop()
+
     def _answer_goal(self, query) -> None:
         images = self.renderer.render(*self.goal_pose)
         for view, image in images.items():
@@ -195,8 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--rate", type=float, default=15.0, help="frames per second per camera")
     parser.add_argument("--image-size", default="224x224", help="HEIGHTxWIDTH of the camera images")
     parser.add_argument("--start-pose", default="-0.6,0.4,0.5", help="x,y,yaw (m, m, rad)")
-    parser.add_argument("--goal-pose", default=",".join(map(str, DEFAULT_GOAL_POSE)), help="x,y,yaw of the goal views")
-    parser.add_argument("--scene", help="MuJoCo scene XML (default: the built-in room)")
+    parser.add_argument("--world", default="map1", help="map1 ... map5, or a world YAML file (drivers/mock/worlds/)")
     parser.add_argument("--encoding", choices=["raw", "jpeg"], default="raw")
     parser.add_argument("--fault", action="append", default=[], help="kind[:arg][@seconds], e.g. drop_camera:left@3")
     return parser
@@ -211,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
         listen = tuple(args.listen or ["tcp/127.0.0.1:7448"])
         config = ZenohConfig(robot=args.robot, listen=listen, connect=(), encoding=args.encoding)
         robot = MockRobot(config, listen, args.rate, image_size, parse_pose(args.start_pose),
-                          parse_pose(args.goal_pose), args.scene, [parse_fault(f) for f in args.fault])
+                          args.world, [parse_fault(f) for f in args.fault])
     except (UserError, ValueError) as exc:
         print(f"lm-mock-robot: error: {exc}", file=sys.stderr)
         return 2

@@ -46,18 +46,26 @@ class SceneRenderer:
     """Renders the named views at a pose (x, y, yaw) of the robot body in the world."""
 
     def __init__(self, scene: str | Path | None = None, image_size: tuple[int, int] = (224, 224),
-                 views: tuple[str, ...] = tuple(VIEW_CAMERAS), extra_cameras: tuple[CameraSpec, ...] = ()) -> None:
+                 views: tuple[str, ...] = tuple(VIEW_CAMERAS), extra_cameras: tuple[CameraSpec, ...] = (),
+                 body_poses: dict[str, tuple[float, float, float]] | None = None, target_body: str = "target") -> None:
         mujoco = _import_mujoco()
         self._mujoco = mujoco
         path = Path(scene) if scene else default_scene_path()
         if not path.is_file():
             raise UserError(f"scene file {path} does not exist: check --scene")
         try:
-            if extra_cameras:
+            if extra_cameras or body_poses:
                 spec = mujoco.MjSpec.from_file(str(path))
                 body = spec.body("robot")
                 for cam in extra_cameras:
                     body.add_camera(name=cam.name, pos=list(cam.pos), quat=list(cam.quat), fovy=cam.fovy_deg)
+                for name, (x, y, yaw) in (body_poses or {}).items():
+                    moved = spec.body(name)
+                    if moved is None:
+                        raise UserError(f"scene {path} has no body {name!r} to place")
+                    moved.pos = [x, y, 0.0]
+                    moved.alt.type = mujoco.mjtOrientation.mjORIENTATION_QUAT  # drop the XML's euler
+                    moved.quat = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
                 self.model = spec.compile()
             else:
                 self.model = mujoco.MjModel.from_xml_path(str(path))
@@ -76,7 +84,11 @@ class SceneRenderer:
             if cam < 0:
                 raise UserError(f"scene {path} has no camera {name} for view {view}")
             self._cameras[view] = cam
+        target = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, target_body)
+        self.target_body = target
+        self._target_geoms = np.flatnonzero(self.model.geom_bodyid == target) if target >= 0 else np.array([], int)
         height, width = image_size
+        self.image_size = (height, width)
         try:
             self._renderer = mujoco.Renderer(self.model, height=height, width=width)
         except Exception as exc:  # EGL or GL missing
@@ -99,6 +111,29 @@ class SceneRenderer:
             self._renderer.update_scene(self.data, camera=cam)
             images[view] = self._renderer.render().copy()
         return images
+
+    def body_pose(self, name: str) -> tuple[float, float, float]:
+        """Planar pose (x, y, yaw) of a body as the scene places it."""
+        mujoco = self._mujoco
+        body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
+        if body < 0:
+            raise UserError(f"the scene has no body {name!r}")
+        mujoco.mj_kinematics(self.model, self.data)
+        x, y = self.data.xpos[body][:2]
+        w, _, _, z = self.data.xquat[body]
+        return float(x), float(y), float(2 * math.atan2(z, w))
+
+    def target_mask(self, view: str, x: float, y: float, yaw: float) -> np.ndarray:
+        """Boolean mask of the target's pixels in one view at a pose (MuJoCo segmentation)."""
+        mujoco = self._mujoco
+        self.set_pose(x, y, yaw)
+        self._renderer.enable_segmentation_rendering()
+        try:
+            self._renderer.update_scene(self.data, camera=self._cameras[view])
+            seg = self._renderer.render()
+        finally:
+            self._renderer.disable_segmentation_rendering()
+        return (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & np.isin(seg[..., 0], self._target_geoms)
 
     def close(self) -> None:
         self._renderer.close()

@@ -1,0 +1,76 @@
+<!-- MAP 5: the training room with a blue chair of another shape in place of the green one.
+     The robot is a kinematic camera rig (a mocap body) with four cameras at Spot's camera
+     positions; edit freely, the renderer only needs the body "robot" and cameras
+     cam_front, cam_left, cam_right, cam_back. -->
+<mujoco model="lastmeter-room-blue-chair">
+  <visual>
+    <quality shadowsize="0" offsamples="0"/>
+    <global offwidth="1280" offheight="960"/>
+    <headlight ambient="0.45 0.45 0.45" diffuse="0.5 0.5 0.5" specular="0 0 0"/>
+  </visual>
+  <asset>
+    <texture name="floor" type="2d" builtin="checker" rgb1="0.55 0.52 0.48" rgb2="0.42 0.40 0.37" width="256" height="256"/>
+    <material name="floor" texture="floor" texrepeat="8 8"/>
+    <material name="wall_n" rgba="0.80 0.78 0.70 1"/>
+    <material name="wall_s" rgba="0.62 0.70 0.78 1"/>
+    <material name="wall_e" rgba="0.78 0.66 0.62 1"/>
+    <material name="wall_w" rgba="0.70 0.76 0.64 1"/>
+    <material name="chair_green" rgba="0.10 0.62 0.22 1"/>
+    <material name="chair_blue" rgba="0.12 0.25 0.85 1"/>
+    <material name="chair_leg" rgba="0.15 0.15 0.15 1"/>
+    <material name="table" rgba="0.55 0.38 0.22 1"/>
+    <material name="table_leg" rgba="0.30 0.30 0.32 1"/>
+    <material name="red" rgba="0.80 0.15 0.12 1"/>
+    <material name="blue" rgba="0.15 0.30 0.80 1"/>
+    <material name="yellow" rgba="0.90 0.80 0.15 1"/>
+    <material name="tag" rgba="0.05 0.05 0.05 1"/>
+  </asset>
+  <worldbody>
+    <light pos="0 0 3.0" dir="0 0 -1" diffuse="0.6 0.6 0.6" castshadow="false"/>
+    <geom name="floor" type="plane" size="4 4 0.1" material="floor"/>
+    <geom name="wall_n" type="box" pos="4 0 1.2" size="0.05 4 1.2" material="wall_n"/>
+    <geom name="wall_s" type="box" pos="-4 0 1.2" size="0.05 4 1.2" material="wall_s"/>
+    <geom name="wall_e" type="box" pos="0 -4 1.2" size="4 0.05 1.2" material="wall_e"/>
+    <geom name="wall_w" type="box" pos="0 4 1.2" size="4 0.05 1.2" material="wall_w"/>
+    <geom name="tag_n" type="box" pos="3.94 1.0 1.0" size="0.01 0.25 0.25" material="tag"/>
+    <geom name="tag_w" type="box" pos="-1.0 3.94 1.0" size="0.25 0.01 0.25" material="tag"/>
+
+    <!-- The target: a blue chair of another shape at (1.5, 0), seat facing -x. -->
+    <body name="target" pos="1.5 0 0" euler="0 0 180">
+      <geom name="chair_seat" type="cylinder" pos="0 0 0.48" size="0.24 0.025" material="chair_blue"/>
+      <geom name="chair_back1" type="box" pos="-0.21 0.12 0.82" size="0.025 0.03 0.32" material="chair_blue"/>
+      <geom name="chair_back2" type="box" pos="-0.21 -0.12 0.82" size="0.025 0.03 0.32" material="chair_blue"/>
+      <geom name="chair_back_top" type="box" pos="-0.21 0 1.12" size="0.025 0.2 0.05" material="chair_blue"/>
+      <geom name="chair_post" type="cylinder" pos="0 0 0.24" size="0.035 0.24" material="chair_leg"/>
+      <geom name="chair_base" type="cylinder" pos="0 0 0.02" size="0.26 0.02" material="chair_leg"/>
+    </body>
+
+    <body name="table1" pos="1.4 2.2 0">
+      <geom type="box" pos="0 0 0.74" size="0.7 0.4 0.03" material="table"/>
+      <geom type="box" pos="0.62 0.32 0.36" size="0.03 0.03 0.36" material="table_leg"/>
+      <geom type="box" pos="-0.62 0.32 0.36" size="0.03 0.03 0.36" material="table_leg"/>
+      <geom type="box" pos="0.62 -0.32 0.36" size="0.03 0.03 0.36" material="table_leg"/>
+      <geom type="box" pos="-0.62 -0.32 0.36" size="0.03 0.03 0.36" material="table_leg"/>
+    </body>
+    <body name="table2" pos="-1.8 -2.3 0">
+      <geom type="box" pos="0 0 0.74" size="0.4 0.8 0.03" material="table"/>
+      <geom type="box" pos="0.32 0.72 0.36" size="0.03 0.03 0.36" material="table_leg"/>
+      <geom type="box" pos="-0.32 0.72 0.36" size="0.03 0.03 0.36" material="table_leg"/>
+      <geom type="box" pos="0.32 -0.72 0.36" size="0.03 0.03 0.36" material="table_leg"/>
+      <geom type="box" pos="-0.32 -0.72 0.36" size="0.03 0.03 0.36" material="table_leg"/>
+    </body>
+    <geom name="bin" type="cylinder" pos="2.6 -1.6 0.3" size="0.2 0.3" material="red"/>
+    <geom name="box_blue" type="box" pos="-2.5 1.8 0.25" size="0.25 0.25 0.25" material="blue"/>
+    <geom name="hanger" type="cylinder" pos="0.8 -2.4 0.9" size="0.03 0.9" material="yellow"/>
+    <geom name="hanger_top" type="box" pos="0.8 -2.4 1.8" size="0.3 0.03 0.03" material="yellow"/>
+
+    <!-- Spot's body cameras, roughly: the stitched front pair at the nose, the sides mid-body,
+         the back camera at the rear. Camera frames look along their -z axis. -->
+    <body name="robot" mocap="true" pos="0 0 0">
+      <camera name="cam_front" pos="0.45 0 0.55" xyaxes="0 -1 0 0.12 0 1" fovy="75"/>
+      <camera name="cam_left" pos="0 0.12 0.55" xyaxes="1 0 0 0 0.12 1" fovy="75"/>
+      <camera name="cam_right" pos="0 -0.12 0.55" xyaxes="-1 0 0 0 -0.12 1" fovy="75"/>
+      <camera name="cam_back" pos="-0.45 0 0.55" xyaxes="0 1 0 -0.12 0 1" fovy="75"/>
+    </body>
+  </worldbody>
+</mujoco>

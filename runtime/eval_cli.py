@@ -1,0 +1,123 @@
+"""``lm-eval``: the thesis' test protocol on a world, through the real chain, scored and plotted.
+
+    lm-eval --world map2 --model BUNDLE [--episodes N] [--out DIR]
+    lm-eval --world map2 --expert            # checks the harness: must score 100% relaxed
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import os
+import sys
+import time
+from pathlib import Path
+
+from configs import default_config_path
+from drivers.base import DriverError
+from runtime.config import load_config
+from runtime.errors import UserError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="lm-eval", description=__doc__.splitlines()[0])
+    parser.add_argument("--world", default="map2", help="map1 ... map5 or a world YAML file (default map2)")
+    who = parser.add_mutually_exclusive_group(required=True)
+    who.add_argument("--model", metavar="BUNDLE", help="bundle directory from lm-export")
+    who.add_argument("--expert", action="store_true", help="evaluate the demonstration expert (checks the harness)")
+    parser.add_argument("--episodes", type=int, help="evaluate this many starts, spread over the grid (default: all)")
+    parser.add_argument("--grid", choices=["test", "train"], help="start grid (default: the world's)")
+    parser.add_argument("--out", metavar="DIR", help="report.json, trajectories.png, com.png (default eval/<world>-<model>)")
+    parser.add_argument("--config", metavar="FILE", help="YAML file layered over configs/runtime.yaml")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("-q", "--quiet", action="store_true")
+    return parser
+
+
+def spread(items: list, count: int | None) -> list:
+    """``count`` items evenly spread over ``items`` (all of them when count is None or larger)."""
+    if not count or count >= len(items):
+        return items
+    step = len(items) / count
+    return [items[int(i * step)] for i in range(count)]
+
+
+def run(args: argparse.Namespace) -> int:
+    from drivers.mock.launch import MockRobotProcess
+    from drivers.mock.world import load_world
+    from drivers.zenoh_robot import ZenohRobot
+    from runtime.eval_plots import plot_report
+    from runtime.evaluate import SimLink, evaluation_report, format_table, run_episode
+    from runtime.expert import ExpertPolicy
+    from runtime.policy import Policy
+    from runtime.settings import RuntimeConfig
+
+    say = (lambda text: None) if args.quiet else (lambda text: print(f"lm-eval: {text}", file=sys.stderr))
+    config = load_config(RuntimeConfig, default_config_path("runtime"), args.config, args.overrides)
+    world = load_world(args.world)
+    model_name = "expert" if args.expert else str(Path(args.model))
+    policy = None if args.expert else Policy.load(args.model, config.inference)
+    robot = f"lastmeter/eval-{os.getpid()}"
+    config = dataclasses.replace(config, zenoh=dataclasses.replace(config.zenoh, robot=robot))
+    out_dir = Path(args.out) if args.out else Path("eval") / f"{world.path.stem}-{Path(model_name).name}"
+    records = []
+    started = time.monotonic()
+    with MockRobotProcess(robot=robot, rate_hz=config.mock.rate_hz, image_size=config.mock.image_size,
+                          world=str(world.path)) as mock:
+        zenoh_config = dataclasses.replace(config.zenoh, connect=(mock.endpoint,))
+        driver = ZenohRobot(zenoh_config, ("front", "left", "right", "back"), connect_timeout_s=config.mock.start_timeout_s)
+        link = None
+        try:
+            try:
+                driver.connect()
+            except DriverError:
+                raise UserError(mock.failure() or "lm-mock-robot did not come up") from None
+            link = SimLink(mock.endpoint, robot)
+            info = link.info()
+            goal = tuple(info["goal_pose"])
+            if policy is None:
+                policy = ExpertPolicy(goal, link.pose, config.expert)
+            goal_frames = driver.goal_frames()
+            policy.set_goal({v: f.image for v, f in goal_frames.frames.items()}, world.prompt)
+            starts = spread(world.starts(goal, args.grid), args.episodes)
+            say(f"{world.name}: {len(starts)} starts, goal {tuple(round(v, 2) for v in goal)}, model {model_name}")
+            for index, start in enumerate(starts, 1):
+                record = run_episode(policy, driver, link, config, start, goal)
+                records.append(record)
+                ok = sum(r.score.relaxed for r in records)
+                say(f"[{index}/{len(starts)}] {start.label}: {record.outcome}, T {record.score.translation_m * 100:.1f} cm, "
+                    f"R {record.score.rotation_deg:+.1f} deg, {record.steps} steps; relaxed {ok}/{index}")
+        finally:
+            driver.stop()
+            driver.close()
+            if link is not None:
+                link.close()
+    report = evaluation_report(world.name, model_name, records, goal, {
+        "target_pose": info["target_pose"], "world_file": str(world.path), "rate_hz": config.loop.rate_hz,
+        "wall_time_s": time.monotonic() - started})
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+    plots = plot_report(report, out_dir)
+    print(format_table([report]))
+    print(f"wrote {out_dir / 'report.json'}" + (f", {', '.join(p.name for p in plots)}" if plots else "")
+          + f" in {report['wall_time_s']:.0f} s")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.ERROR, format="lm-eval: %(levelname)s: %(message)s")
+    args = build_parser().parse_args(argv)
+    try:
+        return run(args)
+    except UserError as exc:
+        print(f"lm-eval: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("lm-eval: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,23 @@
+"""``lm-eval`` through the real chain with the expert: the harness itself must score 100%."""
+
+import json
+import os
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def test_a_short_lm_eval_with_the_expert_scores_every_episode(tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "runtime.eval_cli", "--world", "map2", "--expert", "--episodes", "3", "--out", tmp_path],
+        cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((tmp_path / "report.json").read_text())
+    summary = report["summary"]
+    assert summary["episodes"] == 3
+    assert summary["relaxed_pct"] == 100.0 and summary["strict_pct"] == 100.0 and summary["com_pct"] == 100.0
+    assert summary["SR"] == 100.0 and summary["SPL"] > 90 and summary["nDTW"] > 80
+    assert all(e["outcome"] == "reached" for e in report["episodes"])
+    assert (tmp_path / "trajectories.png").stat().st_size > 1000 and (tmp_path / "com.png").is_file()
+    assert "T-30 cm, R-10 deg" in result.stdout  # the thesis-shaped table
