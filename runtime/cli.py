@@ -16,6 +16,7 @@ import dataclasses
 import logging
 import signal
 import sys
+import time
 from pathlib import Path
 
 from configs import default_config_path
@@ -51,6 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config value, e.g. --set safety.max_frame_age_s=0.3")
     parser.add_argument("--report", metavar="FILE", help="write the latency report as JSON")
+    parser.add_argument("--record", metavar="FILE", help="record the run as MCAP (views, decisions, commands, latencies, safety)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress line")
     return parser
 
@@ -192,6 +194,7 @@ def run(args: argparse.Namespace, config) -> int:
         driver = SpotRobot(spot_config_from_args(args, config), credentials=prompt_credentials, say=say)
     goal = load_goal_dir(args.goal, policy.views) if args.goal else None
     loop = None
+    recorder = None
     previous = {}
 
     def on_signal(signum, _frame):
@@ -218,13 +221,22 @@ def run(args: argparse.Namespace, config) -> int:
                 raise UserError("the robot provided no goal views: pass --goal DIR")
             goal = {view: frame.image for view, frame in frames.frames.items()}
         policy.set_goal(goal, args.prompt)
+        if args.record:
+            from runtime.recording import EpisodeRecorder
+
+            recorder = EpisodeRecorder(args.record, metadata={"model": str(model), "robot": "mock" if args.mock else "spot",
+                                                              "prompt": args.prompt or ""})
+            recorder.views("goal", goal, time.time())
         progress = ProgressLine(args.quiet)
-        loop = ControlLoop(policy, driver, config, on_step=progress)
+        loop = ControlLoop(policy, driver, config, on_step=progress, recorder=recorder)
         result = loop.run()
         progress.done()
     finally:
         driver.stop()
         driver.close()
+        if recorder is not None:
+            recorder.close()
+            say(f"recorded {args.record}")
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         if mock is not None:

@@ -80,26 +80,36 @@ class SimLink:
         self.session.close()
 
 
-def simulate_expert(start: tuple[float, float, float], goal: tuple[float, float, float], config: RuntimeConfig,
-                    max_steps: int = 1000) -> list[tuple[float, float, float]]:
-    """The expert's path from ``start`` without rendering or transport: the nDTW reference."""
+def expert_rollout(start: tuple[float, float, float], goal: tuple[float, float, float], config: RuntimeConfig,
+                   max_steps: int = 1000):
+    """The expert driving the mock's kinematics one control period at a time, without transport.
+
+    Yields ``(step, stamp_s, pose, classes, command)`` per decision; ``command`` is None for the
+    decision that ends the episode (``stop_after`` consecutive stops).
+    """
     body = PlanarBody(Pose(*start))
     period = config.loop.period_s
-    now = 0.0
-    body.advance(now)
-    path = [start]
+    stamp = 0.0
+    body.advance(stamp)
     stops = 0
     for step in range(max_steps):
-        classes = expert_classes((body.pose.x, body.pose.y, body.pose.yaw), goal, config.expert)
+        pose = (body.pose.x, body.pose.y, body.pose.yaw)
+        classes = expert_classes(pose, goal, config.expert)
         stops = stops + 1 if classes == (1, 1, 1) else 0
         if stops >= config.safety.stop_after:
-            break
+            yield step, stamp, pose, classes, None
+            return
         command = command_for(classes, config.action)
-        body.command(CommandMessage(command.mode.value, command.x, command.y, command.yaw, command.ttl_s, step + 1, now), now)
-        now += period
-        body.advance(now)
-        path.append((body.pose.x, body.pose.y, body.pose.yaw))
-    return path
+        yield step, stamp, pose, classes, command
+        body.command(CommandMessage(command.mode.value, command.x, command.y, command.yaw, command.ttl_s, step + 1, stamp), stamp)
+        stamp += period
+        body.advance(stamp)
+
+
+def simulate_expert(start: tuple[float, float, float], goal: tuple[float, float, float], config: RuntimeConfig,
+                    max_steps: int = 1000) -> list[tuple[float, float, float]]:
+    """The expert's path from ``start``: the nDTW reference."""
+    return [pose for _, _, pose, _, _ in expert_rollout(start, goal, config, max_steps)]
 
 
 @dataclass

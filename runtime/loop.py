@@ -65,12 +65,15 @@ class ControlLoop:
 
     def __init__(self, policy: Policy, driver: RobotDriver, config: RuntimeConfig,
                  on_step: Callable[[StepRecord], None] | None = None,
-                 clock: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time) -> None:
+                 clock: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time,
+                 recorder=None) -> None:
         self.policy = policy
         self.driver = driver
         self.config = config
         self.supervisor = Supervisor(config.safety, config.loop.max_steps)
         self.on_step = on_step
+        # An ``EpisodeRecorder``: each step's frames, decision, command, latencies, events.
+        self.recorder = recorder
         self.clock = clock
         self.wall = wall
         self.stop_requested: str | None = None
@@ -159,6 +162,8 @@ class ControlLoop:
                 for reason in record.reasons:
                     result.safety_stops[reason] = result.safety_stops.get(reason, 0) + 1
                 self._log_verdict(verdict)
+                if self.recorder is not None:
+                    self.recorder.step(record, frames, record.stamp_s)
                 if self.on_step:
                     self.on_step(record)
                 step += 1

@@ -1,0 +1,256 @@
+"""``lm-train``: behaviour cloning on recorded episodes (MCAP from ``lm-collect`` / ``lm-run --record``).
+
+The thesis' settings are the defaults: Adam with a learning rate of 1e-4, batch 8,
+cross-entropy summed over the three heads. Episodes are split into training and held-out sets
+(by episode, so no start leaks into both); per-head and all-three accuracy on the held-out set
+pick the checkpoint. Like the thesis' Grounded SAM2 pipeline, the encoder can stay frozen and
+its features be cached once (the default here: two CPU cores cannot train ResNet18 end to end
+on 20k frames in reasonable time); ``--train-encoder`` trains it jointly as the thesis did on a
+GPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import random
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from policy.checkpoint import save_checkpoint
+from policy.config import PolicyConfig
+from policy.model import NavigationPolicy, build_policy
+from runtime.errors import UserError
+from runtime.preprocess import stack_views
+from runtime.recording import read_episode
+
+
+@dataclass
+class Dataset:
+    """Prepared uint8 views (N, V, H, W, 3), goal index per sample, goal views, labels (N, 3)."""
+
+    views: np.ndarray
+    goal_index: np.ndarray
+    goals: np.ndarray
+    labels: np.ndarray
+    episode: np.ndarray
+
+
+def load_episodes(paths: list[Path], order: tuple[str, ...], size: tuple[int, int], stride: int) -> Dataset:
+    """Every ``stride``-th step of each episode, plus its last two steps (where it stops)."""
+    files = []
+    for path in paths:
+        files += sorted(path.glob("*.mcap")) if path.is_dir() else [path]
+    if not files:
+        raise UserError(f"no .mcap episodes in {', '.join(map(str, paths))}: record some with lm-collect")
+    views, goal_index, labels, episodes, goals, goal_keys = [], [], [], [], [], {}
+    for number, file in enumerate(files):
+        episode = read_episode(file)
+        if set(order) - set(episode.goal):
+            raise UserError(f"{file} has no goal views for {', '.join(sorted(set(order) - set(episode.goal)))}")
+        key = episode.metadata.get("goal") or str(file)
+        if key not in goal_keys:
+            goal_keys[key] = len(goals)
+            goals.append(stack_views(episode.goal, order, size))
+        keep = set(range(0, len(episode.steps), stride)) | {len(episode.steps) - 1, len(episode.steps) - 2}
+        for index in sorted(k for k in keep if 0 <= k < len(episode.steps)):
+            classes = episode.classes[index]
+            frames = episode.steps[index]
+            if classes is None or set(order) - set(frames):
+                continue
+            views.append(stack_views(frames, order, size))
+            goal_index.append(goal_keys[key])
+            labels.append(classes)
+            episodes.append(number)
+    return Dataset(np.stack(views), np.asarray(goal_index), np.stack(goals), np.asarray(labels, np.int64),
+                   np.asarray(episodes))
+
+
+def to_float(views: np.ndarray) -> torch.Tensor:
+    """uint8 (..., V, H, W, 3) -> float (..., V, 3, H, W) in [0, 1], the policy's input."""
+    tensor = torch.from_numpy(views).float().div_(255.0)
+    return tensor.movedim(-1, -3)
+
+
+@torch.no_grad()
+def encode_all(model: NavigationPolicy, views: np.ndarray, batch: int = 16, progress=None) -> torch.Tensor:
+    model.eval()
+    out = []
+    for start in range(0, len(views), batch):
+        out.append(model.encode(to_float(views[start:start + batch])))
+        if progress:
+            progress(min(start + batch, len(views)), len(views))
+    return torch.cat(out)
+
+
+def accuracy(logits: torch.Tensor, labels: torch.Tensor) -> tuple[list[float], float]:
+    predicted = logits.argmax(-1)
+    per_head = (predicted == labels).float().mean(0).tolist()
+    return per_head, float((predicted == labels).all(-1).float().mean())
+
+
+def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr: float, holdout: float, seed: int,
+          train_encoder: bool, out: Path, resnet_weights=None, dinov2_dir=None, log=print) -> dict:
+    random.seed(seed)
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+    model = build_policy(config, resnet_weights=resnet_weights, dinov2_dir=dinov2_dir)
+    episodes = sorted(set(data.episode.tolist()))
+    random.Random(seed).shuffle(episodes)
+    held = set(episodes[: max(1, int(round(len(episodes) * holdout)))]) if holdout > 0 else set()
+    is_held = np.isin(data.episode, list(held))
+    train_idx, held_idx = np.flatnonzero(~is_held), np.flatnonzero(is_held)
+    if len(train_idx) == 0:
+        raise UserError("no training samples left after the held-out split: record more episodes")
+    labels = torch.from_numpy(data.labels)
+    log(f"{len(data.labels)} samples from {len(episodes)} episodes: {len(train_idx)} train, {len(held_idx)} held out")
+
+    if train_encoder:
+        def tokens_for(index):
+            return model.encode(to_float(data.views[index]))
+
+        goal_tokens = None
+        parameters = [p for p in model.parameters() if p.requires_grad]
+    else:
+        began = time.monotonic()
+        features = encode_all(model, data.views, progress=lambda d, t: _bar("caching features", d, t))
+        goal_tokens = encode_all(model, data.goals)
+        sys.stderr.write("\n")
+        log(f"cached frozen {config.encoder} features for {len(features)} samples in {time.monotonic() - began:.0f} s")
+        for param in model.encoder.parameters() if model.encoder is not None else []:
+            param.requires_grad_(False)
+
+        def tokens_for(index):
+            return features[index]
+
+        parameters = [p for n, p in model.named_parameters() if not n.startswith("encoder.")]
+
+    def goals_for(index):
+        if goal_tokens is not None:
+            return goal_tokens[data.goal_index[index]]
+        return model.encode(to_float(data.goals[data.goal_index[index]]))
+
+    optimiser = torch.optim.Adam(parameters, lr=lr)
+    loss_fn = nn.CrossEntropyLoss()
+    history = []
+    best = (-1.0, None)
+    for epoch in range(1, epochs + 1):
+        model.train()
+        if not train_encoder and model.encoder is not None:
+            model.encoder.eval()  # frozen BatchNorm statistics
+        order = np.random.permutation(train_idx)
+        total, batches, correct = 0.0, 0, []
+        for start in range(0, len(order), batch_size):
+            index = order[start:start + batch_size]
+            logits = model.head(tokens_for(index), goals_for(index))
+            target = labels[index]
+            loss = sum(loss_fn(logits[:, head], target[:, head]) for head in range(3))
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+            total += loss.item()
+            batches += 1
+            correct.append((logits.argmax(-1) == target).all(-1).float().mean().item())
+            _bar(f"epoch {epoch}/{epochs}", start + len(index), len(order), f"loss {total / batches:.3f}")
+        model.eval()
+        held_heads, held_all = [float("nan")] * 3, float("nan")
+        if len(held_idx):
+            with torch.no_grad():
+                logits = torch.cat([model.head(tokens_for(held_idx[s:s + 64]), goals_for(held_idx[s:s + 64]))
+                                    for s in range(0, len(held_idx), 64)])
+            held_heads, held_all = accuracy(logits, labels[held_idx])
+        record = {"epoch": epoch, "loss": total / batches, "train_all_three": float(np.mean(correct)),
+                  "held_out_per_head": held_heads, "held_out_all_three": held_all}
+        history.append(record)
+        sys.stderr.write("\n")
+        log(f"epoch {epoch}: loss {record['loss']:.3f}, held-out x/y/yaw "
+            + "/".join(f"{a:.2f}" for a in held_heads) + f", all three {held_all:.2f}")
+        score = held_all if len(held_idx) else -record["loss"]
+        if score > best[0]:
+            best = (score, epoch)
+            save_checkpoint(model, out)
+    return {"history": history, "best_epoch": best[1], "samples": int(len(data.labels)),
+            "train_samples": int(len(train_idx)), "held_out_samples": int(len(held_idx)), "checkpoint": str(out)}
+
+
+def _bar(title: str, done: int, total: int, extra: str = "") -> None:
+    width = 30
+    filled = int(width * done / max(1, total))
+    sys.stderr.write(f"\r{title} [{'#' * filled}{'.' * (width - filled)}] {done}/{total} {extra}")
+    sys.stderr.flush()
+
+
+def plot_history(history: list[dict], path: Path) -> Path | None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return None
+    epochs = [h["epoch"] for h in history]
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
+    left.plot(epochs, [h["loss"] for h in history])
+    left.set_title("training loss (sum of three heads)")
+    left.set_xlabel("epoch")
+    right.plot(epochs, [h["train_all_three"] for h in history], label="train, all three")
+    right.plot(epochs, [h["held_out_all_three"] for h in history], label="held out, all three")
+    for head, name in enumerate("x y yaw".split()):
+        right.plot(epochs, [h["held_out_per_head"][head] for h in history], linestyle=":", label=f"held out, {name}")
+    right.set_ylim(0, 1)
+    right.legend(fontsize=8)
+    right.set_title("accuracy")
+    right.set_xlabel("epoch")
+    fig.savefig(path, dpi=100, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    from export.cli import parse_image_size
+
+    parser = argparse.ArgumentParser(prog="lm-train", description=__doc__.splitlines()[0])
+    parser.add_argument("data", nargs="+", help="directories of .mcap episodes (or files)")
+    parser.add_argument("-o", "--output", default="checkpoints/policy.pt")
+    parser.add_argument("--encoder", default="resnet18", choices=["resnet18", "dinov2-s"])
+    parser.add_argument("--attention", default="uni", choices=["uni", "bi"])
+    parser.add_argument("--image-size", default="224x224")
+    parser.add_argument("--epochs", type=int, default=30)
+    parser.add_argument("--batch-size", type=int, default=8)
+    parser.add_argument("--lr", type=float, default=1e-4)
+    parser.add_argument("--holdout", type=float, default=0.1, help="fraction of episodes held out")
+    parser.add_argument("--stride", type=int, default=1, help="use every N-th step of each episode")
+    parser.add_argument("--train-encoder", action="store_true", help="train the encoder too (slow on a CPU)")
+    parser.add_argument("--resnet-weights", metavar="PATH")
+    parser.add_argument("--dinov2-dir", metavar="PATH")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    try:
+        config = PolicyConfig(encoder=args.encoder, attention=args.attention, image_size=parse_image_size(args.image_size))
+        began = time.monotonic()
+        data = load_episodes([Path(p) for p in args.data], config.views, config.image_size, args.stride)
+        out = Path(args.output)
+        result = train(data, config, args.epochs, args.batch_size, args.lr, args.holdout, args.seed, args.train_encoder,
+                       out, args.resnet_weights, args.dinov2_dir, log=lambda text: print(f"lm-train: {text}", file=sys.stderr))
+        result["wall_time_s"] = time.monotonic() - began
+        result["config"] = config.to_dict()
+        out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
+        plot = plot_history(result["history"], out.with_suffix(".png"))
+        best = result["history"][result["best_epoch"] - 1]
+        print(f"best epoch {result['best_epoch']}: held-out all three {best['held_out_all_three']:.3f}, per head "
+              + "/".join(f"{a:.3f}" for a in best["held_out_per_head"])
+              + f"; wrote {out}" + (f", {plot}" if plot else "") + f" in {result['wall_time_s']:.0f} s")
+        return 0
+    except UserError as exc:
+        print(f"lm-train: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

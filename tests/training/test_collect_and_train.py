@@ -1,0 +1,42 @@
+"""lm-collect records expert episodes; lm-train learns from them better than chance."""
+
+import json
+
+import pytest
+
+from drivers.mock.collect import main as collect_main
+from policy import load_checkpoint
+from policy.train import main as train_main
+from runtime.recording import read_episode
+
+
+@pytest.fixture(scope="module")
+def demonstrations(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demos")
+    assert collect_main(["--world", "map1", "--episodes", "16", "--out", str(out), "--image-size", "64x64"]) == 0
+    return out
+
+
+def test_lm_collect_records_expert_episodes_that_reach_the_goal(demonstrations):
+    index = json.loads((demonstrations / "index.json").read_text())
+    assert len(index["episodes"]) == 16 and all(e["reached"] for e in index["episodes"])
+    episode = read_episode(sorted(demonstrations.glob("*.mcap"))[0])
+    assert len(episode.steps) == len(episode.classes) == len(episode.poses) > 2
+    assert episode.classes[-1] == (1, 1, 1) and episode.classes[-2] == (1, 1, 1)  # it ends by stopping twice
+    assert set(episode.goal) == {"front", "left", "right", "back"}
+
+
+def test_lm_train_beats_chance_on_held_out_episodes_and_writes_a_checkpoint(demonstrations, tmp_path):
+    out = tmp_path / "policy.pt"
+    code = train_main([str(demonstrations), "-o", str(out), "--image-size", "64x64", "--epochs", "6",
+                       "--holdout", "0.25", "--lr", "3e-4", "--seed", "1"])
+    assert code == 0
+    result = json.loads(out.with_suffix(".json").read_text())
+    best = result["history"][result["best_epoch"] - 1]
+    assert result["held_out_samples"] > 0
+    # chance is 1/3 per head and 1/27 for all three heads at once
+    assert sum(best["held_out_per_head"]) / 3 > 0.5
+    assert best["held_out_all_three"] > 1 / 27
+    assert out.with_suffix(".png").stat().st_size > 1000  # the loss / accuracy plot
+    model, config = load_checkpoint(out)
+    assert config.image_size == (64, 64)
