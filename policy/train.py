@@ -89,6 +89,25 @@ def encode_all(model: NavigationPolicy, views: np.ndarray, batch: int = 16, prog
     return torch.cat(out)
 
 
+def frozen_features(model: NavigationPolicy, data: Dataset, key: dict, cache: Path | None, log) -> tuple:
+    """Encoder features of every sample and goal, computed once, or read from ``cache``."""
+    if cache is not None and cache.is_file():
+        saved = torch.load(cache, weights_only=True)
+        if saved["key"] != key:
+            raise UserError(f"feature cache {cache} was made for another data set, config or seed: delete it")
+        log(f"loaded cached features of {len(saved['features'])} samples from {cache}")
+        return saved["features"], saved["goal_tokens"]
+    began = time.monotonic()
+    features = encode_all(model, data.views, progress=lambda d, t: _bar("caching features", d, t))
+    goal_tokens = encode_all(model, data.goals)
+    sys.stderr.write("\n")
+    log(f"cached frozen {key['config']['encoder']} features for {len(features)} samples in {time.monotonic() - began:.0f} s")
+    if cache is not None:
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        torch.save({"key": key, "features": features, "goal_tokens": goal_tokens}, cache)
+    return features, goal_tokens
+
+
 def accuracy(logits: torch.Tensor, labels: torch.Tensor) -> tuple[list[float], float]:
     predicted = logits.argmax(-1)
     per_head = (predicted == labels).float().mean(0).tolist()
@@ -96,7 +115,8 @@ def accuracy(logits: torch.Tensor, labels: torch.Tensor) -> tuple[list[float], f
 
 
 def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr: float, holdout: float, seed: int,
-          train_encoder: bool, out: Path, resnet_weights=None, dinov2_dir=None, log=print) -> dict:
+          train_encoder: bool, out: Path, resnet_weights=None, dinov2_dir=None, log=print,
+          cache: Path | None = None) -> dict:
     random.seed(seed)
     torch.manual_seed(seed)
     np.random.seed(seed)
@@ -118,11 +138,9 @@ def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr:
         goal_tokens = None
         parameters = [p for p in model.parameters() if p.requires_grad]
     else:
-        began = time.monotonic()
-        features = encode_all(model, data.views, progress=lambda d, t: _bar("caching features", d, t))
-        goal_tokens = encode_all(model, data.goals)
-        sys.stderr.write("\n")
-        log(f"cached frozen {config.encoder} features for {len(features)} samples in {time.monotonic() - began:.0f} s")
+        key = {"config": config.to_dict(), "samples": int(len(data.labels)), "seed": seed,
+               "encoder_weights": str(resnet_weights or dinov2_dir or "random")}
+        features, goal_tokens = frozen_features(model, data, key, cache, log)
         for param in model.encoder.parameters() if model.encoder is not None else []:
             param.requires_grad_(False)
 
@@ -230,6 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--resnet-weights", metavar="PATH")
     parser.add_argument("--dinov2-dir", metavar="PATH")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--cache", metavar="FILE", help="keep the frozen-encoder features here and reuse them next time")
     args = parser.parse_args(argv)
     try:
         config = PolicyConfig(encoder=args.encoder, attention=args.attention, image_size=parse_image_size(args.image_size))
@@ -237,7 +256,8 @@ def main(argv: list[str] | None = None) -> int:
         data = load_episodes([Path(p) for p in args.data], config.views, config.image_size, args.stride)
         out = Path(args.output)
         result = train(data, config, args.epochs, args.batch_size, args.lr, args.holdout, args.seed, args.train_encoder,
-                       out, args.resnet_weights, args.dinov2_dir, log=lambda text: print(f"lm-train: {text}", file=sys.stderr))
+                       out, args.resnet_weights, args.dinov2_dir, log=lambda text: print(f"lm-train: {text}", file=sys.stderr),
+                       cache=Path(args.cache) if args.cache else None)
         result["wall_time_s"] = time.monotonic() - began
         result["config"] = config.to_dict()
         out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")

@@ -40,3 +40,14 @@ def test_lm_train_beats_chance_on_held_out_episodes_and_writes_a_checkpoint(demo
     assert out.with_suffix(".png").stat().st_size > 1000  # the loss / accuracy plot
     model, config = load_checkpoint(out)
     assert config.image_size == (64, 64)
+
+
+def test_the_feature_cache_is_reused_and_refused_for_other_data(demonstrations, tmp_path, capsys):
+    cache = tmp_path / "features.pt"
+    args = [str(demonstrations), "-o", str(tmp_path / "a.pt"), "--image-size", "64x64", "--epochs", "1", "--cache", str(cache)]
+    assert train_main(args) == 0 and cache.is_file()
+    capsys.readouterr()
+    assert train_main(args) == 0
+    assert "loaded cached features" in capsys.readouterr().err
+    assert train_main(args + ["--stride", "2"]) == 2  # another sample set: a clear error, not stale features
+    assert "feature cache" in capsys.readouterr().err
