@@ -41,16 +41,18 @@ class SimLink:
         self._pose = self.session.declare_subscriber(self.keys.pose, zenoh.handlers.RingChannel(1))
         self._last: dict | None = None
 
-    def state(self, timeout_s: float = 5.0) -> dict:
-        deadline = time.monotonic() + timeout_s
+    def state(self, timeout_s: float = 5.0, fresh_s: float = 0.2) -> dict:
+        """The mock's newest state: a new message if one comes within ``fresh_s``, else the last one."""
+        start = time.monotonic()
         while True:
             sample = self._pose.try_recv()
             if sample is not None:
                 self._last = json.loads(sample.payload.to_bytes())
                 return self._last
-            if self._last is not None and time.monotonic() > deadline - timeout_s + 0.2:
+            waited = time.monotonic() - start
+            if self._last is not None and waited > fresh_s:
                 return self._last
-            if time.monotonic() > deadline:
+            if waited > timeout_s:
                 raise TimeoutError("the mock robot publishes no pose")
             time.sleep(0.005)
 
