@@ -11,7 +11,7 @@ from pathlib import Path
 
 from configs import default_config_path
 from runtime.config import load_config
-from runtime.errors import UserError
+from runtime.errors import UserError, run_reporting_errors
 
 log = logging.getLogger("lm-export")
 
@@ -95,14 +95,7 @@ def run(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="lm-export: %(levelname)s: %(message)s")
     args = build_parser().parse_args(argv)
-    try:
-        return run(args)
-    except UserError as exc:
-        print(f"lm-export: error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    except KeyboardInterrupt:
-        print("lm-export: interrupted", file=sys.stderr)
-        return 130
+    return run_reporting_errors("lm-export", lambda: run(args))
 
 
 if __name__ == "__main__":

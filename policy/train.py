@@ -26,7 +26,7 @@ from torch import nn
 from policy.checkpoint import save_checkpoint
 from policy.config import PolicyConfig
 from policy.model import NavigationPolicy, build_policy
-from runtime.errors import UserError
+from runtime.errors import UserError, run_reporting_errors
 from runtime.preprocess import stack_views
 from runtime.recording import read_episode
 
@@ -250,7 +250,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--cache", metavar="FILE", help="keep the frozen-encoder features here and reuse them next time")
     args = parser.parse_args(argv)
-    try:
+
+    def action() -> int:
         config = PolicyConfig(encoder=args.encoder, attention=args.attention, image_size=parse_image_size(args.image_size))
         began = time.monotonic()
         data = load_episodes([Path(p) for p in args.data], config.views, config.image_size, args.stride)
@@ -267,9 +268,8 @@ def main(argv: list[str] | None = None) -> int:
               + "/".join(f"{a:.3f}" for a in best["held_out_per_head"])
               + f"; wrote {out}" + (f", {plot}" if plot else "") + f" in {result['wall_time_s']:.0f} s")
         return 0
-    except UserError as exc:
-        print(f"lm-train: error: {exc}", file=sys.stderr)
-        return 2
+
+    return run_reporting_errors("lm-train", action)
 
 
 if __name__ == "__main__":

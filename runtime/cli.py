@@ -22,7 +22,7 @@ from pathlib import Path
 from configs import default_config_path
 from drivers.base import DriverError
 from runtime.config import load_config
-from runtime.errors import UserError
+from runtime.errors import UserError, run_reporting_errors
 
 log = logging.getLogger("lm-run")
 
@@ -254,23 +254,12 @@ def run(args: argparse.Namespace, config) -> int:
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="lm-run: %(levelname)s: %(message)s")
     args = build_parser().parse_args(argv)
-    try:
+
+    def action() -> int:
         config = load_runtime_config(args)
-        if args.record_goal:
-            return record_goal(args, config)
-        return run(args, config)
-    except UserError as exc:
-        print(f"lm-run: error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    except DriverError as exc:
-        print(f"lm-run: error: robot link: {exc}", file=sys.stderr)
-        return 1
-    except MockFailed as exc:
-        print(f"lm-run: error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("lm-run: interrupted", file=sys.stderr)
-        return 130
+        return record_goal(args, config) if args.record_goal else run(args, config)
+
+    return run_reporting_errors("lm-run", action, {DriverError: "robot link: ", MockFailed: ""})
 
 
 if __name__ == "__main__":

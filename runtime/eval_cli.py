@@ -18,7 +18,7 @@ from pathlib import Path
 from configs import default_config_path
 from drivers.base import DriverError
 from runtime.config import load_config
-from runtime.errors import UserError
+from runtime.errors import UserError, run_reporting_errors
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -109,14 +109,7 @@ def run(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.ERROR, format="lm-eval: %(levelname)s: %(message)s")
     args = build_parser().parse_args(argv)
-    try:
-        return run(args)
-    except UserError as exc:
-        print(f"lm-eval: error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    except KeyboardInterrupt:
-        print("lm-eval: interrupted", file=sys.stderr)
-        return 130
+    return run_reporting_errors("lm-eval", lambda: run(args))
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from configs import default_config_path
 from runtime.config import load_config
-from runtime.errors import UserError
+from runtime.errors import run_reporting_errors
 
 VIEWS = ("front", "left", "right", "back")
 
@@ -79,7 +79,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", metavar="FILE")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args(argv)
-    try:
+
+    def action() -> int:
         from runtime.eval_cli import spread
 
         config = load_config(RuntimeConfig, default_config_path("runtime"), args.config, args.overrides)
@@ -112,9 +113,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"recorded {len(results)} episodes, {index['steps']} image-action pairs, "
               f"{sum(r['reached'] for r in results)} reached, in {index['wall_time_s']:.0f} s -> {out}")
         return 0
-    except UserError as exc:
-        print(f"lm-collect: error: {exc}", file=sys.stderr)
-        return 2
+
+    return run_reporting_errors("lm-collect", action)
 
 
 def _progress(done: int, total: int, results: list, began: float) -> None:
