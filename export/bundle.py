@@ -92,6 +92,7 @@ def build_manifest(
         "created": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
         "encoder": config.encoder,
         "attention": config.attention,
+        "pooling": config.pooling,
         "policy_config": config.to_dict(),
         "views": list(config.views),
         "input": (

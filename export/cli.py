@@ -37,6 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     arch = parser.add_argument_group("architecture (for bare state_dicts; a checkpoint carries its own)")
     arch.add_argument("--encoder", choices=["resnet18", "dinov2-s", "gsam2-head"])
     arch.add_argument("--attention", choices=["uni", "bi"])
+    arch.add_argument("--pooling", choices=["panorama", "view"])
     arch.add_argument("--image-size", help="HEIGHTxWIDTH of every view, e.g. 224x224 (also re-sizes a checkpoint)")
     weights = parser.add_argument_group("frozen encoder weights (for checkpoints that do not carry them)")
     weights.add_argument("--resnet-weights", metavar="PATH", help="torchvision resnet18 file, e.g. resnet18-f37072fd.pth")
@@ -68,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     out_dir = Path(args.output) if args.output else checkpoint.with_suffix(".bundle")
     check_output_dir(out_dir)  # fail before the slow part
     image_size = parse_image_size(args.image_size) if args.image_size else None
-    given = {k: v for k, v in {"encoder": args.encoder, "attention": args.attention}.items() if v}
+    given = {k: v for k, v in {"encoder": args.encoder, "attention": args.attention, "pooling": args.pooling}.items() if v}
     # The image size is applied after loading, so it is checked against the checkpoint's encoder.
     architecture = PolicyConfig(**given) if given else None
 
@@ -85,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     manifest = export_bundle(model, out_dir, settings, source=source, progress=progress)
     parity = manifest["parity"]
     print(
-        f"wrote {out_dir}: {config.encoder}-{config.attention} at {config.image_size[0]}x{config.image_size[1]}, "
+        f"wrote {out_dir}: {config.encoder}-{config.attention} ({config.pooling} pooling) at {config.image_size[0]}x{config.image_size[1]}, "
         f"graphs {', '.join(spec['file'] for spec in manifest['graphs'].values())}, "
         f"parity max |logit diff| {parity['max_abs_logit_diff']:.1e} on {parity['samples']} inputs"
     )

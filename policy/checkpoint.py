@@ -22,6 +22,9 @@ from runtime.errors import UserError
 log = logging.getLogger(__name__)
 
 CHECKPOINT_FORMAT = "lastmeter.policy/1"
+#: Keys a checkpoint may lack (research code's state_dicts, older lastmeter files): their
+#: defaults are the identity.
+OPTIONAL_KEYS = ("token_mean", "token_std")
 FROZEN_ENCODERS = ("dinov2-s",)
 
 
@@ -109,6 +112,7 @@ def load_checkpoint(
             flag = "--resnet-weights PATH" if config.encoder == "resnet18" else "--dinov2-dir PATH"
             raise UserError(f"{path} does not carry the {config.encoder} encoder weights: pass {flag}")
         state = {**{k: v for k, v in expected.items() if k.startswith("encoder.")}, **state}
+    state = {**{k: expected[k] for k in OPTIONAL_KEYS if k not in state}, **state}
     missing = [k for k in expected if k not in state]
     unexpected = [k for k in state if k not in expected]
     if missing or unexpected:

@@ -10,6 +10,7 @@ from runtime.errors import UserError
 
 ENCODERS = ("resnet18", "dinov2-s", "gsam2-head")
 ATTENTIONS = ("uni", "bi")
+POOLINGS = ("panorama", "view")
 VIEWS = ("front", "left", "right", "back")
 
 #: Channels of each encoder's tokens.
@@ -32,6 +33,9 @@ class PolicyConfig:
     encoder: Literal["resnet18", "dinov2-s", "gsam2-head"] = "resnet18"
     # Cross-attention: "uni" (current queries goal) or "bi" (also goal queries current).
     attention: Literal["uni", "bi"] = "uni"
+    # Global average pooling after the attention: over the whole panorama (the thesis), or per
+    # view with the views' means concatenated ("view"), which keeps which camera saw what.
+    pooling: Literal["panorama", "view"] = "panorama"
     # Input image size (height, width) of every view, in pixels.
     image_size: tuple[int, int] = (224, 224)
     # Camera views in the order they are stacked, concatenated along width into one panorama.
@@ -52,6 +56,8 @@ class PolicyConfig:
             raise UserError(f"unknown encoder {self.encoder!r}: choose one of {', '.join(ENCODERS)}")
         if self.attention not in ATTENTIONS:
             raise UserError(f"unknown attention {self.attention!r}: choose uni or bi")
+        if self.pooling not in POOLINGS:
+            raise UserError(f"unknown pooling {self.pooling!r}: choose panorama or view")
         height, width = self.image_size
         if height <= 0 or width <= 0:
             raise UserError(f"image size {height}x{width} must be positive")
@@ -96,6 +102,11 @@ class PolicyConfig:
         """Shape (V, C, h, w) of one sample's tokens as the head takes them."""
         h, w = self.feature_grid
         return (self.token_views, self.channels, h, w)
+
+    @property
+    def pooled_features(self) -> int:
+        """Width of the decoder's input: current and goal pooled tokens, concatenated."""
+        return 2 * self.channels * (self.token_views if self.pooling == "view" else 1)
 
     def to_dict(self) -> dict[str, Any]:
         return to_dict(self)

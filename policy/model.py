@@ -66,8 +66,26 @@ class NavigationPolicy(nn.Module):
         self.encoder = encoder
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        # Per-channel statistics of the encoder's tokens, which the head standardises them with.
+        # Identity unless lm-train measured them (see ``set_token_statistics``); they are part of
+        # the state_dict, so the exported head carries them.
+        self.register_buffer("token_mean", torch.zeros(config.channels))
+        self.register_buffer("token_std", torch.ones(config.channels))
         self.attention = CrossAttention(config.channels, config.num_heads, config.attention == "bi")
-        self.decoder = action_decoder(2 * config.channels, config.hidden_dim, config.decoder_layers)
+        self.decoder = action_decoder(config.pooled_features, config.hidden_dim, config.decoder_layers)
+
+    def set_token_statistics(self, tokens: torch.Tensor) -> None:
+        """Measure per-channel mean and std over tokens (N, V, C, h, w) of training samples.
+
+        A frozen random or pretrained encoder emits channels of very different scales; the head
+        learns several times faster on standardised tokens (measured: bench/head_training.py).
+        Channels that hardly vary are divided by a tenth of the median std at most, not by their
+        own: dividing by a tiny std would magnify rounding (ONNX against PyTorch) for no signal.
+        """
+        channels = tokens.transpose(0, 2).flatten(1).double()
+        std = channels.std(1)
+        self.token_mean.copy_(channels.mean(1).float())
+        self.token_std.copy_(std.clamp_min(max(1e-3, 0.1 * float(std.median()))).float())
 
     def encode_images(self, images: torch.Tensor) -> torch.Tensor:
         """Float images (N, 3, H, W) in [0, 1] -> feature maps (N, C, h, w)."""
@@ -85,9 +103,21 @@ class NavigationPolicy(nn.Module):
 
     def head(self, current_tokens: torch.Tensor, goal_tokens: torch.Tensor) -> torch.Tensor:
         """Tokens (B, V, C, h, w) of current and goal views -> logits (B, 3, 3)."""
-        current, goal = self.attention(panorama_tokens(current_tokens), panorama_tokens(goal_tokens))
-        pooled = torch.cat([current.mean(dim=1), goal.mean(dim=1)], dim=-1)
+        current, goal = self.attention(panorama_tokens(self._standardise(current_tokens)),
+                                       panorama_tokens(self._standardise(goal_tokens)))
+        pooled = torch.cat([self._pool(current, current_tokens.shape), self._pool(goal, goal_tokens.shape)], dim=-1)
         return self.decoder(pooled).view(-1, len(HEADS), NUM_CLASSES)
+
+    def _standardise(self, tokens: torch.Tensor) -> torch.Tensor:
+        return (tokens - self.token_mean.view(1, 1, -1, 1, 1)) / self.token_std.view(1, 1, -1, 1, 1)
+
+    def _pool(self, tokens: torch.Tensor, shape: torch.Size) -> torch.Tensor:
+        """Panorama tokens (B, h * V * w, C) -> (B, C), or (B, V * C) with per-view pooling."""
+        if self.config.pooling == "panorama":
+            return tokens.mean(dim=1)
+        batch, views, channels, height, width = shape
+        per_view = tokens.reshape(batch, height, views, width, channels).mean(dim=(1, 3))
+        return per_view.flatten(1)
 
     def forward(self, current_views: torch.Tensor, goal_views: torch.Tensor) -> torch.Tensor:
         return self.head(self.encode(current_views), self.encode(goal_views))

@@ -89,6 +89,12 @@ def encode_all(model: NavigationPolicy, views: np.ndarray, batch: int = 16, prog
     return torch.cat(out)
 
 
+def encoder_key(config: PolicyConfig) -> dict:
+    """The fields of the architecture that decide the encoder's features (not the head's)."""
+    return {"encoder": config.encoder, "image_size": list(config.image_size), "views": list(config.views),
+            "dinov2_layers": config.dinov2_layers, "gsam2_grid": list(config.gsam2_grid)}
+
+
 def frozen_features(model: NavigationPolicy, data: Dataset, key: dict, cache: Path | None, log) -> tuple:
     """Encoder features of every sample and goal, computed once, or read from ``cache``."""
     if cache is not None and cache.is_file():
@@ -101,7 +107,7 @@ def frozen_features(model: NavigationPolicy, data: Dataset, key: dict, cache: Pa
     features = encode_all(model, data.views, progress=lambda d, t: _bar("caching features", d, t))
     goal_tokens = encode_all(model, data.goals)
     sys.stderr.write("\n")
-    log(f"cached frozen {key['config']['encoder']} features for {len(features)} samples in {time.monotonic() - began:.0f} s")
+    log(f"cached frozen {key['encoder']['encoder']} features for {len(features)} samples in {time.monotonic() - began:.0f} s")
     if cache is not None:
         cache.parent.mkdir(parents=True, exist_ok=True)
         torch.save({"key": key, "features": features, "goal_tokens": goal_tokens}, cache)
@@ -116,7 +122,7 @@ def accuracy(logits: torch.Tensor, labels: torch.Tensor) -> tuple[list[float], f
 
 def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr: float, holdout: float, seed: int,
           train_encoder: bool, out: Path, resnet_weights=None, dinov2_dir=None, log=print,
-          cache: Path | None = None) -> dict:
+          cache: Path | None = None, normalise_tokens: bool = True) -> dict:
     random.seed(seed)
     torch.manual_seed(seed)
     np.random.seed(seed)
@@ -136,11 +142,17 @@ def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr:
             return model.encode(to_float(data.views[index]))
 
         goal_tokens = None
+        if normalise_tokens:
+            with torch.no_grad():
+                model.set_token_statistics(tokens_for(np.sort(np.random.default_rng(seed).permutation(train_idx)[:64])))
         parameters = [p for p in model.parameters() if p.requires_grad]
     else:
-        key = {"config": config.to_dict(), "samples": int(len(data.labels)), "seed": seed,
+        key = {"encoder": encoder_key(config), "samples": int(len(data.labels)), "seed": seed,
                "encoder_weights": str(resnet_weights or dinov2_dir or "random")}
         features, goal_tokens = frozen_features(model, data, key, cache, log)
+        if normalise_tokens:
+            sample = np.random.default_rng(seed).permutation(train_idx)[:1024]
+            model.set_token_statistics(features[np.sort(sample)])
         for param in model.encoder.parameters() if model.encoder is not None else []:
             param.requires_grad_(False)
 
@@ -238,6 +250,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("-o", "--output", default="checkpoints/policy.pt")
     parser.add_argument("--encoder", default="resnet18", choices=["resnet18", "dinov2-s"])
     parser.add_argument("--attention", default="uni", choices=["uni", "bi"])
+    parser.add_argument("--pooling", default="panorama", choices=["panorama", "view"],
+                        help="average the attended tokens over the panorama (thesis) or per view")
     parser.add_argument("--image-size", default="224x224")
     parser.add_argument("--epochs", type=int, default=30)
     parser.add_argument("--batch-size", type=int, default=8)
@@ -249,16 +263,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dinov2-dir", metavar="PATH")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--cache", metavar="FILE", help="keep the frozen-encoder features here and reuse them next time")
+    parser.add_argument("--no-token-norm", action="store_true",
+                        help="do not standardise the encoder's tokens with statistics of the training set")
     args = parser.parse_args(argv)
 
     def action() -> int:
-        config = PolicyConfig(encoder=args.encoder, attention=args.attention, image_size=parse_image_size(args.image_size))
+        config = PolicyConfig(encoder=args.encoder, attention=args.attention, pooling=args.pooling,
+                              image_size=parse_image_size(args.image_size))
         began = time.monotonic()
         data = load_episodes([Path(p) for p in args.data], config.views, config.image_size, args.stride)
         out = Path(args.output)
         result = train(data, config, args.epochs, args.batch_size, args.lr, args.holdout, args.seed, args.train_encoder,
                        out, args.resnet_weights, args.dinov2_dir, log=lambda text: print(f"lm-train: {text}", file=sys.stderr),
-                       cache=Path(args.cache) if args.cache else None)
+                       cache=Path(args.cache) if args.cache else None, normalise_tokens=not args.no_token_norm)
         result["wall_time_s"] = time.monotonic() - began
         result["config"] = config.to_dict()
         out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")

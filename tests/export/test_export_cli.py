@@ -60,6 +60,16 @@ def test_a_bare_state_dict_exports_with_the_architecture_on_the_command_line(cap
     assert manifest["attention"] == "bi" and manifest["input"]["height"] == 64
 
 
+def test_a_view_pooling_policy_with_token_statistics_exports_within_parity(capsys, tmp_path):
+    policy = tiny_policy("resnet18", pooling="view")
+    policy.set_token_statistics(1.5 + 2.0 * torch.randn(16, *policy.config.token_shape))
+    code, _, err = run_cli(capsys, save_checkpoint(policy, tmp_path / "v.pt"), "-o", tmp_path / "b", "-q")
+    assert code == 0, err
+    manifest = json.loads((tmp_path / "b" / "manifest.json").read_text())
+    assert manifest["pooling"] == "view" and manifest["policy_config"]["pooling"] == "view"
+    assert manifest["parity"]["max_abs_logit_diff"] <= 1e-4
+
+
 def test_the_opset_can_be_chosen(capsys, head_checkpoint, tmp_path):
     assert run_cli(capsys, head_checkpoint, "--opset", "20", "-o", tmp_path / "b", "-q")[0] == 0
     assert json.loads((tmp_path / "b" / "manifest.json").read_text())["opset"] == 20

@@ -109,3 +109,23 @@ def test_a_checkpoint_refuses_a_conflicting_architecture_but_takes_a_new_image_s
         load_checkpoint(path, config=tiny_config("resnet18", "bi"))
     _, config = load_checkpoint(path, image_size=(96, 128))
     assert config.image_size == (96, 128)
+
+
+def test_a_state_dict_without_token_statistics_loads_with_identity_ones(tmp_path):
+    # Research code's state_dicts (and lastmeter files before token statistics) lack them.
+    policy = tiny_policy("resnet18", seed=6)
+    path = tmp_path / "old.pt"
+    torch.save({k: v for k, v in policy.state_dict().items() if not k.startswith("token_")}, path)
+    loaded, _ = load_checkpoint(path, config=tiny_config("resnet18"))
+    assert torch.equal(loaded.token_mean, torch.zeros(512)) and torch.equal(loaded.token_std, torch.ones(512))
+
+
+def test_token_statistics_and_view_pooling_survive_a_round_trip(tmp_path):
+    policy = tiny_policy("resnet18", pooling="view", seed=7)
+    policy.set_token_statistics(2.0 + torch.randn(8, *policy.config.token_shape))
+    loaded, config = load_checkpoint(save_checkpoint(policy, tmp_path / "c.pt"))
+    assert config.pooling == "view"
+    assert torch.equal(loaded.token_std, policy.token_std)
+    current, goal = example_inputs(policy)
+    with torch.no_grad():
+        assert torch.equal(loaded(current, goal), policy(current, goal))

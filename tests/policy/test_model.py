@@ -124,9 +124,43 @@ def test_a_directory_without_config_is_not_a_dinov2(tmp_path):
         ({"encoder": "resnet18", "image_size": (16, 16)}, "too small"),
         ({"encoder": "vgg"}, "unknown encoder"),
         ({"attention": "tri"}, "unknown attention"),
+        ({"pooling": "max"}, "unknown pooling"),
         ({"num_heads": 7}, "cannot be split"),
     ],
 )
 def test_bad_architectures_are_refused_with_a_reason(kwargs, message):
     with pytest.raises(UserError, match=message):
         PolicyConfig(**kwargs)
+
+
+def test_view_pooling_keeps_one_mean_per_camera():
+    policy = build_policy(PolicyConfig(encoder="gsam2-head", pooling="view"))
+    assert policy.decoder[0].in_features == 2 * 256  # gsam2-head is one panorama: one "view"
+    resnet = tiny_policy("resnet18", pooling="view")
+    views = len(resnet.config.views)
+    assert resnet.decoder[0].in_features == 2 * views * 512
+    tokens = torch.randn(2, views, 512, 2, 3)
+    per_view = resnet._pool(panorama_tokens(tokens), tokens.shape).view(2, views, 512)
+    assert torch.allclose(per_view, tokens.mean(dim=(3, 4)), atol=1e-6)
+
+
+def test_view_pooling_tells_apart_panoramas_that_panorama_pooling_cannot():
+    # The same tokens seen by other cameras (the robot turned by 90 degrees) pool to the same
+    # panorama mean: only per-view pooling keeps which camera saw what.
+    tokens = torch.randn(1, 4, 512, 2, 2)
+    turned = tokens[:, [1, 2, 3, 0]]
+    panorama, view = tiny_policy("resnet18"), tiny_policy("resnet18", pooling="view")
+    assert torch.allclose(panorama._pool(panorama_tokens(tokens), tokens.shape),
+                          panorama._pool(panorama_tokens(turned), turned.shape), atol=1e-5)
+    assert not torch.allclose(view._pool(panorama_tokens(tokens), tokens.shape),
+                              view._pool(panorama_tokens(turned), turned.shape), atol=1e-3)
+
+
+def test_token_statistics_standardise_the_heads_input():
+    policy = tiny_policy("resnet18")
+    tokens = 5.0 + 3.0 * torch.randn(64, *policy.config.token_shape)
+    policy.set_token_statistics(tokens)
+    standardised = policy._standardise(tokens)
+    assert abs(float(standardised.mean())) < 0.05
+    assert abs(float(standardised.std()) - 1.0) < 0.05
+    assert {"token_mean", "token_std"} <= set(policy.state_dict())

@@ -3,6 +3,7 @@
 import json
 
 import pytest
+import torch
 
 from drivers.mock.collect import main as collect_main
 from policy import load_checkpoint
@@ -40,6 +41,19 @@ def test_lm_train_beats_chance_on_held_out_episodes_and_writes_a_checkpoint(demo
     assert out.with_suffix(".png").stat().st_size > 1000  # the loss / accuracy plot
     model, config = load_checkpoint(out)
     assert config.image_size == (64, 64)
+    # the head standardises tokens with statistics measured on the training samples
+    assert not torch.equal(model.token_std, torch.ones_like(model.token_std))
+
+
+def test_lm_train_takes_view_pooling_and_a_cache_made_for_another_head(demonstrations, tmp_path):
+    cache = tmp_path / "features.pt"
+    common = [str(demonstrations), "--image-size", "64x64", "--epochs", "1", "--cache", str(cache)]
+    assert train_main(common + ["-o", str(tmp_path / "p.pt")]) == 0
+    # the cached features depend on the encoder only: another pooling or attention reuses them
+    assert train_main(common + ["-o", str(tmp_path / "v.pt"), "--pooling", "view", "--attention", "bi"]) == 0
+    model, config = load_checkpoint(tmp_path / "v.pt")
+    assert (config.pooling, config.attention) == ("view", "bi")
+    assert model.decoder[0].in_features == 2 * 4 * 512
 
 
 def test_the_feature_cache_is_reused_and_refused_for_other_data(demonstrations, tmp_path, capsys):
