@@ -12,3 +12,9 @@ parity:
   seed: 0
   # Threads of the onnxruntime sessions used for the checks (0 = onnxruntime's default).
   threads: 0
+
+grounding:
+  # Grounded SAM2 bundles: input size [height, width] of the detector graph (the thesis ran 640x480).
+  detector_size: [480, 640]
+  # Length of the tokenized prompt the detector graph takes.
+  text_length: 32

@@ -53,6 +53,8 @@ safety:
   stop_after: 2
   # Episode time limit (s).
   max_episode_s: 100.0
+  # Grounded encoders: consecutive steps without the target that end the episode (target_lost).
+  max_lost_steps: 3
 
 zenoh:
   # Key prefix of the robot's topics.
@@ -103,6 +105,19 @@ spot:
   front_plane_m: 2.0
   # Timeout of one RPC (s).
   rpc_timeout_s: 1.0
+
+grounding:
+  # Grounded SAM2 bundles. A box is kept when its best prompt-token score exceeds box_threshold
+  # and some word of the prompt scores above text_threshold (the thesis: 0.4 and 0.45).
+  box_threshold: 0.4
+  text_threshold: 0.45
+  # Boxes in one view overlapping by more than this IoU are merged into the largest.
+  merge_iou: 0.7
+  # The authors' goal check, off by default: also stop when IoU(goal box, box) > goal_iou and
+  # the masks' centres differ by less than goal_centre_dx_px in x in the front view.
+  goal_check: false
+  goal_iou: 0.6
+  goal_centre_dx_px: 25.0
 
 expert:
   # The demonstration expert moves along an axis while the goal is further than this (m) ...

@@ -126,14 +126,25 @@ def export_bundle(
     settings: ExportConfig | None = None,
     source: dict[str, Any] | None = None,
     progress: Progress | None = None,
+    sam2: Any = None,
+    detector: Any = None,
+    detector_vocab: Path | None = None,
 ) -> dict[str, Any]:
-    """Export ``policy`` into ``out_dir`` and return the manifest; raise ``UserError`` on any failed check."""
+    """Export ``policy`` into ``out_dir`` and return the manifest; raise ``UserError`` on any failed check.
+
+    ``sam2`` (a transformers ``Sam2Model``) adds Grounded SAM2's segmentation graphs to a
+    gsam2-head bundle, ``detector`` (``GroundingDinoForObjectDetection``, with the ``vocab.txt``
+    of its text model) its text-prompted detector.
+    """
     settings = settings or ExportConfig()
     out_dir = Path(out_dir)
     config = policy.config
     has_encoder = policy.encoder is not None
     progress = progress or Progress(quiet=True)
     check_output_dir(out_dir)
+    if (sam2 is not None or detector is not None) and config.encoder != "gsam2-head":
+        raise UserError(f"SAM2 and the detector belong to gsam2-head policies, not to a {config.encoder} one: "
+                        "drop --sam2-dir / --detector-dir")
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     staging = out_dir.parent / f".{out_dir.name}.partial-{os.getpid()}"
     shutil.rmtree(staging, ignore_errors=True)
@@ -159,8 +170,37 @@ def export_bundle(
         )
         if not parity.passed:
             raise UserError(f"onnxruntime disagrees with PyTorch, bundle not written: {parity.failure()}")
+        grounding = None
+        if sam2 is not None:
+            from export.sam2 import export_sam2
+            from policy.sam2 import sam2_input_size
+
+            side = sam2_input_size(sam2)
+            with progress.step(f"exporting SAM2 ({side}x{side}): image encoder and box-prompted mask decoder"):
+                sam2_graphs, sam2_parity = export_sam2(sam2, staging, settings.opset)
+            for role, path in sam2_graphs.items():
+                _stamp_metadata(path, role, config)
+            graphs.update(sam2_graphs)
+            progress.note(f"SAM2 max |embedding diff| {sam2_parity.max_abs_embedding_diff:.2e}, "
+                          f"min mask IoU {sam2_parity.min_mask_iou:.3f}")
+            grounding = {"sam2_input_size": side, "sam2_parity": sam2_parity.to_dict()}
+        if detector is not None:
+            from export.detector import export_grounding_dino
+            from runtime.detector import VOCAB_FILE
+
+            size, length = settings.grounding.detector_size, settings.grounding.text_length
+            with progress.step(f"exporting Grounding DINO ({size[0]}x{size[1]}, prompts of {length} tokens)"):
+                graphs["detector"], detector_parity = export_grounding_dino(
+                    detector, Path(detector_vocab), staging, size, length, settings.opset)
+            _stamp_metadata(graphs["detector"], "detector", config)
+            progress.note(f"detector max |box diff| {detector_parity.max_abs_box_diff:.2e}")
+            grounding = {**(grounding or {}), "detector": "grounding-dino", "detector_size": list(size),
+                         "text_length": length, "vocab": VOCAB_FILE,
+                         "vocab_sha256": sha256_file(staging / VOCAB_FILE), "detector_parity": detector_parity.to_dict()}
         with progress.step(f"writing {out_dir}"):
             manifest = build_manifest(config, graphs, settings.opset, parity, source)
+            if grounding is not None:
+                manifest["grounding"] = grounding
             (staging / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2) + "\n")
             if out_dir.exists():
                 shutil.rmtree(out_dir)  # a previous bundle, checked by check_output_dir

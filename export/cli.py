@@ -42,6 +42,12 @@ def build_parser() -> argparse.ArgumentParser:
     weights = parser.add_argument_group("frozen encoder weights (for checkpoints that do not carry them)")
     weights.add_argument("--resnet-weights", metavar="PATH", help="torchvision resnet18 file, e.g. resnet18-f37072fd.pth")
     weights.add_argument("--dinov2-dir", metavar="PATH", help="local Hugging Face directory of facebook/dinov2-small")
+    weights.add_argument("--sam2-dir", metavar="PATH",
+                         help="gsam2-head: local Hugging Face directory of facebook/sam2.1-hiera-tiny to add to the bundle")
+    weights.add_argument("--detector-dir", metavar="PATH",
+                         help="gsam2-head: local Hugging Face directory of IDEA-Research/grounding-dino-tiny to add")
+    weights.add_argument("--detector-vocab", metavar="FILE",
+                         help="the detector's BERT vocab.txt (default: vocab.txt in --detector-dir)")
     parser.add_argument("--opset", type=int, help="ONNX opset (default from configs/export.yaml)")
     parser.add_argument("--config", metavar="FILE", help="YAML file layered over configs/export.yaml")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -82,8 +88,22 @@ def run(args: argparse.Namespace) -> int:
             dinov2_dir=args.dinov2_dir,
             image_size=image_size,
         )
+    sam2 = None
+    if args.sam2_dir:
+        from policy.sam2 import load_sam2
+
+        with progress.step(f"loading SAM2 from {args.sam2_dir}"):
+            sam2 = load_sam2(args.sam2_dir)
+    detector = None
+    if args.detector_dir:
+        from policy.grounding_dino import load_grounding_dino
+
+        with progress.step(f"loading Grounding DINO from {args.detector_dir}"):
+            detector = load_grounding_dino(args.detector_dir)
+    vocab = Path(args.detector_vocab) if args.detector_vocab else (Path(args.detector_dir) / "vocab.txt" if args.detector_dir else None)
     source = {"checkpoint": str(checkpoint.resolve()), "sha256": sha256_file(checkpoint)}
-    manifest = export_bundle(model, out_dir, settings, source=source, progress=progress)
+    manifest = export_bundle(model, out_dir, settings, source=source, progress=progress, sam2=sam2,
+                             detector=detector, detector_vocab=vocab)
     parity = manifest["parity"]
     print(
         f"wrote {out_dir}: {config.encoder}-{config.attention} ({config.pooling} pooling) at {config.image_size[0]}x{config.image_size[1]}, "

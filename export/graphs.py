@@ -89,11 +89,14 @@ def export_graph(
     module: nn.Module,
     example: tuple[torch.Tensor, ...],
     input_names: tuple[str, ...],
-    output_name: str,
+    output_name: str | tuple[str, ...],
     path: Path,
     opset: int,
 ) -> Path:
-    """Export ``module`` to one self-contained ONNX file with a dynamic batch dimension."""
+    """Export ``module`` to one self-contained ONNX file with a dynamic batch dimension.
+
+    ``input_names`` must be the names of ``module.forward``'s arguments.
+    """
     module.eval()  # the outermost module: dynamo would otherwise export BatchNorm in training mode
     batch = torch.export.Dim("batch", min=1, max=4096)
     dynamic_shapes = {name: {0: batch} for name in input_names}
@@ -104,7 +107,7 @@ def export_graph(
                 example,
                 dynamo=True,
                 input_names=list(input_names),
-                output_names=[output_name],
+                output_names=[output_name] if isinstance(output_name, str) else list(output_name),
                 dynamic_shapes=dynamic_shapes,
                 opset_version=opset,
                 optimize=True,

@@ -24,10 +24,25 @@ class ParityConfig:
 
 
 @dataclass(frozen=True)
+class GroundingExportConfig:
+    # Grounded SAM2 bundles: the detector's input size (height, width); views are resized to it.
+    detector_size: tuple[int, int] = (480, 640)
+    # Token ids of the prompt the detector graph takes ([CLS] ... . [SEP], padded).
+    text_length: int = 32
+
+    def __post_init__(self) -> None:
+        if min(self.detector_size) < 32:
+            raise ValueError("grounding.detector_size must be at least 32x32")
+        if self.text_length < 4:
+            raise ValueError("grounding.text_length must be at least 4")
+
+
+@dataclass(frozen=True)
 class ExportConfig:
     # ONNX opset of the exported graphs.
     opset: int = 18
     parity: ParityConfig = field(default_factory=ParityConfig)
+    grounding: GroundingExportConfig = field(default_factory=GroundingExportConfig)
 
     def __post_init__(self) -> None:
         if not 17 <= self.opset <= 23:

@@ -62,16 +62,10 @@ def load_pretrained_dinov2(directory: str | Path, config: PolicyConfig):
     """``Dinov2Model.from_pretrained`` from a local directory only (nothing is downloaded)."""
     from transformers import Dinov2Model
 
+    from policy.local_models import from_local_dir
+
     directory = Path(directory)
-    if not (directory / "config.json").is_file():
-        raise UserError(
-            f"{directory} is not a Hugging Face model directory (no config.json): "
-            "pass the local folder of facebook/dinov2-small"
-        )
-    try:
-        model = Dinov2Model.from_pretrained(str(directory), local_files_only=True)
-    except (OSError, ValueError) as exc:
-        raise UserError(f"cannot load DINOv2 from {directory}: {str(exc).splitlines()[0]}") from None
+    model = from_local_dir(Dinov2Model, directory, "DINOv2", "facebook/dinov2-small")
     hf = model.config
     if hf.hidden_size != ENCODER_CHANNELS["dinov2-s"] or hf.patch_size != DINOV2_PATCH:
         raise UserError(

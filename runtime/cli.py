@@ -107,9 +107,16 @@ def _say(args: argparse.Namespace):
 
 def load_policy(args: argparse.Namespace, config, say):
     from runtime.default_model import default_bundle
+    from runtime.manifest import verify_bundle
     from runtime.policy import Policy
 
     model = Path(args.model) if args.model else default_bundle(log=say)
+    if verify_bundle(model).raw.get("grounding"):
+        from runtime.grounded_policy import GroundedPolicy
+
+        policy = GroundedPolicy.load(model, config.inference, config.grounding)
+        say(f"loaded {model} (Grounded SAM2, {policy.manifest.attention} attention) on {policy.providers['detector']}")
+        return model, policy
     policy = Policy.load(model, config.inference)
     say(f"loaded {model} ({policy.manifest.encoder}-{policy.manifest.attention}, "
         f"{policy.image_size[0]}x{policy.image_size[1]}) on {policy.providers['encoder']}")

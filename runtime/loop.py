@@ -118,6 +118,11 @@ class ControlLoop:
         verdict = self.supervisor.review_output(logits, over_budget, elapsed_ms)
         if error:
             verdict = verdict + Verdict(((Event.BAD_OUTPUT, error),))
+        found = getattr(self.policy, "found", None)  # grounded policies say whether they saw the target
+        if found is not None and logits is not None and not error:
+            verdict = verdict + self.supervisor.review_grounding(found)
+            if self.config.grounding.goal_check and found and self.policy.at_goal():
+                verdict = verdict + Verdict(((Event.GOAL_REACHED, "goal check: box and mask centre match the goal view"),))
         return verdict
 
     def publish(self, rate: RateKeeper, verdict: Verdict, decision: Decision | None) -> tuple[Command | None, Verdict]:

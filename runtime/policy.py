@@ -104,7 +104,47 @@ def _check_io(session: ort.InferenceSession, spec, name: str, bundle: Path) -> N
             )
 
 
-class Policy:
+def open_sessions(bundle: Path, manifest: Manifest, names: tuple[str, ...],
+                  config: InferenceConfig) -> dict[str, ort.InferenceSession]:
+    """One onnxruntime session per named graph, its IO checked against the manifest.
+
+    A provider that silently fell back (CUDA or TensorRT libraries missing) is logged.
+    """
+    providers = provider_list(config)
+    options = session_options(config)
+    sessions = {}
+    for name in names:
+        spec = manifest.graphs[name]
+        try:
+            session = ort.InferenceSession(str(bundle / spec.file), options, providers=providers)
+        except Exception as exc:  # onnxruntime raises its own types for broken graphs
+            raise UserError(f"onnxruntime cannot load {bundle / spec.file}: {str(exc).splitlines()[0]}") from None
+        _check_io(session, spec, name, bundle)
+        wanted = providers[0] if isinstance(providers[0], str) else providers[0][0]
+        got = session.get_providers()
+        if got[0] != wanted:
+            log.warning("%s runs on %s, not %s: onnxruntime fell back (missing libraries?)", name, got[0], wanted)
+        sessions[name] = session
+    return sessions
+
+
+class BundleRunner:
+    """What every runner of a bundle exposes to the loop and the CLI."""
+
+    manifest: Manifest
+    _sessions: dict[str, ort.InferenceSession]
+
+    @property
+    def providers(self) -> dict[str, str]:
+        """The execution provider each session really runs on."""
+        return {name: session.get_providers()[0] for name, session in self._sessions.items()}
+
+    @property
+    def views(self) -> tuple[str, ...]:
+        return self.manifest.views
+
+
+class Policy(BundleRunner):
     """A loaded, verified bundle ready to step; the robot side of ``lm-export``'s output."""
 
     def __init__(self, bundle: Path, manifest: Manifest, sessions: dict[str, ort.InferenceSession]) -> None:
@@ -125,37 +165,14 @@ class Policy:
         if manifest.encoder == "gsam2-head":
             raise UserError(
                 f"{bundle} is a gsam2-head bundle without its Grounded SAM2 first stage: "
-                "the runtime cannot feed it images yet"
+                "re-export it with lm-export --sam2-dir DIR --detector-dir DIR"
             )
         if "encoder" not in manifest.graphs or "head" not in manifest.graphs:
             raise UserError(f"{bundle} lacks an encoder or head graph: re-export the bundle")
-        providers = provider_list(config)
-        options = session_options(config)
-        sessions = {}
-        for name in ("encoder", "head"):
-            spec = manifest.graphs[name]
-            try:
-                session = ort.InferenceSession(str(bundle / spec.file), options, providers=providers)
-            except Exception as exc:  # onnxruntime raises its own types for broken graphs
-                raise UserError(f"onnxruntime cannot load {bundle / spec.file}: {str(exc).splitlines()[0]}") from None
-            _check_io(session, spec, name, bundle)
-            wanted = providers[0] if isinstance(providers[0], str) else providers[0][0]
-            got = session.get_providers()
-            if got[0] != wanted:
-                log.warning("%s runs on %s, not %s: onnxruntime fell back (missing libraries?)", name, got[0], wanted)
-            sessions[name] = session
+        sessions = open_sessions(bundle, manifest, ("encoder", "head"), config)
         policy = cls(bundle, manifest, sessions)
         policy.warm_up(config.warmup_runs)
         return policy
-
-    @property
-    def providers(self) -> dict[str, str]:
-        """The execution provider each session really runs on."""
-        return {name: session.get_providers()[0] for name, session in self._sessions.items()}
-
-    @property
-    def views(self) -> tuple[str, ...]:
-        return self.manifest.views
 
     @property
     def image_size(self) -> tuple[int, int]:

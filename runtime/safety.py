@@ -39,6 +39,7 @@ class Event(str, enum.Enum):
     LINK_LOST = "link_lost"
     SEND_FAILED = "send_failed"
     SIGNAL = "signal"
+    TARGET_LOST = "target_lost"
 
 
 EVENTS: dict[Event, Consequence] = {
@@ -55,6 +56,7 @@ EVENTS: dict[Event, Consequence] = {
     Event.LINK_LOST: Consequence.ABORT,
     Event.SEND_FAILED: Consequence.ABORT,
     Event.SIGNAL: Consequence.ABORT,
+    Event.TARGET_LOST: Consequence.ABORT,
 }
 
 
@@ -108,6 +110,7 @@ class Supervisor:
         self.max_steps = max_steps
         self.consecutive_misses = 0
         self.consecutive_stops = 0
+        self.consecutive_lost = 0
 
     def review_inputs(self, snap: InputSnapshot) -> Verdict:
         """Checks that need no inference: link, time, step count, camera presence and age."""
@@ -126,6 +129,17 @@ class Supervisor:
             elif age > self.config.max_frame_age_s:
                 events.append((Event.FRAME_STALE, f"{view}: frame {age * 1e3:.0f} ms old (limit {self.config.max_frame_age_s * 1e3:.0f} ms)"))
         return Verdict(tuple(events))
+
+    def review_grounding(self, found: bool) -> Verdict:
+        """Grounded encoders: the target not found in any view for ``max_lost_steps`` steps in a row ends it.
+
+        Single misses are the detector's noise, which the policy recovers from the next step (the
+        thesis' Section 5.3); a run of them means the target is gone, and driving on is blind.
+        """
+        self.consecutive_lost = 0 if found else self.consecutive_lost + 1
+        if self.consecutive_lost >= self.config.max_lost_steps:
+            return Verdict(((Event.TARGET_LOST, f"target not found for {self.consecutive_lost} consecutive steps"),))
+        return Verdict()
 
     def review_progress(self, steps_done: int) -> Verdict:
         """After a step: the episode ends once ``max_steps`` steps are done."""

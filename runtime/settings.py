@@ -104,6 +104,8 @@ class SafetyConfig:
     stop_after: int = 2
     # Episode time limit (s).
     max_episode_s: float = 100.0
+    # Grounded encoders: consecutive steps without the target that end the episode (target_lost).
+    max_lost_steps: int = 3
 
     def __post_init__(self) -> None:
         if self.max_frame_age_s <= 0:
@@ -114,6 +116,8 @@ class SafetyConfig:
             raise ValueError("safety.min_confidence must be in [0, 1)")
         if self.max_episode_s <= 0:
             raise ValueError("safety.max_episode_s must be positive")
+        if self.max_lost_steps < 1:
+            raise ValueError("safety.max_lost_steps must be >= 1")
 
 
 @dataclass(frozen=True)
@@ -187,6 +191,28 @@ class EvalConfig:
 
 
 @dataclass(frozen=True)
+class GroundingConfig:
+    # Grounded SAM2: a box is kept when its best prompt-token score exceeds this (the thesis: 0.4) ...
+    box_threshold: float = 0.4
+    # ... and some word of the prompt scores above this (the thesis: 0.45).
+    text_threshold: float = 0.45
+    # Boxes in one view overlapping by more than this IoU are merged into the largest.
+    merge_iou: float = 0.7
+    # The authors' goal check: stop when IoU(goal box, box) > goal_iou and the masks' centres
+    # differ by < goal_centre_dx_px in x (front view), on top of the policy's stop decisions.
+    goal_check: bool = False
+    goal_iou: float = 0.6
+    goal_centre_dx_px: float = 25.0
+
+    def __post_init__(self) -> None:
+        for name in ("box_threshold", "text_threshold", "merge_iou", "goal_iou"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"grounding.{name} must be in [0, 1]")
+        if self.goal_centre_dx_px <= 0:
+            raise ValueError("grounding.goal_centre_dx_px must be positive")
+
+
+@dataclass(frozen=True)
 class RuntimeConfig:
     inference: InferenceConfig = field(default_factory=InferenceConfig)
     action: ActionConfig = field(default_factory=ActionConfig)
@@ -197,5 +223,6 @@ class RuntimeConfig:
     spot: SpotConfig = field(default_factory=SpotConfig)
     expert: ExpertConfig = field(default_factory=ExpertConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    grounding: GroundingConfig = field(default_factory=GroundingConfig)
     # Seconds to wait for the robot's link (Zenoh liveliness) at start.
     connect_timeout_s: float = 10.0

@@ -117,3 +117,14 @@ def test_a_manifest_from_another_format_version_is_refused(tiny_bundle, tmp_path
 
 def test_a_malformed_config_value_is_refused(tiny_bundle):
     assert_refused(lm_run("--mock", "--model", tiny_bundle, "--set", "action.ttl_s=forever"), "action.ttl_s must be a number")
+
+
+def test_lm_run_mock_runs_a_grounded_sam2_bundle_and_stops_when_the_target_is_lost(tiny_gsam2_bundle, tmp_path):
+    # Random detector weights and a box threshold nothing passes: the target is never found.
+    report = tmp_path / "report.json"
+    result = lm_run("--mock", "--model", tiny_gsam2_bundle, "--prompt", "green chair", "--steps", 20,
+                    "--report", report, "--set", f"zenoh.robot=test/{tmp_path.name}",
+                    "--set", "grounding.box_threshold=1.0", "--set", "safety.max_lost_steps=3", timeout=180)
+    assert "Traceback" not in result.stderr, result.stderr
+    data = json.loads(report.read_text())
+    assert data["steps"] == 3 and "target_lost" in json.dumps(data["safety_stops"]), data

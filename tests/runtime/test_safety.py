@@ -92,3 +92,10 @@ def test_two_consecutive_stop_decisions_reach_the_goal():
 
 def test_every_event_has_a_consequence():
     assert set(EVENTS) == set(Event)
+
+
+def test_the_target_lost_for_max_lost_steps_in_a_row_aborts_with_target_lost():
+    supervisor = Supervisor(SafetyConfig(max_lost_steps=3))
+    verdicts = [supervisor.review_grounding(found) for found in (False, False, True, False, False, False)]
+    assert [v.consequence for v in verdicts[:5]] == [Consequence.CONTINUE] * 5  # a found target resets the count
+    assert verdicts[5].consequence == Consequence.ABORT and verdicts[5].reasons() == ["target_lost"]
