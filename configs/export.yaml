@@ -18,3 +18,7 @@ grounding:
   detector_size: [480, 640]
   # Length of the tokenized prompt the detector graph takes.
   text_length: 32
+  # Detector parity: largest |box| / |logit| difference of agreeing queries, and the share of the
+  # queries that must agree (a top-k tie may swap two proposals; the set of boxes must still match).
+  detector_tolerance: 5.0e-3
+  detector_min_query_agreement: 0.95

@@ -191,7 +191,9 @@ def export_bundle(
             size, length = settings.grounding.detector_size, settings.grounding.text_length
             with progress.step(f"exporting Grounding DINO ({size[0]}x{size[1]}, prompts of {length} tokens)"):
                 graphs["detector"], detector_parity = export_grounding_dino(
-                    detector, Path(detector_vocab), staging, size, length, settings.opset)
+                    detector, Path(detector_vocab), staging, size, length, settings.opset,
+                    tolerance=settings.grounding.detector_tolerance,
+                    min_query_agreement=settings.grounding.detector_min_query_agreement)
             _stamp_metadata(graphs["detector"], "detector", config)
             progress.note(f"detector max |box diff| {detector_parity.max_abs_box_diff:.2e}")
             grounding = {**(grounding or {}), "detector": "grounding-dino", "detector_size": list(size),

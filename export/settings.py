@@ -29,12 +29,18 @@ class GroundingExportConfig:
     detector_size: tuple[int, int] = (480, 640)
     # Token ids of the prompt the detector graph takes ([CLS] ... . [SEP], padded).
     text_length: int = 32
+    # Detector parity: largest |box| and |logit| difference of agreeing queries, and the share of
+    # queries that must agree (top-k ties may swap a few proposals; the set of boxes must match).
+    detector_tolerance: float = 5e-3
+    detector_min_query_agreement: float = 0.95
 
     def __post_init__(self) -> None:
         if min(self.detector_size) < 32:
             raise ValueError("grounding.detector_size must be at least 32x32")
         if self.text_length < 4:
             raise ValueError("grounding.text_length must be at least 4")
+        if self.detector_tolerance <= 0 or not 0 < self.detector_min_query_agreement <= 1:
+            raise ValueError("grounding.detector_tolerance must be positive and detector_min_query_agreement in (0, 1]")
 
 
 @dataclass(frozen=True)

@@ -112,6 +112,7 @@ class GroundedPolicy(BundleRunner):
     def infer(self, views: Mapping[str, np.ndarray]) -> np.ndarray:
         if self.goal is None:
             raise RuntimeError("set_goal() must be called before infer()")
+        self.last = None  # a step that fails must not leave the previous step's grounding behind
         self.last = self.ground(views, self._previous)
         self._previous = {n: b or self._previous.get(n) for n, b in self.last.boxes.items()}
         shape = (1, *self.manifest.token_shape)

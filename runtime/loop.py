@@ -169,6 +169,9 @@ class ControlLoop:
                 self._log_verdict(verdict)
                 if self.recorder is not None:
                     self.recorder.step(record, frames, record.stamp_s)
+                    grounding = getattr(self.policy, "last", None)  # grounded policies: boxes and masks
+                    if grounding is not None:
+                        self.recorder.grounding(grounding, record.stamp_s)
                 if self.on_step:
                     self.on_step(record)
                 step += 1

@@ -83,14 +83,17 @@ class EpisodeRecorder:
         self._writer.add_message(channel_id=channel, log_time=_nanos(stamp_s), publish_time=_nanos(stamp_s),
                                  data=data, sequence=self._seq[topic])
 
-    def image(self, topic: str, image: np.ndarray, stamp_s: float, frame_id: str) -> None:
+    def image(self, topic: str, image: np.ndarray, stamp_s: float, frame_id: str, lossless: bool = False) -> None:
+        """One image as ``foxglove.CompressedImage``: JPEG, or PNG with ``lossless`` (masks)."""
         from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 
         bgr = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
-        ok, jpeg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+        fmt = "png" if lossless else "jpeg"
+        params = [] if lossless else [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality]
+        ok, encoded = cv2.imencode(f".{fmt.replace('jpeg', 'jpg')}", bgr, params)
         if not ok:
-            raise ValueError("JPEG encoding failed")
-        message = CompressedImage(data=jpeg.tobytes(), format="jpeg", frame_id=frame_id)
+            raise ValueError(f"{fmt.upper()} encoding failed")
+        message = CompressedImage(data=encoded.tobytes(), format=fmt, frame_id=frame_id)
         message.timestamp.FromNanoseconds(_nanos(stamp_s))
         self._write(topic, self._image_schema, "protobuf", message.SerializeToString(), stamp_s)
 
@@ -124,6 +127,24 @@ class EpisodeRecorder:
             self.json("/safety", {"events": step_record.details}, stamp_s)
         if pose is not None:
             self.pose(pose, stamp_s)
+
+    def grounding(self, grounding, stamp_s: float) -> None:
+        """A grounded step: every detection, the box followed per view, and the masks (``/mask/<view>``).
+
+        Recorded so that mis-segmentations can be counted afterwards, as in the thesis' Section 5.3.
+        """
+        def box(det):
+            return None if det is None else {"box": list(det.box), "score": det.score}
+
+        self.json("/grounding", {
+            "found": bool(grounding.features.found),
+            "object_box": list(grounding.features.box),
+            "chosen": {view: box(det) for view, det in grounding.boxes.items()},
+            "detections": {view: [box(d) for d in dets] for view, dets in grounding.detections.items()},
+        }, stamp_s)
+        for view, mask in grounding.masks.items():
+            if mask is not None:
+                self.image(f"/mask/{view}", mask.astype(np.uint8) * 255, stamp_s, view, lossless=True)
 
     def close(self) -> None:
         if self._file.closed:

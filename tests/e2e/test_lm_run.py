@@ -121,10 +121,14 @@ def test_a_malformed_config_value_is_refused(tiny_bundle):
 
 def test_lm_run_mock_runs_a_grounded_sam2_bundle_and_stops_when_the_target_is_lost(tiny_gsam2_bundle, tmp_path):
     # Random detector weights and a box threshold nothing passes: the target is never found.
-    report = tmp_path / "report.json"
+    from runtime.recording import iter_messages
+
+    report, recording = tmp_path / "report.json", tmp_path / "run.mcap"
     result = lm_run("--mock", "--model", tiny_gsam2_bundle, "--prompt", "green chair", "--steps", 20,
-                    "--report", report, "--set", f"zenoh.robot=test/{tmp_path.name}",
+                    "--report", report, "--record", recording, "--set", f"zenoh.robot=test/{tmp_path.name}",
                     "--set", "grounding.box_threshold=1.0", "--set", "safety.max_lost_steps=3", timeout=180)
     assert "Traceback" not in result.stderr, result.stderr
     data = json.loads(report.read_text())
     assert data["steps"] == 3 and "target_lost" in json.dumps(data["safety_stops"]), data
+    grounding = [json.loads(d) for topic, d, _ in iter_messages(recording) if topic == "/grounding"]
+    assert len(grounding) == 3 and not any(g["found"] for g in grounding)  # what it (did not) see, every step

@@ -105,3 +105,20 @@ def test_boxes_need_both_the_box_and_the_text_threshold():
     found = select_boxes(logits, boxes, ids, "front", (100, 200), 0.4, 0.45)
     assert len(found) == 1
     assert found[0].box == pytest.approx((80.0, 30.0, 120.0, 70.0)) and found[0].score == pytest.approx(0.8808, abs=1e-3)
+
+
+def test_two_queries_swapped_by_a_top_k_tie_still_pass_but_a_wrong_box_does_not():
+    from export.detector import compare_detections
+
+    rng = np.random.default_rng(3)
+    boxes = rng.random((1, 100, 4)).astype(np.float32)
+    logits = rng.normal(size=(1, 100, 8)).astype(np.float32)
+    logits[..., 6:] = -np.inf
+    swapped_boxes, swapped_logits = boxes.copy(), logits.copy()
+    swapped_boxes[0, [10, 11]] = boxes[0, [11, 10]]
+    swapped_logits[0, [10, 11]] = logits[0, [11, 10]] + 0.3  # their content follows the slot
+    parity = compare_detections(swapped_logits, swapped_boxes, logits, boxes, 1e-3, 0.98)
+    assert parity.passed and parity.query_agreement == pytest.approx(0.98)
+    wrong = boxes.copy()
+    wrong[0, 5] += 0.2
+    assert not compare_detections(logits, wrong, logits, boxes, 1e-3, 0.98).passed

@@ -50,3 +50,31 @@ def test_lm_run_record_writes_a_readable_mcap(tiny_bundle, tmp_path):
     assert len(episode.steps) == 6 and set(episode.goal) == set(VIEWS)
     assert {"/cmd_vel", "/latency", "/decision"} <= episode.topics
     assert all(c is not None for c in episode.classes)
+
+
+def test_a_grounded_step_records_its_boxes_and_lossless_masks(tmp_path):
+    import json
+
+    import cv2
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+    from runtime.grounded_policy import Grounding
+    from runtime.grounding import Detection, ObjectFeatures
+
+    mask = np.zeros((40, 60), bool)
+    mask[10:20, 5:30] = True
+    chosen = Detection((5.0, 10.0, 30.0, 20.0), 0.8, "front")
+    grounding = Grounding(boxes={"front": chosen, "left": None}, masks={"front": mask, "left": None},
+                          features=ObjectFeatures(np.zeros((1, 256, 4, 4), np.float32), (0.1, 0.2, 0.3, 0.4), True),
+                          detections={"front": [chosen, Detection((0, 0, 5, 5), 0.5)], "left": []})
+    path = tmp_path / "g.mcap"
+    with EpisodeRecorder(path) as recorder:
+        recorder.grounding(grounding, 1.0)
+    messages = {topic: data for topic, data, _ in iter_messages(path)}
+    assert set(messages) == {"/grounding", "/mask/front"}
+    record = json.loads(messages["/grounding"])
+    assert record["found"] and record["chosen"]["left"] is None and len(record["detections"]["front"]) == 2
+    image = CompressedImage.FromString(messages["/mask/front"])
+    assert image.format == "png"
+    decoded = cv2.imdecode(np.frombuffer(image.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+    assert np.array_equal(decoded > 0, mask)  # lossless: the mask comes back exactly
