@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from runtime.preprocess import require_views
 from runtime.settings import ExpertConfig
 
 
@@ -58,9 +59,7 @@ class ExpertPolicy:
         self.has_goal = True
 
     def prepare(self, images: Mapping[str, np.ndarray]):
-        missing = [v for v in self.views if v not in images]
-        if missing:
-            raise KeyError(f"missing views: {', '.join(missing)}")
+        require_views(images, self.views)
         return images
 
     def infer(self, views) -> np.ndarray:

@@ -23,6 +23,7 @@ from runtime.errors import UserError
 from runtime.grounding import Detection, ObjectFeatures, choose_box, goal_reached, merge_overlapping
 from runtime.manifest import Manifest, sha256_file, verify_bundle
 from runtime.policy import BundleRunner, open_sessions
+from runtime.preprocess import require_views
 from runtime.sam2 import Sam2Runner
 from runtime.settings import GroundingConfig, InferenceConfig
 
@@ -50,6 +51,7 @@ class GroundedPolicy(BundleRunner):
                                               int(info["text_length"]), grounding.box_threshold, grounding.text_threshold)
         self.sam2 = Sam2Runner(sessions["sam2_encoder"], sessions["sam2_decoder"])
         self.grid = tuple(manifest.token_shape[-2:])
+        self._head_inputs = [i.name for i in sessions["head"].get_inputs()]
         self.prompt: str | None = None
         self.goal: Grounding | None = None
         self.last: Grounding | None = None
@@ -81,9 +83,7 @@ class GroundedPolicy(BundleRunner):
         return self.last is not None and self.last.features.found
 
     def prepare(self, images: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        missing = [v for v in self.views if v not in images]
-        if missing:
-            raise KeyError(f"missing views: {', '.join(missing)}")
+        require_views(images, self.views)
         return {v: np.ascontiguousarray(images[v]) for v in self.views}
 
     def ground(self, views: Mapping[str, np.ndarray], previous: Mapping[str, Detection | None]) -> Grounding:
@@ -116,10 +116,9 @@ class GroundedPolicy(BundleRunner):
         self.last = self.ground(views, self._previous)
         self._previous = {n: b or self._previous.get(n) for n, b in self.last.boxes.items()}
         shape = (1, *self.manifest.token_shape)
-        inputs = self._sessions["head"].get_inputs()
-        return self._sessions["head"].run(None, {
-            inputs[0].name: self.last.features.tokens.reshape(shape),
-            inputs[1].name: self.goal.features.tokens.reshape(shape)})[0]
+        current, goal = self._head_inputs
+        return self._sessions["head"].run(None, {current: self.last.features.tokens.reshape(shape),
+                                                 goal: self.goal.features.tokens.reshape(shape)})[0]
 
     def at_goal(self) -> bool:
         """The authors' goal check on the front view (``grounding.goal_check``)."""

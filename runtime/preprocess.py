@@ -33,11 +33,16 @@ def prepare_view(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return np.ascontiguousarray(image)
 
 
-def stack_views(images: Mapping[str, np.ndarray], order: Sequence[str], size: tuple[int, int]) -> np.ndarray:
-    """The views in the bundle's order as one (V, H, W, 3) uint8 array (the encoder's input)."""
+def require_views(images: Mapping[str, np.ndarray], order: Sequence[str]) -> None:
+    """``KeyError`` naming the views of ``order`` that ``images`` lacks (the loop stops on it)."""
     missing = [view for view in order if view not in images]
     if missing:
         raise KeyError(f"missing views: {', '.join(missing)}")
+
+
+def stack_views(images: Mapping[str, np.ndarray], order: Sequence[str], size: tuple[int, int]) -> np.ndarray:
+    """The views in the bundle's order as one (V, H, W, 3) uint8 array (the encoder's input)."""
+    require_views(images, order)
     out = np.empty((len(order), size[0], size[1], 3), dtype=np.uint8)
     for index, view in enumerate(order):
         out[index] = prepare_view(images[view], size)
