@@ -1,9 +1,10 @@
 """Grounded SAM2 per stage: the bundle on onnxruntime against the same pipeline in torch eager, one run.
 
-    python bench/grounded_stages.py [--runs 5] [--views 1] [--json out.json]
+    python bench/grounded_stages.py [--runs 5] [--views 1] [--detector owlv2] [--json out.json]
 
-Builds the released architectures with random weights (Grounding DINO tiny: Swin-T + BERT-base;
-SAM2 hiera-tiny; the gsam2-head policy), exports them into one bundle with ``export_bundle`` at
+Builds the released architectures with random weights (Grounding DINO tiny: Swin-T + BERT-base,
+or OWLv2 base patch16 at 960x960 with ``--detector owlv2``; SAM2 hiera-tiny; the gsam2-head
+policy), exports them into one bundle with ``export_bundle`` at
 the default sizes (detector 480x640, prompt of 32 tokens, SAM2 1024x1024, 16x16 grid), and times
 each stage on ``--views`` views at a time: detector, SAM2 encoder, SAM2 decoder (one box per view),
 object-centric pooling (numpy, shared by both) and the head. Medians and p90 after one warm-up.
@@ -51,6 +52,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--views", type=int, default=1)
+    parser.add_argument("--detector", choices=["grounding-dino", "owlv2"], default="grounding-dino")
     parser.add_argument("--json")
     args = parser.parse_args()
 
@@ -66,16 +68,29 @@ def main() -> int:
     from runtime.grounding import object_features
 
     torch.manual_seed(0)
-    detector = load_grounding_dino(config=GroundingDinoConfig())
+    owl = args.detector == "owlv2"
+    if owl:
+        from transformers import Owlv2Config
+
+        from policy.owlv2 import Owlv2ImageGraph, Owlv2TextGraph, load_owlv2
+        from policy.small_models import write_clip_tokenizer
+        from runtime.owlv2 import letterbox, load_json_tokenizer, tokenize_query
+
+        detector = load_owlv2(config=Owlv2Config())
+    else:
+        detector = load_grounding_dino(config=GroundingDinoConfig())
     sam2 = load_sam2(config=Sam2Config())
-    policy = build_policy(PolicyConfig(encoder="gsam2-head")).eval()
+    policy = build_policy(PolicyConfig(encoder="gsam2-head", detector=args.detector)).eval()
     settings = ExportConfig()
     height, width = settings.grounding.detector_size
     rows: dict[str, dict] = {}
     with tempfile.TemporaryDirectory() as tmp:
         began = time.monotonic()
+        if owl:
+            write_clip_tokenizer(Path(tmp) / "owlv2")  # a small CLIP vocabulary: the cost does not depend on it
         manifest = export_bundle(policy, Path(tmp) / "bundle", settings, sam2=sam2, detector=detector,
-                                 detector_vocab=bert_vocab(Path(tmp) / "vocab.txt"))
+                                 detector_vocab=None if owl else bert_vocab(Path(tmp) / "vocab.txt"),
+                                 detector_dir=Path(tmp) / "owlv2" if owl else None)
         print(f"exported and checked the bundle in {time.monotonic() - began:.0f} s", flush=True)
         bundle = Path(tmp) / "bundle"
         sessions = {name: ort.InferenceSession(str(bundle / spec["file"]), providers=["CPUExecutionProvider"])
@@ -83,41 +98,68 @@ def main() -> int:
         rng = np.random.default_rng(0)
         n = args.views
         det_views = rng.integers(0, 256, size=(n, height, width, 3), dtype=np.uint8)
-        ids, mask = tokenize_prompt(load_tokenizer(bundle / manifest["grounding"]["vocab"]), "green chair",
-                                    settings.grounding.text_length)
-        ids, mask = np.repeat(ids[None], n, 0), np.repeat(mask[None], n, 0)
+        grounding = manifest["grounding"]
+        if owl:
+            det_views = np.stack([letterbox(v, grounding["detector_size"][0]) for v in det_views])
+            ids, mask = tokenize_query(load_json_tokenizer(bundle / grounding["tokenizer"]), "green chair",
+                                       grounding["text_length"], grounding["pad_id"])
+            query = sessions["detector_text"].run(None, {"input_ids": ids, "attention_mask": mask})[0]
+            queries = np.repeat(query[None], n, 0)
+        else:
+            ids, mask = tokenize_prompt(load_tokenizer(bundle / grounding["tokenizer"]), "green chair",
+                                        settings.grounding.text_length)
+            ids, mask = np.repeat(ids[None], n, 0), np.repeat(mask[None], n, 0)
         sam_views = rng.integers(0, 256, size=(n, 1024, 1024, 3), dtype=np.uint8)
         boxes = np.tile(np.array([[[200.0, 300.0, 700.0, 900.0]]], np.float32), (n, 1, 1))
         feats = sessions["sam2_encoder"].run(None, {"views": sam_views})
         masks = [rng.random((1024, 1024)) > 0.7 for _ in range(n)]
         tokens = rng.normal(size=(1, *manifest["tokens"]["shape"])).astype(np.float32)
+        box = np.array([[0.2, 0.3, 0.5, 0.8, 1.0]], np.float32)  # x0, y0, x1, y1 on the grid, found
 
-        det_graph, enc_graph, dec_graph = GroundingDinoGraph(detector), Sam2EncoderGraph(sam2), Sam2DecoderGraph(sam2)
-        t_det = (torch.from_numpy(det_views), torch.from_numpy(ids), torch.from_numpy(mask))
+        enc_graph, dec_graph = Sam2EncoderGraph(sam2), Sam2DecoderGraph(sam2)
         t_feats = [torch.from_numpy(f) for f in feats]
+        if owl:
+            text_graph, image_graph = Owlv2TextGraph(detector), Owlv2ImageGraph(detector)
+            t_ids, t_mask = torch.from_numpy(ids), torch.from_numpy(mask)
+            detector_stages = {
+                "owl text/prompt": (lambda: sessions["detector_text"].run(None, {"input_ids": ids, "attention_mask": mask}),
+                                    lambda: text_graph(t_ids, t_mask)),
+                "owl image": (lambda: sessions["detector_image"].run(None, {"views": det_views, "query_embeds": queries}),
+                              lambda: image_graph(torch.from_numpy(det_views), torch.from_numpy(queries))),
+            }
+        else:
+            det_graph = GroundingDinoGraph(detector)
+            t_det = (torch.from_numpy(det_views), torch.from_numpy(ids), torch.from_numpy(mask))
+            detector_stages = {
+                "detector": (lambda: sessions["detector"].run(None, {"views": det_views, "input_ids": ids,
+                                                                     "attention_mask": mask}),
+                             lambda: det_graph(*t_det))}
         stages = {
-            "detector": (lambda: sessions["detector"].run(None, {"views": det_views, "input_ids": ids, "attention_mask": mask}),
-                         lambda: det_graph(*t_det)),
+            **detector_stages,
             "sam2 encoder": (lambda: sessions["sam2_encoder"].run(None, {"views": sam_views}),
                              lambda: enc_graph(torch.from_numpy(sam_views))),
             "sam2 decoder": (lambda: sessions["sam2_decoder"].run(None, dict(zip(("feat_s0", "feat_s1", "embeddings", "boxes"), [*feats, boxes]))),
                              lambda: dec_graph(*t_feats, torch.from_numpy(boxes))),
             "pooling": (lambda: object_features(list(feats[2]), masks, (16, 16)),
                         lambda: object_features(list(feats[2]), masks, (16, 16))),
-            "head": (lambda: sessions["head"].run(None, {"current_tokens": tokens, "goal_tokens": tokens}),
-                     lambda: policy.head(torch.from_numpy(tokens), torch.from_numpy(tokens))),
+            "head": (lambda: sessions["head"].run(None, {"current_tokens": tokens, "goal_tokens": tokens,
+                                                          "current_box": box, "goal_box": box}),
+                     lambda: policy.head(torch.from_numpy(tokens), torch.from_numpy(tokens), torch.from_numpy(box),
+                                         torch.from_numpy(box))),
         }
         with torch.no_grad(), exportable_grounding_dino():
             for name, (ort_fn, torch_fn) in stages.items():
                 rows[name] = {"onnxruntime": timed(ort_fn, args.runs), "torch": timed(torch_fn, args.runs)}
                 o, t = rows[name]["onnxruntime"]["p50"], rows[name]["torch"]["p50"]
                 print(f"{name:14s} onnxruntime p50 {o:8.1f} ms   torch eager p50 {t:8.1f} ms   ratio {t / o:5.2f}x", flush=True)
-    total_o = sum(r["onnxruntime"]["p50"] for r in rows.values())
-    total_t = sum(r["torch"]["p50"] for r in rows.values())
+    per_step = {k: r for k, r in rows.items() if k != "owl text/prompt"}  # the prompt is embedded once per episode
+    total_o = sum(r["onnxruntime"]["p50"] for r in per_step.values())
+    total_t = sum(r["torch"]["p50"] for r in per_step.values())
     print(f"{'step':14s} onnxruntime p50 {total_o:8.1f} ms   torch eager p50 {total_t:8.1f} ms   ratio {total_t / total_o:5.2f}x"
           f"   ({n} view{'s' if n > 1 else ''}, {torch.get_num_threads()} threads)")
     if args.json:
-        Path(args.json).write_text(json.dumps({"views": n, "runs": args.runs, "stages_ms": rows}, indent=2) + "\n")
+        Path(args.json).write_text(json.dumps({"views": n, "runs": args.runs, "detector": args.detector,
+                                               "stages_ms": rows}, indent=2) + "\n")
     return 0
 
 

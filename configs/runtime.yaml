@@ -41,6 +41,9 @@ loop:
   budget_ms: 0
   # Steps to run (0 = until the episode ends).
   max_steps: 0
+  # Before the robot moves, time this many steps on its first frames; refuse to start when the
+  # median step misses the budget, and say what rate the bundle can hold here (0 = no check).
+  startup_check_steps: 3
 
 safety:
   # A frame older than this (s), or a missing camera, stops the robot.
@@ -111,6 +114,11 @@ grounding:
   # and some word of the prompt scores above text_threshold (the thesis: 0.4 and 0.45).
   box_threshold: 0.4
   text_threshold: 0.45
+  # OWLv2 bundles score each image patch's box against the prompt; keep those above this.
+  owlv2_threshold: 0.1
+  # Where the target's masks come from: detector (the bundle's detector, then SAM2), or oracle:
+  # the mock's segmentation (lm-mock-robot --target-masks), for evaluating the head alone.
+  source: detector
   # Boxes in one view overlapping by more than this IoU are merged into the largest.
   merge_iou: 0.7
   # The authors' goal check, off by default: also stop when IoU(goal box, box) > goal_iou and

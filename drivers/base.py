@@ -27,6 +27,11 @@ class PersistentDriverError(DriverError):
     """The link or robot is gone or refuses us (lease lost, e-stopped, peer dead): stop."""
 
 
+def target_stream(view: str) -> str:
+    """The camera name under which a simulator publishes ``view``'s target mask (its oracle grounding)."""
+    return f"{view}_target"
+
+
 @dataclass(frozen=True)
 class Frame:
     """One camera image and when it was captured."""

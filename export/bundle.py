@@ -17,7 +17,7 @@ import onnx
 import onnxruntime
 import torch
 
-from export.graphs import ENCODER_INPUT, ENCODER_OUTPUT, HEAD_INPUTS, HEAD_OUTPUT, export_encoder, export_head
+from export.graphs import ENCODER_INPUT, ENCODER_OUTPUT, HEAD_OUTPUT, export_encoder, export_head, head_inputs
 from export.parity import ParityReport, check_onnx, check_parity
 from export.progress import Progress
 from export.settings import ExportConfig
@@ -112,12 +112,51 @@ def build_manifest(
         "graphs": graph_specs,
         "io_names": {
             "encoder": {"input": ENCODER_INPUT, "output": ENCODER_OUTPUT},
-            "head": {"inputs": list(HEAD_INPUTS), "output": HEAD_OUTPUT},
+            "head": {"inputs": list(head_inputs(config)), "output": HEAD_OUTPUT},
         },
         "versions": _versions(),
         "parity": parity.to_dict(),
         "source": source or {},
     }
+
+
+def _export_detector(model: Any, config: PolicyConfig, staging: Path, settings: ExportConfig, progress: Progress,
+                     vocab: Path | None, model_dir: Path | None) -> dict[str, Any]:
+    """Export the detector graphs and tokenizer into ``staging``; return the manifest's grounding entries."""
+    kind = type(model).__name__
+    expected = {"grounding-dino": "GroundingDinoForObjectDetection", "owlv2": "Owlv2ForObjectDetection"}[config.detector]
+    if kind != expected:
+        raise UserError(f"the policy's detector is {config.detector} but --detector-dir holds a {kind}: "
+                        f"pass --detector to match the model directory")
+    tolerance = settings.grounding.detector_tolerance
+    if config.detector == "owlv2":
+        from export.owlv2 import export_owlv2
+        from policy.owlv2 import owlv2_input_size, owlv2_text_length
+        from runtime.owlv2 import TOKENIZER_FILE
+
+        side, length = owlv2_input_size(model), owlv2_text_length(model)
+        if model_dir is None:
+            raise UserError("an OWLv2 detector needs its model directory for the tokenizer: pass --detector-dir")
+        with progress.step(f"exporting OWLv2 ({side}x{side}): text tower and image tower, prompts of {length} tokens"):
+            _, pad_id, parity = export_owlv2(model, Path(model_dir), staging, settings.opset, tolerance)
+        progress.note(f"OWLv2 max |logit diff| {parity.max_abs_logit_diff:.2e}, |box diff| {parity.max_abs_box_diff:.2e}")
+        return {"detector": "owlv2", "detector_size": [side, side], "text_length": length, "pad_id": pad_id,
+                "tokenizer": TOKENIZER_FILE, "tokenizer_sha256": sha256_file(staging / TOKENIZER_FILE),
+                "detector_parity": parity.to_dict()}
+    from export.detector import export_grounding_dino
+    from runtime.detector import VOCAB_FILE
+
+    if vocab is None:
+        raise UserError("Grounding DINO needs its BERT vocab.txt: pass --detector-vocab or keep it in --detector-dir")
+    size, length = settings.grounding.detector_size, settings.grounding.text_length
+    with progress.step(f"exporting Grounding DINO ({size[0]}x{size[1]}, prompts of {length} tokens)"):
+        _, parity = export_grounding_dino(model, Path(vocab), staging, size, length, settings.opset,
+                                          tolerance=tolerance,
+                                          min_query_agreement=settings.grounding.detector_min_query_agreement)
+    progress.note(f"detector max |box diff| {parity.max_abs_box_diff:.2e}")
+    return {"detector": "grounding-dino", "detector_size": list(size), "text_length": length,
+            "tokenizer": VOCAB_FILE, "tokenizer_sha256": sha256_file(staging / VOCAB_FILE),
+            "detector_parity": parity.to_dict()}
 
 
 def export_bundle(
@@ -129,12 +168,14 @@ def export_bundle(
     sam2: Any = None,
     detector: Any = None,
     detector_vocab: Path | None = None,
+    detector_dir: Path | None = None,
 ) -> dict[str, Any]:
     """Export ``policy`` into ``out_dir`` and return the manifest; raise ``UserError`` on any failed check.
 
     ``sam2`` (a transformers ``Sam2Model``) adds Grounded SAM2's segmentation graphs to a
-    gsam2-head bundle, ``detector`` (``GroundingDinoForObjectDetection``, with the ``vocab.txt``
-    of its text model) its text-prompted detector.
+    gsam2-head bundle, ``detector`` its text-prompted detector, of the kind ``policy.config.detector``
+    names: ``GroundingDinoForObjectDetection`` with the ``vocab.txt`` of its text model, or
+    ``Owlv2ForObjectDetection`` with the directory holding its tokenizer files.
     """
     settings = settings or ExportConfig()
     out_dir = Path(out_dir)
@@ -185,20 +226,12 @@ def export_bundle(
                           f"min mask IoU {sam2_parity.min_mask_iou:.3f}")
             grounding = {"sam2_input_size": side, "sam2_parity": sam2_parity.to_dict()}
         if detector is not None:
-            from export.detector import export_grounding_dino
-            from runtime.detector import VOCAB_FILE
-
-            size, length = settings.grounding.detector_size, settings.grounding.text_length
-            with progress.step(f"exporting Grounding DINO ({size[0]}x{size[1]}, prompts of {length} tokens)"):
-                graphs["detector"], detector_parity = export_grounding_dino(
-                    detector, Path(detector_vocab), staging, size, length, settings.opset,
-                    tolerance=settings.grounding.detector_tolerance,
-                    min_query_agreement=settings.grounding.detector_min_query_agreement)
-            _stamp_metadata(graphs["detector"], "detector", config)
-            progress.note(f"detector max |box diff| {detector_parity.max_abs_box_diff:.2e}")
-            grounding = {**(grounding or {}), "detector": "grounding-dino", "detector_size": list(size),
-                         "text_length": length, "vocab": VOCAB_FILE,
-                         "vocab_sha256": sha256_file(staging / VOCAB_FILE), "detector_parity": detector_parity.to_dict()}
+            grounding = {**(grounding or {}), **_export_detector(detector, config, staging, settings, progress,
+                                                                  detector_vocab, detector_dir)}
+            for role in ("detector", "detector_text", "detector_image"):
+                if (staging / f"{role}.onnx").is_file():
+                    graphs[role] = staging / f"{role}.onnx"
+                    _stamp_metadata(graphs[role], role, config)
         with progress.step(f"writing {out_dir}"):
             manifest = build_manifest(config, graphs, settings.opset, parity, source)
             if grounding is not None:

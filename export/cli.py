@@ -38,6 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
     arch.add_argument("--encoder", choices=["resnet18", "dinov2-s", "gsam2-head"])
     arch.add_argument("--attention", choices=["uni", "bi"])
     arch.add_argument("--pooling", choices=["panorama", "view"])
+    arch.add_argument("--detector", choices=["grounding-dino", "owlv2"],
+                      help="gsam2-head: the text-prompted detector in --detector-dir (default: the checkpoint's)")
     arch.add_argument("--image-size", help="HEIGHTxWIDTH of every view, e.g. 224x224 (also re-sizes a checkpoint)")
     weights = parser.add_argument_group("frozen encoder weights (for checkpoints that do not carry them)")
     weights.add_argument("--resnet-weights", metavar="PATH", help="torchvision resnet18 file, e.g. resnet18-f37072fd.pth")
@@ -45,9 +47,10 @@ def build_parser() -> argparse.ArgumentParser:
     weights.add_argument("--sam2-dir", metavar="PATH",
                          help="gsam2-head: local Hugging Face directory of facebook/sam2.1-hiera-tiny to add to the bundle")
     weights.add_argument("--detector-dir", metavar="PATH",
-                         help="gsam2-head: local Hugging Face directory of IDEA-Research/grounding-dino-tiny to add")
+                         help="gsam2-head: local Hugging Face directory of IDEA-Research/grounding-dino-tiny "
+                         "or google/owlv2-base-patch16-ensemble (with --detector owlv2) to add")
     weights.add_argument("--detector-vocab", metavar="FILE",
-                         help="the detector's BERT vocab.txt (default: vocab.txt in --detector-dir)")
+                         help="Grounding DINO's BERT vocab.txt (default: vocab.txt in --detector-dir)")
     parser.add_argument("--opset", type=int, help="ONNX opset (default from configs/export.yaml)")
     parser.add_argument("--config", metavar="FILE", help="YAML file layered over configs/export.yaml")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -94,16 +97,27 @@ def run(args: argparse.Namespace) -> int:
 
         with progress.step(f"loading SAM2 from {args.sam2_dir}"):
             sam2 = load_sam2(args.sam2_dir)
+    if args.detector:
+        if config.encoder != "gsam2-head":
+            raise UserError(f"--detector belongs to gsam2-head policies, not to a {config.encoder} one: drop it")
+        config = dataclasses.replace(config, detector=args.detector)
+        model.config = config
     detector = None
     if args.detector_dir:
-        from policy.grounding_dino import load_grounding_dino
+        with progress.step(f"loading {config.detector} from {args.detector_dir}"):
+            if config.detector == "owlv2":
+                from policy.owlv2 import load_owlv2
 
-        with progress.step(f"loading Grounding DINO from {args.detector_dir}"):
-            detector = load_grounding_dino(args.detector_dir)
+                detector = load_owlv2(args.detector_dir)
+            else:
+                from policy.grounding_dino import load_grounding_dino
+
+                detector = load_grounding_dino(args.detector_dir)
     vocab = Path(args.detector_vocab) if args.detector_vocab else (Path(args.detector_dir) / "vocab.txt" if args.detector_dir else None)
     source = {"checkpoint": str(checkpoint.resolve()), "sha256": sha256_file(checkpoint)}
     manifest = export_bundle(model, out_dir, settings, source=source, progress=progress, sam2=sam2,
-                             detector=detector, detector_vocab=vocab)
+                             detector=detector, detector_vocab=vocab,
+                             detector_dir=Path(args.detector_dir) if args.detector_dir else None)
     parity = manifest["parity"]
     print(
         f"wrote {out_dir}: {config.encoder}-{config.attention} ({config.pooling} pooling) at {config.image_size[0]}x{config.image_size[1]}, "

@@ -18,6 +18,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from policy.config import BOX_FEATURES
 from policy.model import NavigationPolicy
 from runtime.errors import UserError
 
@@ -26,7 +27,13 @@ log = logging.getLogger(__name__)
 ENCODER_INPUT = "views"
 ENCODER_OUTPUT = "tokens"
 HEAD_INPUTS = ("current_tokens", "goal_tokens")
+BOX_INPUTS = ("current_box", "goal_box")
 HEAD_OUTPUT = "logits"
+
+
+def head_inputs(config) -> tuple[str, ...]:
+    """The head graph's input names: the tokens, and the object boxes for a gsam2 head that takes them."""
+    return HEAD_INPUTS + (BOX_INPUTS if config.box_inputs else ())
 
 
 class EncoderGraph(nn.Module):
@@ -58,9 +65,22 @@ def encoder_example(policy: NavigationPolicy, num_images: int = 2) -> torch.Tens
     return torch.zeros(num_images, height, width, 3, dtype=torch.uint8)
 
 
-def head_example(policy: NavigationPolicy, batch: int = 2) -> tuple[torch.Tensor, torch.Tensor]:
+class BoxHeadGraph(nn.Module):
+    """gsam2 tokens (B, 1, 256, gh, gw) and object boxes (B, 5) of current and goal -> logits (B, 3, 3)."""
+
+    def __init__(self, policy: NavigationPolicy) -> None:
+        super().__init__()
+        self.policy = policy
+
+    def forward(self, current_tokens: torch.Tensor, goal_tokens: torch.Tensor, current_box: torch.Tensor,
+                goal_box: torch.Tensor) -> torch.Tensor:
+        return self.policy.head(current_tokens, goal_tokens, current_box, goal_box)
+
+
+def head_example(policy: NavigationPolicy, batch: int = 2) -> tuple[torch.Tensor, ...]:
     shape = (batch, *policy.config.token_shape)
-    return torch.rand(shape), torch.rand(shape)
+    boxes = (torch.rand(batch, BOX_FEATURES), torch.rand(batch, BOX_FEATURES)) if policy.config.box_inputs else ()
+    return (torch.rand(shape), torch.rand(shape), *boxes)
 
 
 @contextlib.contextmanager
@@ -142,5 +162,5 @@ def export_encoder(policy: NavigationPolicy, path: Path, opset: int) -> Path:
 
 
 def export_head(policy: NavigationPolicy, path: Path, opset: int) -> Path:
-    graph = HeadGraph(policy).eval()
-    return export_graph(graph, head_example(policy), HEAD_INPUTS, HEAD_OUTPUT, path, opset)
+    graph = (BoxHeadGraph if policy.config.box_inputs else HeadGraph)(policy).eval()
+    return export_graph(graph, head_example(policy), head_inputs(policy.config), HEAD_OUTPUT, path, opset)

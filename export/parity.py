@@ -10,7 +10,7 @@ import onnx
 import onnxruntime as ort
 import torch
 
-from export.graphs import ENCODER_INPUT, HEAD_INPUTS
+from export.graphs import BOX_INPUTS, ENCODER_INPUT, HEAD_INPUTS
 from export.settings import ParityConfig
 from policy.model import NavigationPolicy
 from runtime.errors import UserError
@@ -74,9 +74,16 @@ def _random_views(rng: np.random.Generator, policy: NavigationPolicy) -> np.ndar
 
 
 def _random_features(rng: np.random.Generator, policy: NavigationPolicy) -> np.ndarray:
-    # Masked SAM2 features: non-negative where the mask is, zero elsewhere.
+    """Masked SAM2 features: drawn with the head's own token statistics where the mask is, zero elsewhere.
+
+    Statistics measured by lm-train make standardised inputs look like the training data; plain
+    N(0, 1) features, divided by a trained head's small stds, would drive it far outside anything
+    it sees and magnify rounding differences that real inputs never show.
+    """
     shape = policy.config.token_shape
-    values = np.abs(rng.standard_normal(shape)).astype(np.float32)
+    mean = policy.token_mean.detach().numpy().reshape(1, -1, 1, 1)
+    std = policy.token_std.detach().numpy().reshape(1, -1, 1, 1)
+    values = (mean + std * rng.standard_normal(shape)).astype(np.float32)
     mask = rng.random(shape[-2:]) < 0.5
     return values * mask
 
@@ -109,8 +116,21 @@ def check_parity(
         tokens = encoder.run(None, {ENCODER_INPUT: views})[0]
         return tokens.reshape(-1, *token_shape)
 
+    box_inputs = policy.config.box_inputs
+
+    def random_boxes(batch: int) -> tuple[np.ndarray, ...]:
+        # gsam2 heads: (x0, y0, x1, y1, found) per side
+        return tuple(rng.random((batch, 5)).astype(np.float32) for _ in BOX_INPUTS) if box_inputs else ()
+
+    def run_head(current: np.ndarray, goal: np.ndarray, boxes: tuple[np.ndarray, ...]) -> np.ndarray:
+        return head.run(None, dict(zip(HEAD_INPUTS + BOX_INPUTS, (current, goal, *boxes))))[0]
+
+    def torch_policy(current: torch.Tensor, goal: torch.Tensor, boxes: tuple[np.ndarray, ...]) -> np.ndarray:
+        with torch.no_grad():
+            return policy(current, goal, *(torch.from_numpy(b) for b in boxes)).numpy()
+
     worst_logit, worst_token, agree = 0.0, None, 0
-    currents, goals = [], []
+    currents, goals, all_boxes = [], [], []
     for _ in range(settings.samples):
         if encoder is None:
             current, goal = _random_features(rng, policy), _random_features(rng, policy)
@@ -118,13 +138,15 @@ def check_parity(
         else:
             current, goal = _random_views(rng, policy), _random_views(rng, policy)
             torch_current, torch_goal = _torch_views(current), _torch_views(goal)
+        boxes = random_boxes(1)
         currents.append(current)
         goals.append(goal)
+        all_boxes.append(boxes)
+        expected = torch_policy(torch_current, torch_goal, boxes)
         with torch.no_grad():
-            expected = policy(torch_current, torch_goal).numpy()
             expected_tokens = policy.encode(torch_current).numpy() if encoder is not None else None
         current_tokens = ort_tokens(current)
-        logits = head.run(None, {HEAD_INPUTS[0]: current_tokens, HEAD_INPUTS[1]: ort_tokens(goal)})[0]
+        logits = run_head(current_tokens, ort_tokens(goal), boxes)
         if expected_tokens is not None:
             diff = float(np.max(np.abs(current_tokens - expected_tokens)))
             worst_token = diff if worst_token is None else max(worst_token, diff)
@@ -139,15 +161,13 @@ def check_parity(
     else:
         batch_current = ort_tokens(np.concatenate(currents[:batch]))
         batch_goal = ort_tokens(np.concatenate(goals[:batch]))
-    batched = head.run(None, {HEAD_INPUTS[0]: batch_current, HEAD_INPUTS[1]: batch_goal})[0]
-    with torch.no_grad():
-        if encoder is None:
-            expected = policy(torch.from_numpy(batch_current), torch.from_numpy(batch_goal)).numpy()
-        else:
-            expected = policy(
-                torch.cat([_torch_views(v) for v in currents[:batch]]),
-                torch.cat([_torch_views(v) for v in goals[:batch]]),
-            ).numpy()
+    batch_boxes = tuple(np.concatenate(side) for side in zip(*all_boxes[:batch]))
+    batched = run_head(batch_current, batch_goal, batch_boxes)
+    if encoder is None:
+        expected = torch_policy(torch.from_numpy(batch_current), torch.from_numpy(batch_goal), batch_boxes)
+    else:
+        expected = torch_policy(torch.cat([_torch_views(v) for v in currents[:batch]]),
+                                torch.cat([_torch_views(v) for v in goals[:batch]]), batch_boxes)
     worst_logit = max(worst_logit, float(np.max(np.abs(batched - expected))))
 
     return ParityReport(

@@ -12,6 +12,9 @@ ENCODERS = ("resnet18", "dinov2-s", "gsam2-head")
 ATTENTIONS = ("uni", "bi")
 POOLINGS = ("panorama", "view")
 VIEWS = ("front", "left", "right", "back")
+DETECTORS = ("grounding-dino", "owlv2")
+#: An object box as the gsam2 head takes it: x0, y0, x1, y1 on the panorama grid in [0, 1], found.
+BOX_FEATURES = 5
 
 #: Channels of each encoder's tokens.
 ENCODER_CHANNELS = {"resnet18": 512, "dinov2-s": 384, "gsam2-head": 256}
@@ -50,6 +53,12 @@ class PolicyConfig:
     dinov2_layers: int = 12
     # gsam2-head: the grid (height, width) the masked SAM2 panorama is pooled to.
     gsam2_grid: tuple[int, int] = (16, 16)
+    # gsam2-head: the head also takes each side's object box on the panorama grid and a found
+    # flag (x0, y0, x1, y1, found), as the authors' features carry it: the crop alone loses where
+    # the object is.
+    object_box: bool = True
+    # gsam2-head: the text-prompted detector whose boxes SAM2 segments (lm-export --detector).
+    detector: Literal["grounding-dino", "owlv2"] = "grounding-dino"
 
     def __post_init__(self) -> None:
         if self.encoder not in ENCODERS:
@@ -72,6 +81,8 @@ class PolicyConfig:
             raise UserError(f"{self.channels} channels cannot be split into {self.num_heads} attention heads")
         if self.decoder_layers < 1 or self.hidden_dim < 1:
             raise UserError("decoder_layers and hidden_dim must be positive")
+        if self.detector not in DETECTORS:
+            raise UserError(f"unknown detector {self.detector!r}: choose one of {', '.join(DETECTORS)}")
         if any(g <= 0 for g in self.gsam2_grid):
             raise UserError("gsam2_grid must be positive")
         if len(set(self.views)) != len(self.views) or not self.views:
@@ -104,9 +115,15 @@ class PolicyConfig:
         return (self.token_views, self.channels, h, w)
 
     @property
+    def box_inputs(self) -> bool:
+        """Whether the head takes the object boxes (gsam2-head with ``object_box``)."""
+        return self.encoder == "gsam2-head" and self.object_box
+
+    @property
     def pooled_features(self) -> int:
-        """Width of the decoder's input: current and goal pooled tokens, concatenated."""
-        return 2 * self.channels * (self.token_views if self.pooling == "view" else 1)
+        """Width of the decoder's input: current and goal pooled tokens (and boxes), concatenated."""
+        pooled = 2 * self.channels * (self.token_views if self.pooling == "view" else 1)
+        return pooled + (2 * BOX_FEATURES if self.box_inputs else 0)
 
     def to_dict(self) -> dict[str, Any]:
         return to_dict(self)

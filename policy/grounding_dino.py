@@ -25,7 +25,8 @@ def load_grounding_dino(local_dir: str | Path | None = None, config=None) -> nn.
     from transformers import GroundingDinoConfig, GroundingDinoForObjectDetection
 
     if local_dir is not None:
-        return from_local_dir(GroundingDinoForObjectDetection, local_dir, "Grounding DINO", "IDEA-Research/grounding-dino-tiny").eval()
+        return from_local_dir(GroundingDinoForObjectDetection, local_dir, "Grounding DINO", "IDEA-Research/grounding-dino-tiny",
+                              hint=" or pass the matching --detector").eval()
     return GroundingDinoForObjectDetection(config or GroundingDinoConfig()).eval()
 
 

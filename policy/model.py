@@ -101,12 +101,17 @@ class NavigationPolicy(nn.Module):
         features = self.encode_images(views.flatten(0, 1))
         return features.view(batch, num_views, *features.shape[1:])
 
-    def head(self, current_tokens: torch.Tensor, goal_tokens: torch.Tensor) -> torch.Tensor:
-        """Tokens (B, V, C, h, w) of current and goal views -> logits (B, 3, 3)."""
+    def head(self, current_tokens: torch.Tensor, goal_tokens: torch.Tensor,
+             current_box: torch.Tensor | None = None, goal_box: torch.Tensor | None = None) -> torch.Tensor:
+        """Tokens (B, V, C, h, w) of current and goal views (and gsam2 boxes (B, 5)) -> logits (B, 3, 3)."""
         current, goal = self.attention(panorama_tokens(self._standardise(current_tokens)),
                                        panorama_tokens(self._standardise(goal_tokens)))
-        pooled = torch.cat([self._pool(current, current_tokens.shape), self._pool(goal, goal_tokens.shape)], dim=-1)
-        return self.decoder(pooled).view(-1, len(HEADS), NUM_CLASSES)
+        parts = [self._pool(current, current_tokens.shape), self._pool(goal, goal_tokens.shape)]
+        if self.config.box_inputs:
+            if current_box is None or goal_box is None:
+                raise TypeError("this gsam2-head policy also takes the current and goal object boxes (B, 5)")
+            parts += [current_box, goal_box]
+        return self.decoder(torch.cat(parts, dim=-1)).view(-1, len(HEADS), NUM_CLASSES)
 
     def _standardise(self, tokens: torch.Tensor) -> torch.Tensor:
         return (tokens - self.token_mean.view(1, 1, -1, 1, 1)) / self.token_std.view(1, 1, -1, 1, 1)
@@ -119,8 +124,9 @@ class NavigationPolicy(nn.Module):
         per_view = tokens.reshape(batch, height, views, width, channels).mean(dim=(1, 3))
         return per_view.flatten(1)
 
-    def forward(self, current_views: torch.Tensor, goal_views: torch.Tensor) -> torch.Tensor:
-        return self.head(self.encode(current_views), self.encode(goal_views))
+    def forward(self, current_views: torch.Tensor, goal_views: torch.Tensor,
+                current_box: torch.Tensor | None = None, goal_box: torch.Tensor | None = None) -> torch.Tensor:
+        return self.head(self.encode(current_views), self.encode(goal_views), current_box, goal_box)
 
 
 def build_policy(

@@ -33,17 +33,41 @@ from runtime.recording import read_episode
 
 @dataclass
 class Dataset:
-    """Prepared uint8 views (N, V, H, W, 3), goal index per sample, goal views, labels (N, 3)."""
+    """Prepared uint8 views (N, V, H, W, 3), goal index per sample, goal views, labels (N, 3).
+
+    ``masks`` and ``goal_masks`` (bool, (N, V, H, W)): the recorded target masks, for gsam2-head.
+    """
 
     views: np.ndarray
     goal_index: np.ndarray
     goals: np.ndarray
     labels: np.ndarray
     episode: np.ndarray
+    masks: np.ndarray | None = None
+    goal_masks: np.ndarray | None = None
 
 
-def load_episodes(paths: list[Path], order: tuple[str, ...], size: tuple[int, int], stride: int) -> Dataset:
-    """Every ``stride``-th step of each episode, plus its last two steps (where it stops)."""
+def load_episodes(paths: list[Path], order: tuple[str, ...], size: tuple[int, int], stride: int,
+                  target_masks: bool = False) -> Dataset:
+    """Every ``stride``-th step of each episode, plus its last two steps (where it stops).
+
+    With ``target_masks`` the episodes must hold each view's target mask (``lm-collect
+    --target-masks``), which come back as ``masks`` and ``goal_masks``.
+    """
+    if target_masks:
+        from drivers.base import target_stream
+
+        views = len(order)
+        streams = tuple(target_stream(v) for v in order)
+        try:
+            data = load_episodes(paths, tuple(order) + streams, size, stride)
+        except UserError as exc:
+            if streams[0] in str(exc):
+                raise UserError(f"{str(exc).split(' has ')[0]} holds no target masks: gsam2-head trains on them, "
+                                "record episodes with lm-collect --target-masks") from None
+            raise
+        return Dataset(data.views[:, :views].copy(), data.goal_index, data.goals[:, :views].copy(), data.labels,
+                       data.episode, data.views[:, views:, ..., 0] > 127, data.goals[:, views:, ..., 0] > 127)
     files = []
     for path in paths:
         files += sorted(path.glob("*.mcap")) if path.is_dir() else [path]
@@ -114,6 +138,38 @@ def frozen_features(model: NavigationPolicy, data: Dataset, key: dict, cache: Pa
     return features, goal_tokens
 
 
+def grounded_training_features(data: Dataset, config: PolicyConfig, sam2_dir: str | Path | None, cache: Path | None,
+                               log) -> tuple:
+    """gsam2-head: tokens and boxes of every sample and goal from SAM2 and the recorded masks, or ``cache``."""
+    from policy.grounded_features import grounded_features
+    from policy.sam2 import load_sam2
+
+    if data.masks is None:
+        raise UserError("gsam2-head trains on recorded target masks: record episodes with lm-collect --target-masks")
+    if sam2_dir is None:
+        raise UserError("gsam2-head needs the SAM2 whose embeddings it reads: pass --sam2-dir (the one lm-export gets)")
+    key = {"encoder": encoder_key(config), "samples": int(len(data.labels)), "sam2": str(Path(sam2_dir).resolve())}
+    if cache is not None and cache.is_file():
+        saved = torch.load(cache, weights_only=True)
+        if saved["key"] != key:
+            raise UserError(f"feature cache {cache} was made for another data set, config or SAM2: delete it")
+        log(f"loaded cached gsam2 features of {len(saved['features'])} samples from {cache}")
+        return saved["features"], saved["boxes"], saved["goal_tokens"], saved["goal_boxes"]
+    began = time.monotonic()
+    sam2 = load_sam2(sam2_dir)
+    features, boxes = grounded_features(sam2, data.views, data.masks, config.gsam2_grid,
+                                        progress=lambda d, t: _bar("SAM2 features", d, t))
+    goal_tokens, goal_boxes = grounded_features(sam2, data.goals, data.goal_masks, config.gsam2_grid)
+    sys.stderr.write("\n")
+    log(f"computed masked SAM2 features for {len(features)} samples in {time.monotonic() - began:.0f} s "
+        f"({float(boxes[:, 4].mean()):.0%} with the target in view)")
+    if cache is not None:
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        torch.save({"key": key, "features": features, "boxes": boxes, "goal_tokens": goal_tokens,
+                    "goal_boxes": goal_boxes}, cache)
+    return features, boxes, goal_tokens, goal_boxes
+
+
 def accuracy(logits: torch.Tensor, labels: torch.Tensor) -> tuple[list[float], float]:
     predicted = logits.argmax(-1)
     per_head = (predicted == labels).float().mean(0).tolist()
@@ -122,7 +178,7 @@ def accuracy(logits: torch.Tensor, labels: torch.Tensor) -> tuple[list[float], f
 
 def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr: float, holdout: float, seed: int,
           train_encoder: bool, out: Path, resnet_weights=None, dinov2_dir=None, log=print,
-          cache: Path | None = None, normalise_tokens: bool = True) -> dict:
+          cache: Path | None = None, normalise_tokens: bool = True, sam2_dir: str | Path | None = None) -> dict:
     random.seed(seed)
     torch.manual_seed(seed)
     np.random.seed(seed)
@@ -137,7 +193,17 @@ def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr:
     labels = torch.from_numpy(data.labels)
     log(f"{len(data.labels)} samples from {len(episodes)} episodes: {len(train_idx)} train, {len(held_idx)} held out")
 
-    if train_encoder:
+    boxes = goal_boxes = None
+    if config.encoder == "gsam2-head":
+        features, boxes, goal_tokens, goal_boxes = grounded_training_features(data, config, sam2_dir, cache, log)
+        if normalise_tokens:
+            model.set_token_statistics(features[np.sort(np.random.default_rng(seed).permutation(train_idx)[:1024])])
+
+        def tokens_for(index):
+            return features[index]
+
+        parameters = list(model.parameters())
+    elif train_encoder:
         def tokens_for(index):
             return model.encode(to_float(data.views[index]))
 
@@ -166,6 +232,11 @@ def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr:
             return goal_tokens[data.goal_index[index]]
         return model.encode(to_float(data.goals[data.goal_index[index]]))
 
+    def head_for(index):
+        """Logits of samples ``index``: tokens of current and goal, and the object boxes of a gsam2 head."""
+        extra = (boxes[index], goal_boxes[data.goal_index[index]]) if config.box_inputs else ()
+        return model.head(tokens_for(index), goals_for(index), *extra)
+
     optimiser = torch.optim.Adam(parameters, lr=lr)
     loss_fn = nn.CrossEntropyLoss()
     history = []
@@ -178,7 +249,7 @@ def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr:
         total, batches, correct = 0.0, 0, []
         for start in range(0, len(order), batch_size):
             index = order[start:start + batch_size]
-            logits = model.head(tokens_for(index), goals_for(index))
+            logits = head_for(index)
             target = labels[index]
             loss = sum(loss_fn(logits[:, head], target[:, head]) for head in range(3))
             optimiser.zero_grad()
@@ -192,8 +263,7 @@ def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr:
         held_heads, held_all = [float("nan")] * 3, float("nan")
         if len(held_idx):
             with torch.no_grad():
-                logits = torch.cat([model.head(tokens_for(held_idx[s:s + 64]), goals_for(held_idx[s:s + 64]))
-                                    for s in range(0, len(held_idx), 64)])
+                logits = torch.cat([head_for(held_idx[s:s + 64]) for s in range(0, len(held_idx), 64)])
             held_heads, held_all = accuracy(logits, labels[held_idx])
         record = {"epoch": epoch, "loss": total / batches, "train_all_three": float(np.mean(correct)),
                   "held_out_per_head": held_heads, "held_out_all_three": held_all}
@@ -248,7 +318,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="lm-train", description=__doc__.splitlines()[0])
     parser.add_argument("data", nargs="+", help="directories of .mcap episodes (or files)")
     parser.add_argument("-o", "--output", default="checkpoints/policy.pt")
-    parser.add_argument("--encoder", default="resnet18", choices=["resnet18", "dinov2-s"])
+    parser.add_argument("--encoder", default="resnet18", choices=["resnet18", "dinov2-s", "gsam2-head"],
+                        help="gsam2-head: the Grounded SAM2 head, on SAM2 embeddings masked by recorded target masks")
     parser.add_argument("--attention", default="uni", choices=["uni", "bi"])
     parser.add_argument("--pooling", default="panorama", choices=["panorama", "view"],
                         help="average the attended tokens over the panorama (thesis) or per view")
@@ -261,6 +332,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--train-encoder", action="store_true", help="train the encoder too (slow on a CPU)")
     parser.add_argument("--resnet-weights", metavar="PATH")
     parser.add_argument("--dinov2-dir", metavar="PATH")
+    parser.add_argument("--sam2-dir", metavar="PATH", help="gsam2-head: the SAM2 directory (the same one lm-export gets)")
+    parser.add_argument("--no-object-box", action="store_true", help="gsam2-head: do not feed the object boxes to the head")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--cache", metavar="FILE", help="keep the frozen-encoder features here and reuse them next time")
     parser.add_argument("--no-token-norm", action="store_true",
@@ -269,13 +342,15 @@ def main(argv: list[str] | None = None) -> int:
 
     def action() -> int:
         config = PolicyConfig(encoder=args.encoder, attention=args.attention, pooling=args.pooling,
-                              image_size=parse_image_size(args.image_size))
+                              image_size=parse_image_size(args.image_size), object_box=not args.no_object_box)
         began = time.monotonic()
-        data = load_episodes([Path(p) for p in args.data], config.views, config.image_size, args.stride)
+        data = load_episodes([Path(p) for p in args.data], config.views, config.image_size, args.stride,
+                             target_masks=config.encoder == "gsam2-head")
         out = Path(args.output)
         result = train(data, config, args.epochs, args.batch_size, args.lr, args.holdout, args.seed, args.train_encoder,
                        out, args.resnet_weights, args.dinov2_dir, log=lambda text: print(f"lm-train: {text}", file=sys.stderr),
-                       cache=Path(args.cache) if args.cache else None, normalise_tokens=not args.no_token_norm)
+                       cache=Path(args.cache) if args.cache else None, normalise_tokens=not args.no_token_norm,
+                       sam2_dir=args.sam2_dir)
         result["wall_time_s"] = time.monotonic() - began
         result["config"] = config.to_dict()
         out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")

@@ -172,6 +172,24 @@ def record_goal(args: argparse.Namespace, config) -> int:
     return 0
 
 
+def startup_check(policy, driver, config, say):
+    """Time a few steps on the robot's first frames; refuse a bundle too slow for the configured rate."""
+    from runtime.holdable import check_rate, require_holdable, time_steps
+
+    if not config.loop.startup_check_steps:
+        return None
+    frames = driver.latest_frames()
+    if set(frames.frames) < set(policy.streams):
+        say("no start-up timing: not every camera has sent a frame yet")
+        return None
+    images = {view: frame.image for view, frame in frames.frames.items()}
+    check = check_rate(time_steps(policy, images, config.loop.startup_check_steps), config.loop)
+    say(f"a step takes {check.median_ms:.0f} ms here (median of {check.steps}): this bundle can hold "
+        f"{check.holdable_hz:.1f} Hz, running at {check.rate_hz:g} Hz")
+    require_holdable(check, config.action, ", ".join(sorted(set(policy.providers.values()))))
+    return check
+
+
 def run(args: argparse.Namespace, config) -> int:
     from runtime.goal import load_goal_dir
     from runtime.loop import ControlLoop
@@ -189,17 +207,20 @@ def run(args: argparse.Namespace, config) -> int:
             zenoh_config = dataclasses.replace(zenoh_config, connect=tuple(args.connect))
         else:
             mock = MockRobotProcess(robot=zenoh_config.robot, rate_hz=config.mock.rate_hz,
-                                    image_size=config.mock.image_size, start_pose=config.mock.start_pose).start()
+                                    image_size=config.mock.image_size, start_pose=config.mock.start_pose,
+                                    extra_args=["--target-masks"] if policy.streams != policy.views else None).start()
             zenoh_config = dataclasses.replace(zenoh_config, connect=(mock.endpoint,))
             say(f"started lm-mock-robot on {mock.endpoint}")
-        driver = ZenohRobot(zenoh_config, policy.views, connect_timeout_s=config.mock.start_timeout_s)
+        driver = ZenohRobot(zenoh_config, policy.streams, connect_timeout_s=config.mock.start_timeout_s)
     else:
         from drivers.spot import SpotRobot
 
+        if policy.streams != policy.views:
+            raise UserError("grounding.source=oracle needs a simulator's target masks: use it with --mock or lm-eval")
         if not args.goal:
             raise UserError("--robot spot needs --goal DIR (record one with --record-goal DIR at the goal pose)")
         driver = SpotRobot(spot_config_from_args(args, config), credentials=prompt_credentials, say=say)
-    goal = load_goal_dir(args.goal, policy.views) if args.goal else None
+    goal = load_goal_dir(args.goal, policy.streams) if args.goal else None
     loop = None
     recorder = None
     previous = {}
@@ -224,10 +245,11 @@ def run(args: argparse.Namespace, config) -> int:
             say("not every camera has sent a frame yet: the loop starts, and holds the robot until they do")
         if goal is None:
             frames = driver.goal_frames()
-            if frames is None or set(frames.frames) < set(policy.views):
+            if frames is None or set(frames.frames) < set(policy.streams):
                 raise UserError("the robot provided no goal views: pass --goal DIR")
             goal = {view: frame.image for view, frame in frames.frames.items()}
         policy.set_goal(goal, args.prompt)
+        rate_check = startup_check(policy, driver, config, say)
         if args.record:
             from runtime.recording import EpisodeRecorder
 
@@ -249,7 +271,8 @@ def run(args: argparse.Namespace, config) -> int:
         if mock is not None:
             mock.stop()
     report = build_report(result, str(model), policy.providers, {
-        "robot": "mock" if args.mock else "spot", "rate_hz": config.loop.rate_hz, "budget_ms": config.loop.budget_s * 1e3})
+        "robot": "mock" if args.mock else "spot", "rate_hz": config.loop.rate_hz, "budget_ms": config.loop.budget_s * 1e3,
+        "startup_check": rate_check.to_dict() if rate_check else None})
     print(format_report(report))
     if args.report:
         write_report(report, args.report)

@@ -51,23 +51,25 @@ def run(args: argparse.Namespace) -> int:
     from runtime.eval_plots import plot_report
     from runtime.evaluate import SimLink, evaluation_report, format_table, run_episode
     from runtime.expert import ExpertPolicy
-    from runtime.policy import Policy
+    from runtime.cli import load_policy
     from runtime.settings import RuntimeConfig
 
     say = (lambda text: None) if args.quiet else (lambda text: print(f"lm-eval: {text}", file=sys.stderr))
     config = load_config(RuntimeConfig, default_config_path("runtime"), args.config, args.overrides)
     world = load_world(args.world)
     model_name = "expert" if args.expert else str(Path(args.model))
-    policy = None if args.expert else Policy.load(args.model, config.inference)
+    policy = None if args.expert else load_policy(args, config, say)[1]
+    oracle = policy is not None and policy.streams != policy.views
     robot = f"lastmeter/eval-{os.getpid()}"
     config = dataclasses.replace(config, zenoh=dataclasses.replace(config.zenoh, robot=robot))
     out_dir = Path(args.out) if args.out else Path("eval") / f"{world.path.stem}-{Path(model_name).name}"
     records = []
     started = time.monotonic()
     with MockRobotProcess(robot=robot, rate_hz=config.mock.rate_hz, image_size=config.mock.image_size,
-                          world=str(world.path)) as mock:
+                          world=str(world.path), extra_args=["--target-masks"] if oracle else None) as mock:
         zenoh_config = dataclasses.replace(config.zenoh, connect=(mock.endpoint,))
-        driver = ZenohRobot(zenoh_config, ("front", "left", "right", "back"), connect_timeout_s=config.mock.start_timeout_s)
+        streams = policy.streams if policy is not None else ("front", "left", "right", "back")
+        driver = ZenohRobot(zenoh_config, streams, connect_timeout_s=config.mock.start_timeout_s)
         link = None
         try:
             try:

@@ -67,6 +67,14 @@ def merge_overlapping(detections: Sequence[Detection], threshold: float) -> list
     return kept
 
 
+def mask_detection(mask: np.ndarray, view: str) -> Detection | None:
+    """The bounding box of a boolean mask as a detection (score 1), or None for an empty mask."""
+    rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+    if rows.size == 0:
+        return None
+    return Detection((float(cols[0]), float(rows[0]), float(cols[-1] + 1), float(rows[-1] + 1)), 1.0, view)
+
+
 def choose_box(detections: Sequence[Detection], previous: Detection | None) -> Detection | None:
     """The detection to follow this step: best IoU with ``previous`` in its view, else best score.
 
@@ -92,6 +100,11 @@ class ObjectFeatures:
     tokens: np.ndarray
     box: tuple[float, float, float, float]
     found: bool
+
+    @property
+    def box_vector(self) -> np.ndarray:
+        """(1, 5) float32: the box and the found flag, as a gsam2 head with box inputs takes them."""
+        return np.array([[*self.box, float(self.found)]], np.float32)
 
 
 def adaptive_avg_pool2d(array: np.ndarray, size: tuple[int, int]) -> np.ndarray:

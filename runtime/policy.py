@@ -143,6 +143,14 @@ class BundleRunner:
     def views(self) -> tuple[str, ...]:
         return self.manifest.views
 
+    @property
+    def streams(self) -> tuple[str, ...]:
+        """The camera streams ``prepare`` needs: the views (and, for oracle grounding, their masks)."""
+        return self.views
+
+    def restart(self) -> None:
+        """Forget what earlier steps left behind (nothing for a plain bundle); the goal is kept."""
+
 
 class Policy(BundleRunner):
     """A loaded, verified bundle ready to step; the robot side of ``lm-export``'s output."""

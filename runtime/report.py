@@ -42,6 +42,8 @@ def build_report(result: EpisodeResult, model: str, providers: dict[str, str], e
         "steps": len(steps),
         "duration_s": result.duration_s,
         "loop_hz": loop_hz,
+        # The rate the step's p95 would allow: what this bundle can hold on this machine.
+        "holdable_hz": 1e3 / latency["total"]["p95"] if latency["total"]["p95"] else None,
         "outcome": result.outcome,
         "reason": result.reason,
         "latency_ms": latency,
@@ -71,6 +73,8 @@ def format_report(report: dict[str, Any]) -> str:
         lines.append(f"{key:<12}{cell(row['p50'])}{cell(row['p95'])}{cell(row['p99'])}{cell(row['max'])}")
     row = report["loop_overhead_ms"]
     lines.append(f"{'total-infer':<12}{cell(row['p50'])}{cell(row['p95'])}{cell(row['p99'])}{cell(row['max'])}")
+    if report.get("holdable_hz"):
+        lines.append(f"holdable rate: {report['holdable_hz']:.1f} Hz (p95 step)")
     stops = ", ".join(f"{k} x{v}" for k, v in report["safety_stops"].items()) or "none"
     lines.append(f"deadline misses: {report['deadline_misses']}; safety stops: {stops}")
     return "\n".join(lines)

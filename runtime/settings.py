@@ -76,12 +76,15 @@ class LoopConfig:
     budget_ms: float = 0.0
     # Steps to run (0 = until the episode ends).
     max_steps: int = 0
+    # Before the robot moves, time this many steps on its first frames and refuse to start when
+    # the median misses the budget, naming the rate the bundle can hold (0 = no check).
+    startup_check_steps: int = 3
 
     def __post_init__(self) -> None:
         if not 0 < self.rate_hz <= 100:
             raise ValueError("loop.rate_hz must be in (0, 100]")
-        if self.budget_ms < 0 or self.max_steps < 0:
-            raise ValueError("loop.budget_ms and loop.max_steps must be >= 0")
+        if self.budget_ms < 0 or self.max_steps < 0 or self.startup_check_steps < 0:
+            raise ValueError("loop.budget_ms, loop.max_steps and loop.startup_check_steps must be >= 0")
 
     @property
     def period_s(self) -> float:
@@ -196,6 +199,11 @@ class GroundingConfig:
     box_threshold: float = 0.4
     # ... and some word of the prompt scores above this (the thesis: 0.45).
     text_threshold: float = 0.45
+    # OWLv2 bundles: a patch's box is kept when its score for the prompt exceeds this.
+    owlv2_threshold: float = 0.1
+    # Where the target's masks come from: "detector" (the bundle's detector and SAM2's decoder),
+    # or "oracle" (a simulator's segmentation, lm-mock-robot --target-masks: evaluation only).
+    source: str = "detector"
     # Boxes in one view overlapping by more than this IoU are merged into the largest.
     merge_iou: float = 0.7
     # The authors' goal check: stop when IoU(goal box, box) > goal_iou and the masks' centres
@@ -205,11 +213,13 @@ class GroundingConfig:
     goal_centre_dx_px: float = 25.0
 
     def __post_init__(self) -> None:
-        for name in ("box_threshold", "text_threshold", "merge_iou", "goal_iou"):
+        for name in ("box_threshold", "text_threshold", "owlv2_threshold", "merge_iou", "goal_iou"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ValueError(f"grounding.{name} must be in [0, 1]")
         if self.goal_centre_dx_px <= 0:
             raise ValueError("grounding.goal_centre_dx_px must be positive")
+        if self.source not in ("detector", "oracle"):
+            raise ValueError(f"grounding.source must be detector or oracle, not {self.source!r}")
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ def tiny_policy(encoder: str, attention: str = "uni", seed: int = 0, **extra):
 
 
 def example_inputs(policy, batch: int = 1, seed: int = 0):
-    """Random (current, goal) inputs shaped for ``policy.forward``."""
+    """Random inputs for ``policy.forward``: (current, goal), and the object boxes of a gsam2 head."""
     import torch
 
     generator = torch.Generator().manual_seed(seed)
@@ -38,7 +38,9 @@ def example_inputs(policy, batch: int = 1, seed: int = 0):
         shape = (batch, *config.token_shape)
     else:
         shape = (batch, len(config.views), 3, *config.image_size)
-    return torch.rand(shape, generator=generator), torch.rand(shape, generator=generator)
+    views = (torch.rand(shape, generator=generator), torch.rand(shape, generator=generator))
+    boxes = (torch.rand(batch, 5, generator=generator), torch.rand(batch, 5, generator=generator))
+    return views + boxes if config.box_inputs else views
 
 
 @pytest.fixture
@@ -58,51 +60,37 @@ def tiny_bundle(tmp_path_factory):
 
 def tiny_sam2_config(side: int = 128):
     """A SAM2 a few MB large with the released model's structure: Hiera stages, FPN, 256-d embeddings."""
-    from transformers import Sam2Config
-    from transformers.models.sam2.configuration_sam2 import Sam2HieraDetConfig, Sam2VisionConfig
+    from policy.small_models import sam2_config
 
-    backbone = Sam2HieraDetConfig(
-        hidden_size=16, num_attention_heads=1, image_size=[side, side], blocks_per_stage=[1, 1, 2, 1],
-        embed_dim_per_stage=[16, 32, 64, 128], num_attention_heads_per_stage=[1, 1, 2, 2],
-        window_size_per_stage=[4, 4, 4, 4], global_attention_blocks=[3],
-        window_positional_embedding_background_size=[4, 4],
-    )
-    vision = Sam2VisionConfig(
-        backbone_config=backbone.to_dict(), backbone_channel_list=[128, 64, 32, 16], fpn_hidden_size=256,
-        backbone_feature_sizes=[[side // 4] * 2, [side // 8] * 2, [side // 16] * 2],
-    )
-    return Sam2Config(vision_config=vision.to_dict(), prompt_encoder_config={"image_size": side, "patch_size": 16})
-
-
-#: Words of the tiny test vocabulary, placed after BERT's special ids.
-TINY_WORDS = ("green", "blue", "chair", "a", "table", "red")
+    return sam2_config(side)
 
 
 def write_tiny_bert_vocab(path):
     """A WordPiece vocab.txt with BERT's ids for [PAD] 0, [UNK] 100, [CLS] 101, [SEP] 102, '.' 1012, '?' 1029."""
-    tokens = [f"[unused{i}]" for i in range(1100)]
-    tokens[0], tokens[100], tokens[101], tokens[102], tokens[103] = "[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]"
-    tokens[1012], tokens[1029] = ".", "?"
-    for offset, word in enumerate(TINY_WORDS):
-        tokens[1040 + offset] = word
-    path.write_text("\n".join(tokens) + "\n")
-    return path
+    from policy.small_models import write_bert_vocab
+
+    return write_bert_vocab(path)
 
 
 def tiny_grounding_dino_config(side: int = 128):
     """Grounding DINO with the released structure (Swin, BERT, deformable encoder/decoder), under 1 M parameters."""
-    from transformers import BertConfig, GroundingDinoConfig, SwinConfig
+    from policy.small_models import grounding_dino_config
 
-    swin = SwinConfig(embed_dim=16, depths=[1, 1, 1, 1], num_heads=[1, 1, 2, 2], window_size=4, image_size=side,
-                      out_features=["stage2", "stage3", "stage4"])
-    bert = BertConfig(vocab_size=1100, hidden_size=32, num_hidden_layers=1, num_attention_heads=2,
-                      intermediate_size=64, max_position_embeddings=64)
-    return GroundingDinoConfig(
-        backbone_config=swin.to_dict(), text_config=bert.to_dict(), d_model=32, encoder_layers=1, decoder_layers=2,
-        encoder_ffn_dim=64, decoder_ffn_dim=64, encoder_attention_heads=2, decoder_attention_heads=2, num_queries=20,
-        max_text_len=16, num_feature_levels=4, encoder_n_points=2, decoder_n_points=2, use_pretrained_backbone=False,
-        use_timm_backbone=False,
-    )
+    return grounding_dino_config(side)
+
+
+def write_tiny_clip_tokenizer(directory):
+    """OWLv2's CLIP BPE tokenizer files; end-of-text is the highest id, the pad token "!" is 0."""
+    from policy.small_models import write_clip_tokenizer
+
+    return write_clip_tokenizer(directory)
+
+
+def tiny_owlv2_config(side: int = 64, vocab_size: int = 600):
+    """OWLv2 with the released structure (CLIP ViT image tower with patch boxes, CLIP text tower), ~60 k parameters."""
+    from policy.small_models import owlv2_config
+
+    return owlv2_config(vocab_size, side)
 
 
 @pytest.fixture(scope="session")
@@ -126,3 +114,29 @@ def tiny_gsam2_bundle(tmp_path_factory):
                         "--set", "grounding.text_length=12", "-q"])
     assert code == 0
     return root / "bundle"
+
+
+@pytest.fixture(scope="session")
+def tiny_owlv2_dir(tmp_path_factory):
+    """A saved tiny random OWLv2 (64x64 input, 16 patches) with its CLIP tokenizer files."""
+    import torch
+
+    from policy.owlv2 import load_owlv2
+
+    directory = tmp_path_factory.mktemp("owlv2") / "owlv2"
+    vocab_size = write_tiny_clip_tokenizer(directory)
+    torch.manual_seed(0)
+    load_owlv2(config=tiny_owlv2_config(vocab_size=vocab_size)).save_pretrained(directory)
+    return directory
+
+
+@pytest.fixture(scope="session")
+def tiny_owlv2_bundle(tmp_path_factory, tiny_gsam2_bundle, tiny_owlv2_dir):
+    """The Grounded SAM2 bundle with OWLv2 in place of Grounding DINO (same tiny SAM2 and head)."""
+    from export.cli import main as export_main
+
+    root = tiny_gsam2_bundle.parent
+    code = export_main([str(root / "head.pt"), "-o", str(root / "owl_bundle"), "--sam2-dir", str(root / "sam2"),
+                        "--detector", "owlv2", "--detector-dir", str(tiny_owlv2_dir), "-q"])
+    assert code == 0
+    return root / "owl_bundle"

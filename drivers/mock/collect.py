@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from configs import default_config_path
 from runtime.config import load_config
 from runtime.errors import run_reporting_errors
@@ -23,7 +25,7 @@ VIEWS = ("front", "left", "right", "back")
 
 def collect_episode(task) -> dict:
     """Run the expert from one start and record it; returns a summary for the index."""
-    world_file, start, goal, config, out_path, image_size, max_steps = task
+    world_file, start, goal, config, out_path, image_size, max_steps, target_masks = task
     from drivers.mock.world import load_world
     from runtime.evaluate import expert_rollout
     from runtime.expert import classes_to_logits
@@ -35,8 +37,12 @@ def collect_episode(task) -> dict:
     with EpisodeRecorder(out_path, metadata={"world": world.name, "start": start.label, "goal": json.dumps(goal),
                                              "source": "lm-collect expert"}) as recorder:
         recorder.views("goal", renderer.render(*goal), 0.0)
+        if target_masks:
+            record_target_masks(recorder, renderer, "goal", goal, 0.0)
         for step, stamp, pose, classes, command in expert_rollout(start.pose, goal, config, max_steps):
             recorder.views("cam", renderer.render(*pose), stamp)
+            if target_masks:
+                record_target_masks(recorder, renderer, "cam", pose, stamp)
             recorder.pose(pose, stamp)
             recorder.json("/decision", {"step": step, "logits": classes_to_logits(classes)[0].tolist(),
                                         "classes": list(classes)}, stamp)
@@ -48,6 +54,15 @@ def collect_episode(task) -> dict:
                                        "ttl": command.ttl_s}, stamp)
         recorder.json("/episode", {"start": start.label, "steps": steps, "reached": reached}, stamp)
     return {"file": out_path.name, "start": start.label, "steps": steps, "reached": reached}
+
+
+def record_target_masks(recorder, renderer, prefix: str, pose, stamp: float) -> None:
+    """Each view's target mask (the renderer's segmentation) as the lossless stream ``<view>_target``."""
+    from drivers.base import target_stream
+
+    for view in VIEWS:
+        mask = renderer.target_mask(view, *pose).astype(np.uint8) * 255
+        recorder.image(f"/{prefix}/{target_stream(view)}", mask, stamp, view, lossless=True)
 
 
 _RENDERERS: dict = {}
@@ -76,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--image-size", default="224x224", help="HEIGHTxWIDTH of the recorded views")
     parser.add_argument("--max-steps", type=int, default=400)
     parser.add_argument("--workers", type=int, default=1, help="parallel processes")
+    parser.add_argument("--target-masks", action="store_true",
+                        help="also record each view's target mask (for training gsam2-head on oracle masks)")
     parser.add_argument("--config", metavar="FILE")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args(argv)
@@ -92,8 +109,8 @@ def main(argv: list[str] | None = None) -> int:
         starts = spread(world.starts(goal, args.grid), args.episodes)
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        tasks = [(str(world.path), s, goal, config, out / f"episode_{i:04d}_{s.label}.mcap", image_size, args.max_steps)
-                 for i, s in enumerate(starts)]
+        tasks = [(str(world.path), s, goal, config, out / f"episode_{i:04d}_{s.label}.mcap", image_size, args.max_steps,
+                  args.target_masks) for i, s in enumerate(starts)]
         began = time.monotonic()
         results = []
         if args.workers > 1:

@@ -28,6 +28,9 @@ import sys
 import time
 from dataclasses import dataclass, field
 
+import numpy as np
+
+from drivers.base import target_stream
 from drivers.mock.kinematics import PlanarBody, Pose
 from drivers.zenoh_link import CommandMessage, Keys, ZenohConfig, encode_frame, open_session
 from runtime.errors import UserError
@@ -80,7 +83,7 @@ class MockRobot:
 
     def __init__(self, zenoh_config: ZenohConfig, listen: tuple[str, ...], rate_hz: float,
                  image_size: tuple[int, int], start_pose: tuple[float, float, float], world: str = "map1",
-                 scheduled_faults: list[tuple[float, str]] | None = None) -> None:
+                 scheduled_faults: list[tuple[float, str]] | None = None, target_masks: bool = False) -> None:
         from drivers.mock.scene import SceneRenderer
         from drivers.mock.world import load_world
 
@@ -97,6 +100,8 @@ class MockRobot:
         self.body = PlanarBody(Pose(*start_pose))
         self.faults = Faults()
         self.scheduled = sorted(scheduled_faults or [])
+        # The simulator's oracle: each view's target mask as one more camera stream, "<view>_target".
+        self.target_masks = target_masks
         self.running = True
         self.seq = 0
 
@@ -108,7 +113,7 @@ class MockRobot:
         try:
             publishers = {
                 view: session.declare_publisher(self.keys.image(view), congestion_control=zenoh.CongestionControl.DROP)
-                for view in VIEWS
+                for view in VIEWS + (tuple(target_stream(v) for v in VIEWS) if self.target_masks else ())
             }
             pose_pub = session.declare_publisher(self.keys.pose)
             commands = session.declare_subscriber(self.keys.cmd_vel, zenoh.handlers.FifoChannel(256))
@@ -182,13 +187,14 @@ class MockRobot:
             return
         pose = self.body.pose
         stamp = time.time()
-        images = self.renderer.render(pose.x, pose.y, pose.yaw)
+        images = self.rendered(pose.x, pose.y, pose.yaw)
         self.seq += 1
         for view, image in images.items():
             if view in self.faults.dropped:
                 continue
+            encoding = self.config.encoding if view in VIEWS else "raw"  # masks stay exact
             payload, attachment = encode_frame(image, self.seq, stamp - self.faults.delay_s,
-                                               self.config.encoding, self.config.jpeg_quality)
+                                               encoding, self.config.jpeg_quality)
             if view in self.faults.corrupt:
                 payload = payload[: len(payload) // 2]
             publishers[view].put(payload, attachment=attachment)
@@ -207,8 +213,16 @@ class MockRobot:
         query.reply(self.keys.sim_info, json.dumps(info).encode())
         query.drop()
 
+    def rendered(self, x: float, y: float, yaw: float) -> dict:
+        """The views at a pose, and with ``target_masks`` each view's target mask (uint8 0/255)."""
+        images = self.renderer.render(x, y, yaw)
+        if self.target_masks:
+            for view in VIEWS:
+                images[target_stream(view)] = self.renderer.target_mask(view, x, y, yaw).astype(np.uint8) * 255
+        return images
+
     def _answer_goal(self, query) -> None:
-        images = self.renderer.render(*self.goal_pose)
+        images = self.rendered(*self.goal_pose)
         for view, image in images.items():
             payload, attachment = encode_frame(image, 0, time.time())
             query.reply(f"{self.keys.goal}/{view}", payload, attachment=attachment)
@@ -233,6 +247,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--start-pose", default="-0.6,0.4,0.5", help="x,y,yaw (m, m, rad)")
     parser.add_argument("--world", default="map1", help="map1 ... map5, or a world YAML file (drivers/mock/worlds/)")
     parser.add_argument("--encoding", choices=["raw", "jpeg"], default="raw")
+    parser.add_argument("--target-masks", action="store_true",
+                        help="also publish each view's target mask (the renderer's segmentation) as '<view>_target'")
     parser.add_argument("--fault", action="append", default=[], help="kind[:arg][@seconds], e.g. drop_camera:left@3")
     return parser
 
@@ -246,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
         listen = tuple(args.listen or ["tcp/127.0.0.1:7448"])
         config = ZenohConfig(robot=args.robot, listen=listen, connect=(), encoding=args.encoding)
         robot = MockRobot(config, listen, args.rate, image_size, parse_pose(args.start_pose),
-                          args.world, [parse_fault(f) for f in args.fault])
+                          args.world, [parse_fault(f) for f in args.fault], target_masks=args.target_masks)
     except (UserError, ValueError) as exc:
         print(f"lm-mock-robot: error: {exc}", file=sys.stderr)
         return 2

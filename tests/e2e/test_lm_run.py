@@ -132,3 +132,30 @@ def test_lm_run_mock_runs_a_grounded_sam2_bundle_and_stops_when_the_target_is_lo
     assert data["steps"] == 3 and "target_lost" in json.dumps(data["safety_stops"]), data
     grounding = [json.loads(d) for topic, d, _ in iter_messages(recording) if topic == "/grounding"]
     assert len(grounding) == 3 and not any(g["found"] for g in grounding)  # what it (did not) see, every step
+
+
+def test_a_bundle_too_slow_for_the_rate_is_refused_before_the_first_command(tiny_bundle, tmp_path):
+    # a 0.05 ms budget no bundle meets: the start-up check times real steps on the mock's frames
+    result = lm_run("--mock", "--model", tiny_bundle, "--set", "loop.budget_ms=0.05",
+                    "--set", f"zenoh.robot=test/{tmp_path.name}")
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
+    errors = [line for line in result.stderr.splitlines() if line.startswith("lm-run: error:")]
+    assert len(errors) == 1 and "over the 0.05 ms budget" in errors[0] and "it can hold" in errors[0], result.stderr
+    assert "a step takes" in result.stderr  # what the check measured, before refusing
+
+
+def test_lm_run_mock_grounds_on_the_simulators_masks_with_oracle_grounding(tiny_gsam2_bundle, tmp_path):
+    # The mock publishes each view's target mask; the detector (which finds nothing) is bypassed.
+    from runtime.recording import iter_messages
+
+    report, recording = tmp_path / "report.json", tmp_path / "run.mcap"
+    result = lm_run("--mock", "--model", tiny_gsam2_bundle, "--prompt", "green chair", "--steps", 6,
+                    "--report", report, "--record", recording, "--set", f"zenoh.robot=test/{tmp_path.name}",
+                    "--set", "grounding.source=oracle", "--set", "grounding.box_threshold=1.0",
+                    "--set", "mock.start_pose=[0.0,0.3,0.0]", timeout=180)  # the chair ahead, in the front view
+    assert result.returncode == 0 and "Traceback" not in result.stderr, result.stderr
+    data = json.loads(report.read_text())
+    assert data["steps"] == 6 and "target_lost" not in json.dumps(data["safety_stops"]), data
+    assert data["startup_check"]["steps"] == 3 and data["holdable_hz"] > 0
+    grounding = [json.loads(d) for topic, d, _ in iter_messages(recording) if topic == "/grounding"]
+    assert len(grounding) == 6 and all(g["found"] for g in grounding)  # seen in every step

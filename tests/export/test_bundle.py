@@ -26,8 +26,8 @@ def exported(request, tmp_path_factory):
     return policy, out, manifest
 
 
-def run_bundle(out, manifest, current_views, goal_views):
-    """What a robot does with the bundle: encoder on both view sets, then the head."""
+def run_bundle(out, manifest, current_views, goal_views, boxes=()):
+    """What a robot does with the bundle: encoder on both view sets, then the head (with gsam2 boxes)."""
     head = ort.InferenceSession(str(out / "head.onnx"), providers=["CPUExecutionProvider"])
     shape = manifest["tokens"]["shape"]
     if "encoder" in manifest["graphs"]:
@@ -36,7 +36,7 @@ def run_bundle(out, manifest, current_views, goal_views):
         goal = encoder.run(None, {"views": goal_views})[0].reshape(-1, *shape)
     else:
         current, goal = current_views, goal_views
-    return head.run(None, {"current_tokens": current, "goal_tokens": goal})[0]
+    return head.run(None, dict(zip(manifest["io_names"]["head"]["inputs"], (current, goal, *boxes))))[0]
 
 
 def test_the_manifest_describes_the_bundle(exported):
@@ -90,9 +90,10 @@ def test_onnxruntime_gives_pytorchs_logits_and_actions(exported):
                 return t.reshape(batch, len(config.views), 3, *config.image_size)
 
             torch_current, torch_goal = as_torch(current), as_torch(goal)
-        logits = run_bundle(out, manifest, current, goal)
+        boxes = tuple(rng.random((batch, 5), dtype=np.float32) for _ in range(2)) if config.box_inputs else ()
+        logits = run_bundle(out, manifest, current, goal, boxes)
         with torch.no_grad():
-            expected = policy(torch_current, torch_goal).numpy()
+            expected = policy(torch_current, torch_goal, *map(torch.from_numpy, boxes)).numpy()
         assert logits.shape == (batch, 3, 3)
         assert np.max(np.abs(logits - expected)) <= 1e-4
         assert np.array_equal(logits.argmax(-1), expected.argmax(-1))

@@ -130,7 +130,7 @@ def test_a_bundle_that_fails_parity_is_not_written_and_says_by_how_much(monkeypa
 
     monkeypatch.setattr(graphs.HeadGraph, "forward", off_by_a_little)
     with pytest.raises(UserError, match=r"exceeds 0\.0001 by 0\.0009") as err:
-        export_bundle(tiny_policy("gsam2-head"), tmp_path / "b", ExportConfig())
+        export_bundle(tiny_policy("gsam2-head", object_box=False), tmp_path / "b", ExportConfig())
     assert "bundle not written" in str(err.value)
     assert list(tmp_path.iterdir()) == []
 
@@ -140,3 +140,9 @@ def test_the_console_script_exits_2_without_a_traceback(tmp_path):
         [sys.executable, "-m", "export.cli", str(tmp_path / "missing.pt")], capture_output=True, text=True
     )
     assert_one_line_error(result.returncode, result.stderr, "does not exist")
+
+
+def test_a_detector_choice_for_a_policy_without_grounding_is_refused(capsys, tmp_path):
+    checkpoint = save_checkpoint(tiny_policy("resnet18"), tmp_path / "r.pt")
+    code, _, err = run_cli(capsys, str(checkpoint), "-o", str(tmp_path / "b"), "--detector", "owlv2", "-q")
+    assert_one_line_error(code, err, "--detector belongs to gsam2-head policies")

@@ -15,9 +15,9 @@ def test_a_checkpoint_round_trips_with_its_config(tmp_path):
     loaded, config = load_checkpoint(path)
     assert config == policy.config
     assert not loaded.training
-    current, goal = example_inputs(policy)
+    inputs = example_inputs(policy)
     with torch.no_grad():
-        assert torch.equal(loaded(current, goal), policy(current, goal))
+        assert torch.equal(loaded(*inputs), policy(*inputs))
 
 
 def test_a_bare_data_parallel_state_dict_loads_with_the_architecture_given(tmp_path):
@@ -26,9 +26,9 @@ def test_a_bare_data_parallel_state_dict_loads_with_the_architecture_given(tmp_p
     torch.save({f"module.{k}": v for k, v in policy.state_dict().items()}, path)
     loaded, config = load_checkpoint(path, config=tiny_config("resnet18", "bi"))
     assert config.attention == "bi"
-    current, goal = example_inputs(policy)
+    inputs = example_inputs(policy)
     with torch.no_grad():
-        assert torch.equal(loaded(current, goal), policy(current, goal))
+        assert torch.equal(loaded(*inputs), policy(*inputs))
 
 
 def test_a_state_dict_of_another_architecture_names_the_first_missing_and_unexpected_keys(tmp_path):
@@ -82,9 +82,9 @@ def test_a_checkpoint_without_its_frozen_dinov2_needs_the_directory(tmp_path):
         load_checkpoint(path)
     policy.encoder.model.save_pretrained(tmp_path / "dinov2")
     loaded, _ = load_checkpoint(path, dinov2_dir=tmp_path / "dinov2")
-    current, goal = example_inputs(policy)
+    inputs = example_inputs(policy)
     with torch.no_grad():
-        assert torch.allclose(loaded(current, goal), policy(current, goal))
+        assert torch.allclose(loaded(*inputs), policy(*inputs))
 
 
 def test_a_state_dict_without_encoder_takes_torchvision_resnet_weights(tmp_path):
@@ -98,9 +98,9 @@ def test_a_state_dict_without_encoder_takes_torchvision_resnet_weights(tmp_path)
     with pytest.raises(UserError, match="--resnet-weights"):
         load_checkpoint(head_only, config=tiny_config("resnet18"))
     loaded, _ = load_checkpoint(head_only, config=tiny_config("resnet18"), resnet_weights=torchvision_file)
-    current, goal = example_inputs(policy)
+    inputs = example_inputs(policy)
     with torch.no_grad():
-        assert torch.equal(loaded(current, goal), policy(current, goal))
+        assert torch.equal(loaded(*inputs), policy(*inputs))
 
 
 def test_a_checkpoint_refuses_a_conflicting_architecture_but_takes_a_new_image_size(tmp_path):
@@ -126,6 +126,6 @@ def test_token_statistics_and_view_pooling_survive_a_round_trip(tmp_path):
     loaded, config = load_checkpoint(save_checkpoint(policy, tmp_path / "c.pt"))
     assert config.pooling == "view"
     assert torch.equal(loaded.token_std, policy.token_std)
-    current, goal = example_inputs(policy)
+    inputs = example_inputs(policy)
     with torch.no_grad():
-        assert torch.equal(loaded(current, goal), policy(current, goal))
+        assert torch.equal(loaded(*inputs), policy(*inputs))

@@ -19,9 +19,9 @@ def test_default_config_is_the_thesis_resnet18_uni_at_224():
 @pytest.mark.parametrize("attention", ["uni", "bi"])
 def test_forward_gives_three_heads_of_three_classes(encoder, attention):
     policy = tiny_policy(encoder, attention)
-    current, goal = example_inputs(policy, batch=2)
+    inputs = example_inputs(policy, batch=2)
     with torch.no_grad():
-        logits = policy(current, goal)
+        logits = policy(*inputs)
     assert logits.shape == (2, len(HEADS), 3)
     assert torch.isfinite(logits).all()
 
@@ -29,7 +29,7 @@ def test_forward_gives_three_heads_of_three_classes(encoder, attention):
 @pytest.mark.parametrize("encoder", ["resnet18", "dinov2-s"])
 def test_encoder_gives_tokens_of_the_configured_shape(encoder):
     policy = tiny_policy(encoder)
-    current, _ = example_inputs(policy, batch=2)
+    current = example_inputs(policy, batch=2)[0]
     with torch.no_grad():
         tokens = policy.encode(current)
     assert tokens.shape == (2, *policy.config.token_shape)
@@ -55,16 +55,16 @@ def test_uni_attention_has_one_branch_and_bi_has_two():
 
 def test_goal_branch_changes_the_output_only_with_bi_attention():
     policy = tiny_policy("gsam2-head", "bi")
-    current, goal = example_inputs(policy)
+    inputs = example_inputs(policy)
     with torch.no_grad():
-        before = policy(current, goal)
+        before = policy(*inputs)
         policy.attention.goal_to_current.out_proj.bias.add_(1.0)
-        after = policy(current, goal)
+        after = policy(*inputs)
     assert not torch.allclose(before, after)
 
 
 def test_decoder_is_five_linear_layers_with_1024_hidden_units():
-    policy = build_policy(PolicyConfig(encoder="gsam2-head"))
+    policy = build_policy(PolicyConfig(encoder="gsam2-head", object_box=False))
     linears = [m for m in policy.decoder if isinstance(m, torch.nn.Linear)]
     assert len(linears) == 5
     assert linears[0].in_features == 2 * 256
@@ -134,7 +134,7 @@ def test_bad_architectures_are_refused_with_a_reason(kwargs, message):
 
 
 def test_view_pooling_keeps_one_mean_per_camera():
-    policy = build_policy(PolicyConfig(encoder="gsam2-head", pooling="view"))
+    policy = build_policy(PolicyConfig(encoder="gsam2-head", pooling="view", object_box=False))
     assert policy.decoder[0].in_features == 2 * 256  # gsam2-head is one panorama: one "view"
     resnet = tiny_policy("resnet18", pooling="view")
     views = len(resnet.config.views)
@@ -164,3 +164,16 @@ def test_token_statistics_standardise_the_heads_input():
     assert abs(float(standardised.mean())) < 0.05
     assert abs(float(standardised.std()) - 1.0) < 0.05
     assert {"token_mean", "token_std"} <= set(policy.state_dict())
+
+
+def test_a_gsam2_head_also_reads_where_the_object_is():
+    policy = tiny_policy("gsam2-head")
+    assert policy.config.box_inputs and policy.decoder[0].in_features == policy.config.pooled_features
+    current, goal, current_box, goal_box = example_inputs(policy)
+    with torch.no_grad():
+        left = policy(current, goal, torch.tensor([[0.0, 0.2, 0.2, 0.8, 1.0]]), goal_box)
+        right = policy(current, goal, torch.tensor([[0.8, 0.2, 1.0, 0.8, 1.0]]), goal_box)
+    assert not torch.allclose(left, right)  # same crop, other place: another action
+    with pytest.raises(TypeError, match="object boxes"):
+        policy(current, goal)
+    assert not build_policy(PolicyConfig(encoder="resnet18", object_box=True)).config.box_inputs

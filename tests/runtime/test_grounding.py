@@ -83,3 +83,22 @@ def test_goal_reached_needs_both_the_box_overlap_and_the_centred_mask():
     assert not goal_reached(box, box, goal_mask, shifted, 0.6, 25)  # centre 30 px off
     assert not goal_reached(box, (50, 0, 70, 10), goal_mask, goal_mask, 0.6, 25)  # IoU 1/3
     assert not goal_reached(box, box, goal_mask, np.zeros_like(goal_mask), 0.6, 25)
+
+
+def test_a_masks_bounding_box_is_an_oracle_detection():
+    from runtime.grounding import mask_detection
+
+    mask = np.zeros((10, 20), bool)
+    mask[2:5, 7:12] = True
+    detection = mask_detection(mask, "left")
+    assert detection.box == (7.0, 2.0, 12.0, 5.0) and detection.score == 1.0 and detection.view == "left"
+    assert mask_detection(np.zeros((10, 20), bool), "left") is None
+
+
+def test_the_box_vector_carries_the_found_flag_for_the_head():
+    embeddings = [np.ones((4, 8, 8), np.float32)] * 2
+    mask = np.zeros((64, 64), bool)
+    mask[:32, 32:] = True
+    found = object_features(embeddings, [mask, None], grid=(2, 2))
+    assert found.box_vector.shape == (1, 5) and found.box_vector[0].tolist() == pytest.approx([0.25, 0.0, 0.5, 0.5, 1.0])
+    assert object_features(embeddings, [None, None], grid=(2, 2)).box_vector.tolist() == [[0.0] * 5]

@@ -65,3 +65,49 @@ def test_the_feature_cache_is_reused_and_refused_for_other_data(demonstrations, 
     assert "loaded cached features" in capsys.readouterr().err
     assert train_main(args + ["--stride", "2"]) == 2  # another sample set: a clear error, not stale features
     assert "feature cache" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def masked_demonstrations(tmp_path_factory):
+    out = tmp_path_factory.mktemp("masked")
+    assert collect_main(["--world", "map1", "--episodes", "8", "--out", str(out), "--image-size", "64x64",
+                         "--target-masks"]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def sam2_dir(tmp_path_factory):
+    from policy.sam2 import load_sam2
+    from tests.conftest import tiny_sam2_config
+
+    directory = tmp_path_factory.mktemp("sam2") / "sam2"
+    torch.manual_seed(0)
+    load_sam2(config=tiny_sam2_config()).save_pretrained(directory)
+    return directory
+
+
+def test_lm_collect_records_each_views_target_mask_losslessly(masked_demonstrations):
+    episode = read_episode(sorted(masked_demonstrations.glob("*.mcap"))[0])
+    assert {"front_target", "left_target", "right_target", "back_target"} <= set(episode.goal)
+    goal_mask = episode.goal["front_target"]
+    assert goal_mask.shape == (64, 64) and set(goal_mask.ravel().tolist()) <= {0, 255}
+    assert (goal_mask > 0).any()  # at the goal pose the chair is in front of the robot
+    assert all("front_target" in step for step in episode.steps)
+
+
+def test_lm_train_trains_the_gsam2_head_on_masked_sam2_features(masked_demonstrations, sam2_dir, tmp_path):
+    out = tmp_path / "gsam2.pt"
+    code = train_main([str(masked_demonstrations), "-o", str(out), "--encoder", "gsam2-head", "--sam2-dir", str(sam2_dir),
+                       "--epochs", "2", "--holdout", "0.25", "--pooling", "view", "--cache", str(tmp_path / "c.pt")])
+    assert code == 0
+    model, config = load_checkpoint(out)
+    assert config.encoder == "gsam2-head" and config.box_inputs
+    assert model.decoder[0].in_features == 2 * 256 + 2 * 5  # pooled tokens and the two object boxes
+    saved = torch.load(tmp_path / "c.pt", weights_only=True)
+    assert saved["boxes"].shape[1] == 5 and saved["boxes"][:, 4].mean() > 0.5  # the target is mostly in view
+
+
+def test_gsam2_training_without_recorded_masks_is_refused(demonstrations, sam2_dir, tmp_path, capsys):
+    code = train_main([str(demonstrations), "-o", str(tmp_path / "g.pt"), "--encoder", "gsam2-head",
+                       "--sam2-dir", str(sam2_dir), "--epochs", "1"])
+    assert code == 2 and "--target-masks" in capsys.readouterr().err

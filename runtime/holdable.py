@@ -1,0 +1,83 @@
+"""The start-up check: what control rate this bundle can hold on this machine, before the robot moves.
+
+A grounded bundle on a CPU can take seconds per step. Started at 5 Hz it would miss every
+deadline and abort after a few held steps; worse, a user would not learn why. So ``lm-run``
+times a few real steps on the robot's first frames (after the sessions' warm-up) and refuses to
+start when the median step does not fit the latency budget, naming the rate it can hold and the
+way to run it there: a lower ``--rate`` or, below the velocity commands' lifetime,
+``action.mode=displacement`` (one relative move per decision, as the thesis authors ran it).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from runtime.errors import UserError
+from runtime.settings import ActionConfig, LoopConfig
+
+
+@dataclass(frozen=True)
+class RateCheck:
+    """Median and slowest of the timed steps (ms), and the rate (Hz) the median step allows."""
+
+    steps: int
+    median_ms: float
+    max_ms: float
+    rate_hz: float
+    budget_ms: float
+
+    @property
+    def holdable_hz(self) -> float:
+        return 1e3 / self.median_ms if self.median_ms > 0 else math.inf
+
+    @property
+    def fits(self) -> bool:
+        return self.median_ms <= self.budget_ms
+
+    def to_dict(self) -> dict:
+        return {"steps": self.steps, "median_ms": self.median_ms, "max_ms": self.max_ms,
+                "holdable_hz": self.holdable_hz, "rate_hz": self.rate_hz, "budget_ms": self.budget_ms}
+
+
+def time_steps(policy, images: Mapping[str, np.ndarray], runs: int,
+               clock: Callable[[], float] = time.perf_counter) -> list[float]:
+    """Milliseconds of ``runs`` full policy steps (prepare + infer) on ``images``; the episode restarts after."""
+    times = []
+    try:
+        for _ in range(runs):
+            start = clock()
+            policy.infer(policy.prepare(images))
+            times.append((clock() - start) * 1e3)
+    finally:
+        policy.restart()
+    return times
+
+
+def check_rate(times_ms: list[float], loop: LoopConfig) -> RateCheck:
+    return RateCheck(len(times_ms), float(np.median(times_ms)), float(max(times_ms)), loop.rate_hz, loop.budget_s * 1e3)
+
+
+def suggestion(check: RateCheck, action: ActionConfig) -> str:
+    """How to run a bundle that does not hold the configured rate."""
+    rate = math.floor(check.holdable_hz * 0.8 * 100) / 100  # a fifth of headroom for the rest of the step
+    if rate <= 0:
+        return "run it on a GPU (inference.providers)"
+    if action.mode == "velocity" and rate < 1.0 / action.ttl_s:
+        rate = min(rate, 1.0 / action.step_time_s)
+        return (f"pass --rate {rate:g} --set action.mode=displacement (one move per decision: velocity commands "
+                f"live {action.ttl_s:g} s), or run it on a GPU")
+    return f"pass --rate {rate:g}, or run it on a GPU"
+
+
+def require_holdable(check: RateCheck, action: ActionConfig, providers: str) -> None:
+    """Refuse to start a loop whose typical step cannot meet its budget."""
+    if not check.fits:
+        raise UserError(
+            f"this bundle's step takes {check.median_ms:.0f} ms here (median of {check.steps}, {providers}), over the "
+            f"{check.budget_ms:g} ms budget at {check.rate_hz:g} Hz; it can hold {check.holdable_hz:.2f} Hz: "
+            f"{suggestion(check, action)}")

@@ -1,0 +1,73 @@
+"""The start-up check: a bundle too slow for the configured rate is refused before the robot moves."""
+
+import numpy as np
+import pytest
+
+from runtime.errors import UserError
+from runtime.holdable import check_rate, require_holdable, time_steps
+from runtime.settings import ActionConfig, LoopConfig
+
+
+class SlowPolicy:
+    """Each step advances a fake clock by ``step_ms``; ``restart`` is counted."""
+
+    def __init__(self, clock, step_ms):
+        self.clock, self.step_ms, self.restarts, self.steps = clock, step_ms, 0, 0
+
+    def prepare(self, images):
+        return images
+
+    def infer(self, views):
+        self.clock.now += self.step_ms / 1e3
+        self.steps += 1
+        return np.zeros((1, 3, 3), np.float32)
+
+    def restart(self):
+        self.restarts += 1
+
+
+class Clock:
+    now = 0.0
+
+    def __call__(self):
+        return self.now
+
+
+def timed(step_ms, runs=3):
+    clock = Clock()
+    policy = SlowPolicy(clock, step_ms)
+    times = time_steps(policy, {"front": None}, runs, clock=clock)
+    return policy, times
+
+
+def test_the_check_times_real_steps_then_restarts_the_episode():
+    policy, times = timed(40.0, runs=4)
+    assert policy.steps == 4 and policy.restarts == 1 and times == pytest.approx([40.0] * 4)
+    check = check_rate(times, LoopConfig(rate_hz=5.0))
+    assert check.fits and check.holdable_hz == pytest.approx(25.0) and check.budget_ms == pytest.approx(200.0)
+    require_holdable(check, ActionConfig(), "CPUExecutionProvider")  # fits: no error
+
+
+def test_a_step_over_budget_is_refused_naming_the_rate_it_can_hold():
+    _, times = timed(400.0)
+    check = check_rate(times, LoopConfig(rate_hz=5.0))
+    with pytest.raises(UserError, match=r"400 ms .* over the 200 ms budget at 5 Hz; it can hold 2.50 Hz: pass --rate 2"):
+        require_holdable(check, ActionConfig(), "CPUExecutionProvider")
+
+
+def test_a_step_slower_than_a_velocity_commands_life_is_pointed_to_displacement_mode():
+    _, times = timed(4000.0)  # Grounded SAM2 on a CPU: seconds per step
+    check = check_rate(times, LoopConfig(rate_hz=5.0))
+    with pytest.raises(UserError, match=r"pass --rate 0.2 --set action.mode=displacement"):
+        require_holdable(check, ActionConfig(ttl_s=0.6), "CPUExecutionProvider")
+
+
+def test_a_tighter_budget_than_the_period_is_what_the_step_must_meet():
+    _, times = timed(120.0)
+    assert check_rate(times, LoopConfig(rate_hz=5.0)).fits
+    assert not check_rate(times, LoopConfig(rate_hz=5.0, budget_ms=100)).fits
+
+
+def test_one_slow_step_among_fast_ones_does_not_refuse_the_bundle():
+    check = check_rate([30.0, 900.0, 31.0], LoopConfig(rate_hz=5.0))
+    assert check.fits and check.max_ms == 900.0
