@@ -121,8 +121,8 @@ def build_manifest(
 
 
 def _export_detector(model: Any, config: PolicyConfig, staging: Path, settings: ExportConfig, progress: Progress,
-                     vocab: Path | None, model_dir: Path | None) -> dict[str, Any]:
-    """Export the detector graphs and tokenizer into ``staging``; return the manifest's grounding entries."""
+                     vocab: Path | None, model_dir: Path | None) -> tuple[dict[str, Path], dict[str, Any]]:
+    """Export the detector graphs and tokenizer into ``staging``; return the graphs and the manifest's grounding entries."""
     kind = type(model).__name__
     expected = {"grounding-dino": "GroundingDinoForObjectDetection", "owlv2": "Owlv2ForObjectDetection"}[config.detector]
     if kind != expected:
@@ -138,9 +138,9 @@ def _export_detector(model: Any, config: PolicyConfig, staging: Path, settings: 
         if model_dir is None:
             raise UserError("an OWLv2 detector needs its model directory for the tokenizer: pass --detector-dir")
         with progress.step(f"exporting OWLv2 ({side}x{side}): text tower and image tower, prompts of {length} tokens"):
-            _, pad_id, parity = export_owlv2(model, Path(model_dir), staging, settings.opset, tolerance)
+            graphs, pad_id, parity = export_owlv2(model, Path(model_dir), staging, settings.opset, tolerance)
         progress.note(f"OWLv2 max |logit diff| {parity.max_abs_logit_diff:.2e}, |box diff| {parity.max_abs_box_diff:.2e}")
-        return {"detector": "owlv2", "detector_size": [side, side], "text_length": length, "pad_id": pad_id,
+        return graphs, {"detector": "owlv2", "detector_size": [side, side], "text_length": length, "pad_id": pad_id,
                 "tokenizer": TOKENIZER_FILE, "tokenizer_sha256": sha256_file(staging / TOKENIZER_FILE),
                 "detector_parity": parity.to_dict()}
     from export.detector import export_grounding_dino
@@ -150,11 +150,11 @@ def _export_detector(model: Any, config: PolicyConfig, staging: Path, settings: 
         raise UserError("Grounding DINO needs its BERT vocab.txt: pass --detector-vocab or keep it in --detector-dir")
     size, length = settings.grounding.detector_size, settings.grounding.text_length
     with progress.step(f"exporting Grounding DINO ({size[0]}x{size[1]}, prompts of {length} tokens)"):
-        _, parity = export_grounding_dino(model, Path(vocab), staging, size, length, settings.opset,
+        path, parity = export_grounding_dino(model, Path(vocab), staging, size, length, settings.opset,
                                           tolerance=tolerance,
                                           min_query_agreement=settings.grounding.detector_min_query_agreement)
     progress.note(f"detector max |box diff| {parity.max_abs_box_diff:.2e}")
-    return {"detector": "grounding-dino", "detector_size": list(size), "text_length": length,
+    return {"detector": path}, {"detector": "grounding-dino", "detector_size": list(size), "text_length": length,
             "tokenizer": VOCAB_FILE, "tokenizer_sha256": sha256_file(staging / VOCAB_FILE),
             "detector_parity": parity.to_dict()}
 
@@ -226,12 +226,12 @@ def export_bundle(
                           f"min mask IoU {sam2_parity.min_mask_iou:.3f}")
             grounding = {"sam2_input_size": side, "sam2_parity": sam2_parity.to_dict()}
         if detector is not None:
-            grounding = {**(grounding or {}), **_export_detector(detector, config, staging, settings, progress,
-                                                                  detector_vocab, detector_dir)}
-            for role in ("detector", "detector_text", "detector_image"):
-                if (staging / f"{role}.onnx").is_file():
-                    graphs[role] = staging / f"{role}.onnx"
-                    _stamp_metadata(graphs[role], role, config)
+            detector_graphs, entries = _export_detector(detector, config, staging, settings, progress,
+                                                        detector_vocab, detector_dir)
+            for role, path in detector_graphs.items():
+                _stamp_metadata(path, role, config)
+            graphs.update(detector_graphs)
+            grounding = {**(grounding or {}), **entries}
         with progress.step(f"writing {out_dir}"):
             manifest = build_manifest(config, graphs, settings.opset, parity, source)
             if grounding is not None:

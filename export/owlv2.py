@@ -46,8 +46,9 @@ class Owlv2Parity:
         return dict(self.__dict__)
 
 
-def write_tokenizer(model_dir: Path, out_dir: Path, length: int) -> tuple[Path, int, bool]:
-    """``tokenizer.json`` of ``model_dir`` into ``out_dir``; its pad id; whether it tokenizes like transformers."""
+def write_tokenizer(model_dir: Path, out_dir: Path, length: int):
+    """``tokenizer.json`` of ``model_dir`` into ``out_dir``; the robot's tokenizer read back from it, its pad
+    id, and whether it tokenizes like transformers."""
     from transformers import AutoTokenizer
 
     try:
@@ -68,15 +69,14 @@ def write_tokenizer(model_dir: Path, out_dir: Path, length: int) -> tuple[Path, 
             agrees = False
             continue
         agrees &= ids[0].tolist() == list(expected["input_ids"]) and mask[0].tolist() == list(expected["attention_mask"])
-    return path, pad_id, agrees
+    return ours, pad_id, agrees
 
 
 def export_owlv2(model: nn.Module, model_dir: Path, out_dir: Path, opset: int,
                  tolerance: float = 5e-3) -> tuple[dict[str, Path], int, Owlv2Parity]:
     """Write both towers and the tokenizer into ``out_dir``; return the graphs, the pad id and the parity."""
     length, side = owlv2_text_length(model), owlv2_input_size(model)
-    _, pad_id, tokenizer_agrees = write_tokenizer(Path(model_dir), out_dir, length)
-    tokenizer = load_json_tokenizer(out_dir / TOKENIZER_FILE)
+    tokenizer, pad_id, tokenizer_agrees = write_tokenizer(Path(model_dir), out_dir, length)
     ids, mask = (np.concatenate(a) for a in zip(*(tokenize_query(tokenizer, p, length, pad_id) for p in CHECK_PROMPTS[:2])))
     text, image = Owlv2TextGraph(model).eval(), Owlv2ImageGraph(model).eval()
     text_example = (torch.from_numpy(ids), torch.from_numpy(mask))

@@ -47,6 +47,16 @@ class Dataset:
     goal_masks: np.ndarray | None = None
 
 
+def episode_files(paths: list[Path]) -> list[Path]:
+    """The .mcap episodes in ``paths`` (directories or files); none is a clear error."""
+    files = []
+    for path in paths:
+        files += sorted(path.glob("*.mcap")) if path.is_dir() else [path]
+    if not files:
+        raise UserError(f"no .mcap episodes in {', '.join(map(str, paths))}: record some with lm-collect")
+    return files
+
+
 def load_episodes(paths: list[Path], order: tuple[str, ...], size: tuple[int, int], stride: int,
                   target_masks: bool = False) -> Dataset:
     """Every ``stride``-th step of each episode, plus its last two steps (where it stops).
@@ -59,20 +69,14 @@ def load_episodes(paths: list[Path], order: tuple[str, ...], size: tuple[int, in
 
         views = len(order)
         streams = tuple(target_stream(v) for v in order)
-        try:
-            data = load_episodes(paths, tuple(order) + streams, size, stride)
-        except UserError as exc:
-            if streams[0] in str(exc):
-                raise UserError(f"{str(exc).split(' has ')[0]} holds no target masks: gsam2-head trains on them, "
-                                "record episodes with lm-collect --target-masks") from None
-            raise
+        first = episode_files(paths)[0]  # one file says how they were recorded; a later gap names its views
+        if f"/goal/{streams[0]}" not in read_episode(first, decode_images=False).topics:
+            raise UserError(f"{first} holds no target masks: gsam2-head trains on them, "
+                            "record episodes with lm-collect --target-masks")
+        data = load_episodes(paths, tuple(order) + streams, size, stride)
         return Dataset(data.views[:, :views].copy(), data.goal_index, data.goals[:, :views].copy(), data.labels,
                        data.episode, data.views[:, views:, ..., 0] > 127, data.goals[:, views:, ..., 0] > 127)
-    files = []
-    for path in paths:
-        files += sorted(path.glob("*.mcap")) if path.is_dir() else [path]
-    if not files:
-        raise UserError(f"no .mcap episodes in {', '.join(map(str, paths))}: record some with lm-collect")
+    files = episode_files(paths)
     views, goal_index, labels, episodes, goals, goal_keys = [], [], [], [], [], {}
     for number, file in enumerate(files):
         episode = read_episode(file)

@@ -42,10 +42,14 @@ def tokenize_prompt(tokenizer, prompt: str, length: int) -> tuple[np.ndarray, np
         raise UserError("the prompt is empty: name the target object, e.g. --prompt 'green chair'")
     if not text.endswith("."):
         text += " ."
-    ids = tokenizer.encode(text).ids
+    return pad_ids(tokenizer.encode(text).ids, prompt, length)
+
+
+def pad_ids(ids: Sequence[int], prompt: str, length: int, pad_id: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A prompt's token ids padded to ``length`` with ``pad_id``, and the attention mask; too long is refused."""
     if len(ids) > length:
         raise UserError(f"the prompt '{prompt}' is {len(ids)} tokens long, the detector takes {length}: shorten it")
-    padded = np.zeros(length, np.int64)
+    padded = np.full(length, pad_id, np.int64)
     padded[: len(ids)] = ids
     mask = np.zeros(length, np.int64)
     mask[: len(ids)] = 1

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 import onnxruntime as ort
 
-from runtime.detector import sigmoid
+from runtime.detector import pad_ids, sigmoid
 from runtime.errors import UserError
 from runtime.grounding import Detection
 
@@ -44,14 +44,8 @@ def tokenize_query(tokenizer, prompt: str, length: int, pad_id: int) -> tuple[np
     text = prompt.strip()
     if not text:
         raise UserError("the prompt is empty: name the target object, e.g. --prompt 'green chair'")
-    ids = tokenizer.encode(text).ids
-    if len(ids) > length:
-        raise UserError(f"the prompt '{prompt}' is {len(ids)} tokens long, the detector takes {length}: shorten it")
-    padded = np.full((1, length), pad_id, np.int64)
-    padded[0, : len(ids)] = ids
-    mask = np.zeros((1, length), np.int64)
-    mask[0, : len(ids)] = 1
-    return padded, mask
+    padded, mask = pad_ids(tokenizer.encode(text).ids, prompt, length, pad_id)
+    return padded[None], mask[None]
 
 
 def letterbox(view: np.ndarray, side: int) -> np.ndarray:
