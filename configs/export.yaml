@@ -22,3 +22,20 @@ grounding:
   # queries that must agree (a top-k tie may swap two proposals; the set of boxes must still match).
   detector_tolerance: 5.0e-3
   detector_min_query_agreement: 0.95
+
+quantization:
+  # lm-export --precision int8 (or fp16) refuses to write a bundle that fails these checks against
+  # fp32 onnxruntime on held-out calibration samples: the encoder's feature cosine similarity
+  # (the lowest over the samples) and the share of samples where all three heads agree.
+  min_feature_cosine: 0.99
+  min_action_agreement: 0.99
+  # Samples (current views + their goal) read from --calibration, and the share held out for the checks.
+  samples: 200
+  holdout: 0.5
+  # Static QDQ activation calibration: minmax, entropy or percentile; images per calibration batch.
+  method: minmax
+  batch: 8
+  # Also try a dynamic-int8 head (kept only when the bundle with it still passes the checks).
+  head: false
+  # Steps timed for the fp32 / low-precision latency in the report (median).
+  latency_runs: 20

@@ -17,6 +17,7 @@ import onnx
 import onnxruntime
 import torch
 
+from export.calibration import Frames
 from export.graphs import ENCODER_INPUT, ENCODER_OUTPUT, HEAD_OUTPUT, export_encoder, export_head, head_inputs
 from export.parity import ParityReport, check_onnx, check_parity
 from export.progress import Progress
@@ -25,6 +26,9 @@ from policy.config import IMAGENET_MEAN, IMAGENET_STD, PolicyConfig
 from policy.model import NavigationPolicy
 from runtime.errors import UserError
 from runtime.manifest import BUNDLE_FORMAT, ENCODER_FILE, HEAD_FILE, MANIFEST_NAME, action_table, sha256_file
+
+
+PRECISIONS = ("fp32", "int8", "fp16")
 
 
 def check_output_dir(out_dir: Path) -> None:
@@ -81,6 +85,7 @@ def build_manifest(
     opset: int,
     parity: ParityReport,
     source: dict[str, Any] | None,
+    precision: str = "fp32",
 ) -> dict[str, Any]:
     height, width = config.image_size
     graph_specs = {}
@@ -117,6 +122,7 @@ def build_manifest(
         "versions": _versions(),
         "parity": parity.to_dict(),
         "source": source or {},
+        "precision": precision,
     }
 
 
@@ -159,6 +165,51 @@ def _export_detector(model: Any, config: PolicyConfig, staging: Path, settings: 
             "detector_parity": parity.to_dict()}
 
 
+def check_precision(precision: str, config: PolicyConfig, calibrated: bool) -> None:
+    """Refuse a precision this policy or machine cannot have, before any slow work."""
+    from export.quantize import DYNAMIC_ENCODERS, STATIC_ENCODERS, gpu_providers
+
+    if precision not in PRECISIONS:
+        raise UserError(f"precision {precision!r} is not one of {', '.join(PRECISIONS)}")
+    if precision == "fp32":
+        return
+    if config.encoder not in STATIC_ENCODERS + DYNAMIC_ENCODERS:
+        raise UserError(f"--precision {precision} applies to ResNet18 and DINOv2 bundles; a {config.encoder} bundle "
+                        "is exported in fp32: drop --precision")
+    if precision == "fp16" and not gpu_providers():
+        raise UserError("--precision fp16 is for the GPU providers (TensorRT, CUDA), which this onnxruntime lacks: "
+                        "on CPU fp16 has no fast kernels and runs slower than fp32; use --precision int8 for a CPU")
+    if not calibrated:
+        raise UserError(f"--precision {precision} needs real frames to calibrate and check on: pass --calibration "
+                        "with recorded episodes (lm-run --record, lm-collect) or a folder of images")
+
+
+def _lower_precision(precision: str, config: PolicyConfig, graphs: dict[str, Path], calibration: Frames,
+                     settings: ExportConfig, progress: Progress) -> tuple[dict[str, Path], Any]:
+    """Swap the checked int8 / fp16 graphs in for the fp32 ones, or refuse with the failed checks."""
+    from export.quantize import gpu_providers, lower_precision
+
+    providers = gpu_providers()[:1] + ["CPUExecutionProvider"] if precision == "fp16" else None
+    with progress.step(f"{precision}: {config.encoder} encoder, checked against fp32 on {calibration.source}"):
+        lowered, report = lower_precision(precision, config.encoder, graphs, config.token_shape, calibration,
+                                          settings.quantization, settings.parity.threads, providers)
+    progress.note(report.summary())
+    if report.note:
+        progress.note(report.note)
+    if not report.passed:
+        raise UserError(f"the {precision} bundle fails its checks, not written: {report.failure()}; calibrate on frames "
+                        "closer to the robot's or try --set quantization.method=entropy, export fp32, or accept the "
+                        "disagreement knowingly with --set quantization.min_action_agreement=X (checked in closed loop)")
+    final = {}
+    for role, path in lowered.items():
+        target = graphs[role]
+        if path != target:
+            path.replace(target)
+            _stamp_metadata(target, role, config)
+        final[role] = target
+    return final, report
+
+
 def export_bundle(
     policy: NavigationPolicy,
     out_dir: str | Path,
@@ -169,6 +220,8 @@ def export_bundle(
     detector: Any = None,
     detector_vocab: Path | None = None,
     detector_dir: Path | None = None,
+    precision: str = "fp32",
+    calibration: Frames | None = None,
 ) -> dict[str, Any]:
     """Export ``policy`` into ``out_dir`` and return the manifest; raise ``UserError`` on any failed check.
 
@@ -183,6 +236,7 @@ def export_bundle(
     has_encoder = policy.encoder is not None
     progress = progress or Progress(quiet=True)
     check_output_dir(out_dir)
+    check_precision(precision, config, calibrated=calibration is not None)
     if (sam2 is not None or detector is not None) and config.encoder != "gsam2-head":
         raise UserError(f"SAM2 and the detector belong to gsam2-head policies, not to a {config.encoder} one: "
                         "drop --sam2-dir / --detector-dir")
@@ -211,6 +265,9 @@ def export_bundle(
         )
         if not parity.passed:
             raise UserError(f"onnxruntime disagrees with PyTorch, bundle not written: {parity.failure()}")
+        precision_report = None
+        if precision != "fp32":
+            graphs, precision_report = _lower_precision(precision, config, graphs, calibration, settings, progress)
         grounding = None
         if sam2 is not None:
             from export.sam2 import export_sam2
@@ -233,9 +290,11 @@ def export_bundle(
             graphs.update(detector_graphs)
             grounding = {**(grounding or {}), **entries}
         with progress.step(f"writing {out_dir}"):
-            manifest = build_manifest(config, graphs, settings.opset, parity, source)
+            manifest = build_manifest(config, graphs, settings.opset, parity, source, precision)
             if grounding is not None:
                 manifest["grounding"] = grounding
+            if precision_report is not None:
+                manifest["quantization"] = precision_report.to_dict()
             (staging / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2) + "\n")
             if out_dir.exists():
                 shutil.rmtree(out_dir)  # a previous bundle, checked by check_output_dir

@@ -51,6 +51,13 @@ def build_parser() -> argparse.ArgumentParser:
                          "or google/owlv2-base-patch16-ensemble (with --detector owlv2) to add")
     weights.add_argument("--detector-vocab", metavar="FILE",
                          help="Grounding DINO's BERT vocab.txt (default: vocab.txt in --detector-dir)")
+    quant = parser.add_argument_group("precision")
+    quant.add_argument("--precision", choices=["fp32", "int8", "fp16"], default="fp32",
+                       help="int8: static QDQ ResNet18 / dynamic int8 DINOv2 encoder, for CPUs; fp16: for TensorRT "
+                       "and CUDA only (default fp32)")
+    quant.add_argument("--calibration", metavar="DATA",
+                       help="int8/fp16: recorded episodes (.mcap file or folder, from lm-run --record or lm-collect) "
+                       "or a folder of images, to calibrate on and check against fp32")
     parser.add_argument("--opset", type=int, help="ONNX opset (default from configs/export.yaml)")
     parser.add_argument("--config", metavar="FILE", help="YAML file layered over configs/export.yaml")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -61,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     # Imported here so that `lm-export --help` answers at once, before torch loads.
-    from export.bundle import check_output_dir, export_bundle
+    from export.bundle import check_output_dir, check_precision, export_bundle
     from export.progress import Progress
     from export.settings import ExportConfig
     from policy.checkpoint import load_checkpoint
@@ -91,6 +98,16 @@ def run(args: argparse.Namespace) -> int:
             dinov2_dir=args.dinov2_dir,
             image_size=image_size,
         )
+    calibration = None
+    if args.calibration and args.precision == "fp32":
+        raise UserError("--calibration is for --precision int8 or fp16: add --precision int8, or drop --calibration")
+    check_precision(args.precision, config, calibrated=bool(args.calibration))
+    if args.calibration:
+        from export.calibration import load_frames
+
+        with progress.step(f"reading calibration frames from {args.calibration}"):
+            calibration = load_frames(args.calibration, config.views, config.image_size, settings.quantization.samples)
+        progress.note(f"{len(calibration)} samples from {calibration.source}")
     sam2 = None
     if args.sam2_dir:
         from policy.sam2 import load_sam2
@@ -117,10 +134,16 @@ def run(args: argparse.Namespace) -> int:
     source = {"checkpoint": str(checkpoint.resolve()), "sha256": sha256_file(checkpoint)}
     manifest = export_bundle(model, out_dir, settings, source=source, progress=progress, sam2=sam2,
                              detector=detector, detector_vocab=vocab,
-                             detector_dir=Path(args.detector_dir) if args.detector_dir else None)
+                             detector_dir=Path(args.detector_dir) if args.detector_dir else None,
+                             precision=args.precision, calibration=calibration)
     parity = manifest["parity"]
+    quantization = manifest.get("quantization")
+    if quantization:
+        print(f"{args.precision}: feature cosine {quantization['min_feature_cosine']:.4f}, all-three agreement "
+              f"{quantization['all_three_agreement']:.1%} on {quantization['samples']} held-out samples, step "
+              f"{quantization['latency_ms'][args.precision]:.1f} ms vs fp32 {quantization['latency_ms']['fp32']:.1f} ms")
     print(
-        f"wrote {out_dir}: {config.encoder}-{config.attention} ({config.pooling} pooling) at {config.image_size[0]}x{config.image_size[1]}, "
+        f"wrote {out_dir} ({args.precision}): {config.encoder}-{config.attention} ({config.pooling} pooling) at {config.image_size[0]}x{config.image_size[1]}, "
         f"graphs {', '.join(spec['file'] for spec in manifest['graphs'].values())}, "
         f"parity max |logit diff| {parity['max_abs_logit_diff']:.1e} on {parity['samples']} inputs"
     )

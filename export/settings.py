@@ -44,11 +44,39 @@ class GroundingExportConfig:
 
 
 @dataclass(frozen=True)
+class QuantizationConfig:
+    # --precision int8 / fp16: checks on held-out calibration samples that the bundle must pass.
+    min_feature_cosine: float = 0.99
+    min_action_agreement: float = 0.99
+    # Samples read from the calibration data (each: current views + goal views), and the share held out.
+    samples: int = 200
+    holdout: float = 0.5
+    # Activation-range calibration of static QDQ: minmax, entropy or percentile; images per batch.
+    method: str = "minmax"
+    batch: int = 8
+    # Also try a dynamic-int8 head; it is kept only if the bundle still passes the checks.
+    head: bool = False
+    # Steps timed for the reported fp32 and low-precision latency (median).
+    latency_runs: int = 20
+
+    def __post_init__(self) -> None:
+        if not 0 < self.min_feature_cosine <= 1 or not 0 < self.min_action_agreement <= 1:
+            raise ValueError("quantization.min_feature_cosine and min_action_agreement must be in (0, 1]")
+        if self.samples < 2 or not 0 < self.holdout < 1:
+            raise ValueError("quantization.samples must be >= 2 and quantization.holdout in (0, 1)")
+        if self.method not in ("minmax", "entropy", "percentile"):
+            raise ValueError(f"quantization.method must be minmax, entropy or percentile, not {self.method!r}")
+        if self.batch < 1 or self.latency_runs < 1:
+            raise ValueError("quantization.batch and quantization.latency_runs must be >= 1")
+
+
+@dataclass(frozen=True)
 class ExportConfig:
     # ONNX opset of the exported graphs.
     opset: int = 18
     parity: ParityConfig = field(default_factory=ParityConfig)
     grounding: GroundingExportConfig = field(default_factory=GroundingExportConfig)
+    quantization: QuantizationConfig = field(default_factory=QuantizationConfig)
 
     def __post_init__(self) -> None:
         if not 17 <= self.opset <= 23:

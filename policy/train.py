@@ -62,42 +62,49 @@ def load_episodes(paths: list[Path], order: tuple[str, ...], size: tuple[int, in
     """Every ``stride``-th step of each episode, plus its last two steps (where it stops).
 
     With ``target_masks`` the episodes must hold each view's target mask (``lm-collect
-    --target-masks``), which come back as ``masks`` and ``goal_masks``.
+    --target-masks``), which come back as ``masks`` and ``goal_masks``, one bool per pixel.
     """
+    files = episode_files(paths)
+    mask_streams: tuple[str, ...] = ()
     if target_masks:
         from drivers.base import target_stream
 
-        views = len(order)
-        streams = tuple(target_stream(v) for v in order)
-        first = episode_files(paths)[0]  # one file says how they were recorded; a later gap names its views
-        if f"/goal/{streams[0]}" not in read_episode(first, decode_images=False).topics:
-            raise UserError(f"{first} holds no target masks: gsam2-head trains on them, "
+        mask_streams = tuple(target_stream(v) for v in order)
+        # One file says how they were recorded; a later gap names its views.
+        if f"/goal/{mask_streams[0]}" not in read_episode(files[0], decode_images=False).topics:
+            raise UserError(f"{files[0]} holds no target masks: gsam2-head trains on them, "
                             "record episodes with lm-collect --target-masks")
-        data = load_episodes(paths, tuple(order) + streams, size, stride)
-        return Dataset(data.views[:, :views].copy(), data.goal_index, data.goals[:, :views].copy(), data.labels,
-                       data.episode, data.views[:, views:, ..., 0] > 127, data.goals[:, views:, ..., 0] > 127)
-    files = episode_files(paths)
-    views, goal_index, labels, episodes, goals, goal_keys = [], [], [], [], [], {}
+
+    def masks_of(frames) -> np.ndarray:
+        return stack_views(frames, mask_streams, size)[..., 0] > 127
+
+    streams = tuple(order) + mask_streams
+    views, masks, goal_index, labels, episodes, goals, goal_masks, goal_keys = [], [], [], [], [], [], [], {}
     for number, file in enumerate(files):
         episode = read_episode(file)
-        if set(order) - set(episode.goal):
-            raise UserError(f"{file} has no goal views for {', '.join(sorted(set(order) - set(episode.goal)))}")
+        if set(streams) - set(episode.goal):
+            raise UserError(f"{file} has no goal views for {', '.join(sorted(set(streams) - set(episode.goal)))}")
         key = episode.metadata.get("goal") or str(file)
         if key not in goal_keys:
             goal_keys[key] = len(goals)
             goals.append(stack_views(episode.goal, order, size))
+            if mask_streams:
+                goal_masks.append(masks_of(episode.goal))
         keep = set(range(0, len(episode.steps), stride)) | {len(episode.steps) - 1, len(episode.steps) - 2}
         for index in sorted(k for k in keep if 0 <= k < len(episode.steps)):
             classes = episode.classes[index]
             frames = episode.steps[index]
-            if classes is None or set(order) - set(frames):
+            if classes is None or set(streams) - set(frames):
                 continue
             views.append(stack_views(frames, order, size))
+            if mask_streams:
+                masks.append(masks_of(frames))
             goal_index.append(goal_keys[key])
             labels.append(classes)
             episodes.append(number)
     return Dataset(np.stack(views), np.asarray(goal_index), np.stack(goals), np.asarray(labels, np.int64),
-                   np.asarray(episodes))
+                   np.asarray(episodes), np.stack(masks) if mask_streams else None,
+                   np.stack(goal_masks) if mask_streams else None)
 
 
 def to_float(views: np.ndarray) -> torch.Tensor:

@@ -119,7 +119,7 @@ def load_policy(args: argparse.Namespace, config, say):
         return model, policy
     policy = Policy.load(model, config.inference)
     say(f"loaded {model} ({policy.manifest.encoder}-{policy.manifest.attention}, "
-        f"{policy.image_size[0]}x{policy.image_size[1]}) on {policy.providers['encoder']}")
+        f"{policy.image_size[0]}x{policy.image_size[1]}, {policy.manifest.precision}) on {policy.providers['encoder']}")
     return model, policy
 
 
@@ -208,14 +208,14 @@ def run(args: argparse.Namespace, config) -> int:
         else:
             mock = MockRobotProcess(robot=zenoh_config.robot, rate_hz=config.mock.rate_hz,
                                     image_size=config.mock.image_size, start_pose=config.mock.start_pose,
-                                    extra_args=["--target-masks"] if policy.streams != policy.views else None).start()
+                                    extra_args=["--target-masks"] if policy.oracle else None).start()
             zenoh_config = dataclasses.replace(zenoh_config, connect=(mock.endpoint,))
             say(f"started lm-mock-robot on {mock.endpoint}")
         driver = ZenohRobot(zenoh_config, policy.streams, connect_timeout_s=config.mock.start_timeout_s)
     else:
         from drivers.spot import SpotRobot
 
-        if policy.streams != policy.views:
+        if policy.oracle:
             raise UserError("grounding.source=oracle needs a simulator's target masks: use it with --mock or lm-eval")
         if not args.goal:
             raise UserError("--robot spot needs --goal DIR (record one with --record-goal DIR at the goal pose)")

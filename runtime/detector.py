@@ -60,6 +60,13 @@ def sigmoid(x: np.ndarray) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-np.clip(x, -80.0, 80.0)))
 
 
+def pixel_box(box: np.ndarray, scale: tuple[float, float], image_hw: tuple[int, int]) -> tuple[float, ...]:
+    """A relative cx-cy-w-h box scaled by (x, y) -> x0-y0-x1-y1 pixels, clipped to the image."""
+    cx, cy, w, h = box[0] * scale[0], box[1] * scale[1], box[2] * scale[0], box[3] * scale[1]
+    height, width = image_hw
+    return tuple(float(v) for v in np.clip([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], 0, [width, height] * 2))
+
+
 def select_boxes(logits: np.ndarray, boxes: np.ndarray, input_ids: np.ndarray, view: str, image_hw: tuple[int, int],
                  box_threshold: float, text_threshold: float) -> list[Detection]:
     """One view's (Q, T) logits and (Q, 4) relative cx-cy-w-h boxes -> detections in its pixels."""
@@ -70,12 +77,7 @@ def select_boxes(logits: np.ndarray, boxes: np.ndarray, input_ids: np.ndarray, v
     best = scores.max(-1)
     keep = (best > box_threshold) & (scores[:, words] > text_threshold).any(-1) if words.any() else np.zeros(len(best), bool)
     height, width = image_hw
-    found = []
-    for q in np.flatnonzero(keep):
-        cx, cy, w, h = boxes[q]
-        box = ((cx - w / 2) * width, (cy - h / 2) * height, (cx + w / 2) * width, (cy + h / 2) * height)
-        found.append(Detection(tuple(float(v) for v in np.clip(box, 0, [width, height] * 2)), float(best[q]), view))
-    return found
+    return [Detection(pixel_box(boxes[q], (width, height), image_hw), float(best[q]), view) for q in np.flatnonzero(keep)]
 
 
 class GroundingDinoDetector:

@@ -27,7 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
     who = parser.add_mutually_exclusive_group(required=True)
     who.add_argument("--model", metavar="BUNDLE", help="bundle directory from lm-export")
     who.add_argument("--expert", action="store_true", help="evaluate the demonstration expert (checks the harness)")
-    parser.add_argument("--episodes", type=int, help="evaluate this many starts, spread over the grid (default: all)")
+    parser.add_argument("--episodes", type=int, help="evaluate this many starts, balanced over radii, angles and headings (default: all)")
+    parser.add_argument("--rate", type=float, help="control rate in Hz (loop.rate_hz), as for lm-run")
     parser.add_argument("--grid", choices=["test", "train"], help="start grid (default: the world's)")
     parser.add_argument("--out", metavar="DIR", help="report.json, trajectories.png, com.png (default eval/<world>-<model>)")
     parser.add_argument("--config", metavar="FILE", help="YAML file layered over configs/runtime.yaml")
@@ -36,12 +37,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def spread(items: list, count: int | None) -> list:
-    """``count`` items evenly spread over ``items`` (all of them when count is None or larger)."""
-    if not count or count >= len(items):
-        return items
-    step = len(items) / count
-    return [items[int(i * step)] for i in range(count)]
+def spread(starts: list, count: int | None) -> list:
+    """``count`` starts balanced over the grid's radii, approach angles and headings.
+
+    The grid is ordered radius x approach x heading, so taking every k-th start can land on one
+    heading only (k = 7 picks only the starts facing away). Each pick is instead the start whose
+    radius, approach and heading have been used least so far (grid order breaks ties), and the
+    picks come back in grid order: any 7 of the 98 test starts cover all 7 headings and angles.
+    """
+    if not count or count >= len(starts):
+        return starts
+    uses: dict[tuple[str, float], int] = {}
+    keys = [(("R", s.radius_m), ("A", s.approach_deg), ("O", s.heading_deg)) for s in starts]
+    chosen: set[int] = set()
+    for _ in range(count):
+        best = min((i for i in range(len(starts)) if i not in chosen),
+                   key=lambda i: (sum(uses.get(k, 0) for k in keys[i]), i))
+        chosen.add(best)
+        for k in keys[best]:
+            uses[k] = uses.get(k, 0) + 1
+    return [starts[i] for i in sorted(chosen)]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -51,19 +66,20 @@ def run(args: argparse.Namespace) -> int:
     from runtime.eval_plots import plot_report
     from runtime.evaluate import SimLink, evaluation_report, format_table, run_episode
     from runtime.expert import ExpertPolicy
-    from runtime.cli import load_policy
+    from runtime.cli import load_policy, startup_check
     from runtime.settings import RuntimeConfig
 
     say = (lambda text: None) if args.quiet else (lambda text: print(f"lm-eval: {text}", file=sys.stderr))
-    config = load_config(RuntimeConfig, default_config_path("runtime"), args.config, args.overrides)
+    rate = [f"loop.rate_hz={args.rate}"] if args.rate is not None else []
+    config = load_config(RuntimeConfig, default_config_path("runtime"), args.config, [*args.overrides, *rate])
     world = load_world(args.world)
     model_name = "expert" if args.expert else str(Path(args.model))
     policy = None if args.expert else load_policy(args, config, say)[1]
-    oracle = policy is not None and policy.streams != policy.views
+    oracle = policy is not None and policy.oracle
     robot = f"lastmeter/eval-{os.getpid()}"
     config = dataclasses.replace(config, zenoh=dataclasses.replace(config.zenoh, robot=robot))
     out_dir = Path(args.out) if args.out else Path("eval") / f"{world.path.stem}-{Path(model_name).name}"
-    records = []
+    records, rate_check = [], None
     started = time.monotonic()
     with MockRobotProcess(robot=robot, rate_hz=config.mock.rate_hz, image_size=config.mock.image_size,
                           world=str(world.path), extra_args=["--target-masks"] if oracle else None) as mock:
@@ -83,6 +99,8 @@ def run(args: argparse.Namespace) -> int:
                 policy = ExpertPolicy(goal, link.pose, config.expert)
             goal_frames = driver.goal_frames()
             policy.set_goal({v: f.image for v, f in goal_frames.frames.items()}, world.prompt)
+            if not args.expert:  # a bundle too slow for the rate would only collect too_many_misses
+                rate_check = startup_check(policy, driver, config, say)
             starts = spread(world.starts(goal, args.grid), args.episodes)
             say(f"{world.name}: {len(starts)} starts, goal {tuple(round(v, 2) for v in goal)}, model {model_name}")
             for index, start in enumerate(starts, 1):
@@ -98,7 +116,8 @@ def run(args: argparse.Namespace) -> int:
                 link.close()
     report = evaluation_report(world.name, model_name, records, goal, {
         "target_pose": info["target_pose"], "world_file": str(world.path), "rate_hz": config.loop.rate_hz,
-        "wall_time_s": time.monotonic() - started})
+        "wall_time_s": time.monotonic() - started, "precision": None if args.expert else policy.manifest.precision,
+        "startup_check": rate_check.to_dict() if rate_check else None})
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     plots = plot_report(report, out_dir)

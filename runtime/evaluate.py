@@ -147,9 +147,7 @@ def run_episode(policy, driver, link: SimLink, config: RuntimeConfig, start: Sta
         if set(frames) >= set(policy.views) and all(f.stamp_s > reset_at for f in frames.values()):
             break
         time.sleep(0.01)
-    restart = getattr(policy, "restart", None)  # a grounded policy follows the goal's boxes again
-    if restart is not None:
-        restart()
+    policy.restart()  # a grounded policy follows the goal's boxes afresh
     path = [start.pose]
 
     def record(step_record):

@@ -51,9 +51,18 @@ class ExpertPolicy:
     image_size: tuple[int, int] = (224, 224)
     has_goal: bool = True
 
+    oracle: bool = False
+
     @property
     def providers(self) -> dict[str, str]:
         return {"encoder": "expert (ground-truth pose)"}
+
+    @property
+    def streams(self) -> tuple[str, ...]:
+        return self.views
+
+    def restart(self) -> None:
+        """Nothing to forget: each decision comes from the current pose alone."""
 
     def set_goal(self, goal_views: Mapping[str, np.ndarray], prompt: str | None = None) -> None:
         self.has_goal = True

@@ -69,6 +69,11 @@ class Manifest:
     graphs: dict[str, GraphSpec]
     raw: dict[str, Any]
 
+    @property
+    def precision(self) -> str:
+        """fp32, int8 (quantized encoder) or fp16 (for TensorRT / CUDA); bundles before precisions are fp32."""
+        return str(self.raw.get("precision", "fp32"))
+
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "manifest") -> "Manifest":
         fmt = data.get("format")

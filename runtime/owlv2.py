@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 import onnxruntime as ort
 
-from runtime.detector import pad_ids, sigmoid
+from runtime.detector import pad_ids, pixel_box, sigmoid
 from runtime.errors import UserError
 from runtime.grounding import Detection
 
@@ -62,14 +62,9 @@ def select_patches(logits: np.ndarray, boxes: np.ndarray, view: str, image_hw: t
                    threshold: float) -> list[Detection]:
     """One view's (P, Q) logits and (P, 4) boxes relative to its letterbox -> detections in its pixels."""
     scores = sigmoid(logits).max(-1)
-    height, width = image_hw
-    side = max(height, width)
-    found = []
-    for p in np.flatnonzero(scores > threshold):
-        cx, cy, w, h = boxes[p] * side
-        box = np.clip([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], 0, [width, height] * 2)
-        found.append(Detection(tuple(float(v) for v in box), float(scores[p]), view))
-    return found
+    side = max(image_hw)  # the letterbox is square, the view at its top left
+    return [Detection(pixel_box(boxes[p], (side, side), image_hw), float(scores[p]), view)
+            for p in np.flatnonzero(scores > threshold)]
 
 
 class Owlv2Detector:

@@ -65,16 +65,26 @@ def session_options(config: InferenceConfig) -> ort.SessionOptions:
     return options
 
 
-def provider_list(config: InferenceConfig) -> list:
-    """The configured providers that this onnxruntime build has, with their options."""
+GPU_PROVIDERS = ("TensorrtExecutionProvider", "CUDAExecutionProvider")
+
+
+def provider_list(config: InferenceConfig, precision: str = "fp32") -> list:
+    """The configured providers that this onnxruntime build has, with their options.
+
+    An fp16 bundle turns on TensorRT's fp16 kernels, and is refused where no GPU provider is
+    left: onnxruntime's CPU provider has no fast fp16 kernels.
+    """
     available = set(ort.get_available_providers())
     chosen = []
     for name in config.providers:
         if name not in available:
             log.info("execution provider %s is not in this onnxruntime build: skipped", name)
             continue
-        if name == "TensorrtExecutionProvider" and config.trt_cache_dir:
-            chosen.append((name, {"trt_engine_cache_enable": True, "trt_engine_cache_path": config.trt_cache_dir}))
+        if name == "TensorrtExecutionProvider" and (config.trt_cache_dir or precision == "fp16"):
+            options: dict[str, object] = {"trt_fp16_enable": True} if precision == "fp16" else {}
+            if config.trt_cache_dir:
+                options.update(trt_engine_cache_enable=True, trt_engine_cache_path=config.trt_cache_dir)
+            chosen.append((name, options))
         else:
             chosen.append(name)
     if not chosen:
@@ -82,6 +92,10 @@ def provider_list(config: InferenceConfig) -> list:
             f"none of the execution providers {', '.join(config.providers)} is available "
             f"(this onnxruntime has {', '.join(sorted(available))}): fix inference.providers"
         )
+    names = [p if isinstance(p, str) else p[0] for p in chosen]
+    if precision == "fp16" and not set(names) & set(GPU_PROVIDERS):
+        raise UserError(f"this bundle is fp16, for TensorRT or CUDA, and only {', '.join(names)} is available here "
+                        "(fp16 runs slower than fp32 on CPU): export it with --precision int8 or fp32 for this machine")
     return chosen
 
 
@@ -110,7 +124,7 @@ def open_sessions(bundle: Path, manifest: Manifest, names: tuple[str, ...],
 
     A provider that silently fell back (CUDA or TensorRT libraries missing) is logged.
     """
-    providers = provider_list(config)
+    providers = provider_list(config, manifest.precision)
     options = session_options(config)
     sessions = {}
     for name in names:
@@ -147,6 +161,11 @@ class BundleRunner:
     def streams(self) -> tuple[str, ...]:
         """The camera streams ``prepare`` needs: the views (and, for oracle grounding, their masks)."""
         return self.views
+
+    @property
+    def oracle(self) -> bool:
+        """True when the target's masks come from the simulator, not the bundle (grounding.source=oracle)."""
+        return False
 
     def restart(self) -> None:
         """Forget what earlier steps left behind (nothing for a plain bundle); the goal is kept."""

@@ -12,24 +12,42 @@ import cv2
 import numpy as np
 
 
+def shrink(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Area-averaged downscale to ``size``, the whole-number part of the ratio first.
+
+    OpenCV's area filter is a plain box average, and fast, at whole-number ratios; a camera's
+    480x640 to 224x224 is not one. Halving first (480x640 -> 240x320) and then averaging the small
+    rest takes half the time of one area resize, within about 2 grey levels of it.
+    """
+    height, width = size
+    ratio = min(image.shape[0] // height, image.shape[1] // width)
+    if ratio >= 2:
+        image = cv2.resize(image, (image.shape[1] // ratio, image.shape[0] // ratio), interpolation=cv2.INTER_AREA)
+    if image.shape[:2] != (height, width):
+        image = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
+    return image
+
+
 def prepare_view(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """Any uint8 camera image -> RGB uint8 (H, W, 3) at ``size`` (height, width).
 
-    Greyscale (H, W) or (H, W, 1) images become three equal channels; downscaling uses area
-    interpolation (no aliasing), upscaling bilinear.
+    Greyscale (H, W) or (H, W, 1) images become three equal channels (after resizing: a third of
+    the work); downscaling averages areas (no aliasing), upscaling is bilinear.
     """
     if image.dtype != np.uint8:
         raise ValueError(f"frames must be uint8, not {image.dtype}")
     if image.ndim == 3 and image.shape[2] == 1:
         image = image[:, :, 0]
-    if image.ndim == 2:
-        image = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
-    elif image.ndim != 3 or image.shape[2] != 3:
+    if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3):
         raise ValueError(f"frames must be (H, W), (H, W, 1) or (H, W, 3), not {image.shape}")
     height, width = size
     if image.shape[:2] != (height, width):
-        shrinking = image.shape[0] > height or image.shape[1] > width
-        image = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR)
+        if image.shape[0] > height or image.shape[1] > width:
+            image = shrink(image, size)
+        else:
+            image = cv2.resize(image, (width, height), interpolation=cv2.INTER_LINEAR)
+    if image.ndim == 2:
+        image = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
     return np.ascontiguousarray(image)
 
 

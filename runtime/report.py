@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,16 @@ def percentiles(values: list[float]) -> dict[str, float | None]:
         "p99": float(np.percentile(array, 99)),
         "max": float(array.max()),
     }
+
+
+def max_rss_mb() -> float | None:
+    """Peak resident memory of this process (MB): what the robot's computer must spare for the runtime."""
+    try:
+        import resource
+    except ImportError:  # not on Windows
+        return None
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / (1 << 20) if sys.platform == "darwin" else peak / 1024
 
 
 def build_report(result: EpisodeResult, model: str, providers: dict[str, str], extra: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -53,6 +64,7 @@ def build_report(result: EpisodeResult, model: str, providers: dict[str, str], e
         "provider": providers.get("encoder") or next(iter(providers.values()), ""),
         "providers": providers,
         "model": model,
+        "max_rss_mb": max_rss_mb(),
     }
     report.update(extra or {})
     return report
@@ -75,6 +87,8 @@ def format_report(report: dict[str, Any]) -> str:
     lines.append(f"{'total-infer':<12}{cell(row['p50'])}{cell(row['p95'])}{cell(row['p99'])}{cell(row['max'])}")
     if report.get("holdable_hz"):
         lines.append(f"holdable rate: {report['holdable_hz']:.1f} Hz (p95 step)")
+    if report.get("max_rss_mb"):
+        lines.append(f"peak memory: {report['max_rss_mb']:.0f} MB RSS (this process: runtime, driver, bundle)")
     stops = ", ".join(f"{k} x{v}" for k, v in report["safety_stops"].items()) or "none"
     lines.append(f"deadline misses: {report['deadline_misses']}; safety stops: {stops}")
     return "\n".join(lines)

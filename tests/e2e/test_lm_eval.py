@@ -21,3 +21,14 @@ def test_a_short_lm_eval_with_the_expert_scores_every_episode(tmp_path):
     assert all(e["outcome"] == "reached" for e in report["episodes"])
     assert (tmp_path / "trajectories.png").stat().st_size > 1000 and (tmp_path / "com.png").is_file()
     assert "T-30 cm, R-10 deg" in result.stdout  # the thesis-shaped table
+
+
+def test_lm_eval_refuses_a_bundle_too_slow_for_its_rate_before_any_episode(tiny_bundle, tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "runtime.eval_cli", "--world", "map2", "--model", tiny_bundle, "--episodes", "2",
+         "--out", tmp_path, "--set", "loop.budget_ms=0.05"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
+    errors = [line for line in result.stderr.splitlines() if line.startswith("lm-eval: error:")]
+    assert len(errors) == 1 and "over the 0.05 ms budget" in errors[0] and "it can hold" in errors[0], result.stderr
+    assert "[1/2]" not in result.stderr and not (tmp_path / "report.json").exists()

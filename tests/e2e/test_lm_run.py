@@ -45,6 +45,7 @@ def test_lm_run_mock_starts_its_mock_drives_it_and_reports_every_key(tiny_bundle
     assert data["steps"] == 12 and data["provider"] == "CPUExecutionProvider"
     assert 3.0 < data["loop_hz"] < 6.0
     assert "p99" in result.stdout and "deadline misses" in result.stdout  # the printed table
+    assert data["max_rss_mb"] > 50 and "peak memory" in result.stdout  # the runtime process's own peak
 
 
 def test_a_killed_runtime_leaves_the_mock_stopped_within_the_ttl(mock_robot, observer, tiny_bundle):

@@ -100,3 +100,13 @@ def test_unavailable_providers_are_skipped_and_none_at_all_is_an_error(tiny_bund
     assert policy.providers["head"] == "CPUExecutionProvider"
     with pytest.raises(UserError, match="none of the execution providers"):
         Policy.load(tiny_bundle, InferenceConfig(providers=("NoSuchExecutionProvider",)))
+
+
+def test_an_fp16_bundle_is_refused_where_only_the_cpu_provider_is_left():
+    from runtime.policy import provider_list
+    from runtime.settings import InferenceConfig
+
+    config = InferenceConfig(providers=("CPUExecutionProvider",))
+    assert provider_list(config, "int8") == ["CPUExecutionProvider"]
+    with pytest.raises(UserError, match="this bundle is fp16, for TensorRT or CUDA"):
+        provider_list(config, "fp16")

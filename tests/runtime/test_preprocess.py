@@ -27,3 +27,22 @@ def test_a_missing_view_or_bad_frame_is_named():
         stack_views({"front": np.zeros((8, 8, 3), np.uint8)}, ("front", "back"), (8, 8))
     with pytest.raises(ValueError, match="uint8"):
         prepare_view(np.zeros((8, 8, 3), np.float32), (8, 8))
+
+
+def test_a_camera_frame_shrinks_like_one_area_resize():
+    import cv2
+
+    rng = np.random.default_rng(0)
+    x = np.arange(640)[None, :, None]
+    frame = np.clip(128 + 100 * np.sin(x / 9.0) + rng.integers(-20, 20, (480, 640, 3)), 0, 255).astype(np.uint8)
+    out = prepare_view(frame, (224, 224))
+    reference = cv2.resize(frame, (224, 224), interpolation=cv2.INTER_AREA)
+    assert out.shape == (224, 224, 3)
+    assert np.abs(out.astype(int) - reference).mean() < 3  # both average areas: no aliasing
+
+
+def test_a_grey_frame_is_resized_before_it_becomes_rgb():
+    grey = np.tile(np.arange(640, dtype=np.uint8)[None, :], (480, 1))
+    out = prepare_view(grey, (224, 224))
+    assert out.shape == (224, 224, 3)
+    assert (out[..., 0] == out[..., 1]).all() and (out[..., 1] == out[..., 2]).all()

@@ -1,0 +1,359 @@
+"""``lm-bench``: one policy step four ways, side by side on the same frames, in one run.
+
+    lm-bench [CKPT] [--sizes 224,448] [--frames DATA] [--steps 20] [--json lm-bench.json]
+
+(a) the thesis authors' way: torch eager, goal views re-encoded every step, frames resized to
+    640x480 and then the encoder's own transform (resize to 256/224 of the input, centre crop);
+(b) torch eager with the goal encoded once (the reference the bundles must act like);
+(c) the bundle in fp32 and (d) in int8 (static QDQ calibrated on half the frames, timed and
+    checked on the other half), with onnxruntime, as ``lm-run`` steps it (preprocessing included).
+Each at every input size. Where onnxruntime has the CUDA or TensorRT provider, (c) and (d) run on
+each of them too, with (e) an fp16 bundle.
+Without a checkpoint it measures the built-in default model (random ResNet18-uni).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from runtime.errors import UserError, run_reporting_errors
+
+AUTHORS_FRAME = (480, 640)  # height, width: the authors resize every camera frame to 640x480
+
+
+@dataclass
+class Row:
+    """One way of stepping the policy at one input size."""
+
+    size: int
+    key: str
+    name: str
+    provider: str
+    median_ms: float | None = None
+    p99_ms: float | None = None
+    speedup_vs_a: float | None = None
+    agreement_with_b: dict[str, float] = field(default_factory=dict)
+    note: str = ""
+
+
+def render_samples(world_name: str, count: int, views: tuple[str, ...]) -> tuple[list, str]:
+    """Camera-sized frames of the mock world at the thesis' test starts, with the goal's views."""
+    from drivers.mock.scene import SceneRenderer
+    from drivers.mock.world import load_world
+    from runtime.eval_cli import spread
+
+    world = load_world(world_name)
+    placed = {world.target_body: world.target_pose} if world.target_pose else None
+    renderer = SceneRenderer(world.scene, AUTHORS_FRAME, views, body_poses=placed, target_body=world.target_body)
+    try:
+        goal_pose = world.goal_pose(renderer.body_pose(world.target_body))
+        goal = renderer.render(*goal_pose)
+        starts = spread(world.starts(goal_pose, "test"), count)
+        return [(renderer.render(*start.pose), goal) for start in starts], f"{len(starts)} renders of {world.name}"
+    finally:
+        renderer.close()
+
+
+def authors_views(images: dict[str, np.ndarray], views: tuple[str, ...], side: int):
+    """The authors' preprocessing: 640x480, resize the short side to side*256/224, centre crop, [0, 1]."""
+    import cv2
+    import torch
+    import torch.nn.functional as F
+
+    short = round(side * 256 / 224)
+    out = []
+    for view in views:
+        frame = cv2.resize(images[view], AUTHORS_FRAME[::-1], interpolation=cv2.INTER_LINEAR)
+        tensor = torch.from_numpy(frame).permute(2, 0, 1).unsqueeze(0).float().div(255)
+        height, width = short, round(short * AUTHORS_FRAME[1] / AUTHORS_FRAME[0])
+        tensor = F.interpolate(tensor, size=(height, width), mode="bilinear", antialias=True, align_corners=False)
+        top, left = (height - side) // 2, (width - side) // 2
+        out.append(tensor[:, :, top:top + side, left:left + side])
+    return torch.cat(out).unsqueeze(0)  # (1, V, 3, side, side)
+
+
+def time_steps(step: Callable[[int], Any], count: int, warmup: int, steps: int) -> np.ndarray:
+    """Milliseconds of ``steps`` calls after ``warmup`` ones, cycling over ``count`` samples."""
+    for k in range(warmup):
+        step(k % count)
+    times = []
+    for k in range(steps):
+        start = time.perf_counter()
+        step(k % count)
+        times.append((time.perf_counter() - start) * 1e3)
+    return np.asarray(times)
+
+
+def agreement(classes: list[tuple[int, ...]], reference: list[tuple[int, ...]]) -> dict[str, float]:
+    got, ref = np.asarray(classes), np.asarray(reference)
+    same = got == ref
+    return {**{head: float(same[:, i].mean()) for i, head in enumerate(("x", "y", "yaw"))},
+            "all_three": float(same.all(axis=1).mean())}
+
+
+class TorchSteps:
+    """(a) and (b): the PyTorch policy stepped the authors' way and with the goal cached."""
+
+    def __init__(self, policy, samples: list, side: int) -> None:
+        import torch
+
+        from export.graphs import EncoderGraph
+        from runtime.preprocess import stack_views
+
+        self.torch, self.policy, self.samples, self.side = torch, policy, samples, side
+        self.views = tuple(policy.config.views)
+        self.encoder = EncoderGraph(policy).eval()
+        self.stack = lambda images: torch.from_numpy(stack_views(images, self.views, (side, side)))
+        self._goal: tuple[int, Any] | None = None
+
+    def authors(self, index: int) -> tuple[int, ...]:
+        current, goal = self.samples[index]
+        with self.torch.inference_mode():
+            logits = self.policy(authors_views(current, self.views, self.side), authors_views(goal, self.views, self.side))
+        return tuple(int(c) for c in logits[0].argmax(-1))
+
+    def cached(self, index: int) -> tuple[int, ...]:
+        current, goal = self.samples[index]
+        with self.torch.inference_mode():
+            if self._goal is None or self._goal[0] != id(goal):
+                self._goal = (id(goal), self.encoder(self.stack(goal)).unsqueeze(0))
+            logits = self.policy.head(self.encoder(self.stack(current)).unsqueeze(0), self._goal[1])
+        return tuple(int(c) for c in logits[0].argmax(-1))
+
+
+class BundleSteps:
+    """(c) and (d): a bundle stepped by the runtime's own ``Policy``, preprocessing included."""
+
+    def __init__(self, bundle: Path, samples: list, inference, provider: str) -> None:
+        from runtime.policy import Policy
+
+        providers = (provider,) if provider == "CPUExecutionProvider" else (provider, "CPUExecutionProvider")
+        self.policy = Policy.load(bundle, dataclasses.replace(inference, providers=providers))
+        self.provider = self.policy.providers["encoder"]
+        self.samples = samples
+        self._goal: int | None = None
+
+    def step(self, index: int) -> tuple[int, ...]:
+        current, goal = self.samples[index]
+        if self._goal != id(goal):
+            self.policy.set_goal(goal)
+            self._goal = id(goal)
+        return self.policy.step(current).classes
+
+
+def load_policy(checkpoint: str | None, side: int, resnet_weights: str | None, dinov2_dir: str | None):
+    import torch
+
+    from policy import PolicyConfig, build_policy
+    from policy.checkpoint import load_checkpoint
+
+    if checkpoint is None:
+        from export.default_bundle import SEED
+
+        torch.manual_seed(SEED)
+        return build_policy(PolicyConfig(image_size=(side, side))).eval(), "built-in default (random ResNet18-uni)"
+    policy, _ = load_checkpoint(checkpoint, resnet_weights=resnet_weights, dinov2_dir=dinov2_dir, image_size=(side, side))
+    return policy.eval(), str(checkpoint)
+
+
+def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: list, work: Path,
+               say: Callable[[str], None]) -> tuple[list[Row], dict[str, Any]]:
+    from export.bundle import export_bundle
+    from export.calibration import prepare
+    from export.quantize import gpu_providers
+    from export.settings import ExportConfig, ParityConfig, QuantizationConfig
+
+    policy, _ = load_policy(args.checkpoint, side, args.resnet_weights, args.dinov2_dir)
+    if policy.encoder is None:
+        raise UserError("lm-bench steps image encoders; a gsam2-head checkpoint has none: bench a ResNet18 or DINOv2 policy")
+    views = tuple(policy.config.views)
+    settings = ExportConfig(parity=ParityConfig(samples=2, threads=args.threads))
+    say(f"{side}x{side}: exporting the fp32 and int8 bundles")
+    export_bundle(policy, work / f"fp32-{side}", settings)
+    # The bench measures an int8 bundle even where lm-export would refuse it, and says so: the
+    # export's checks are recorded, not enforced, here.
+    measured = dataclasses.replace(settings, quantization=QuantizationConfig(min_feature_cosine=1e-9,
+                                                                             min_action_agreement=1e-9))
+    int8_dir, int8_error = work / f"int8-{side}", ""
+    calibration_frames = prepare(calibration, views, (side, side), "calibration half")
+    try:
+        int8_report = export_bundle(policy, int8_dir, measured, precision="int8",
+                                    calibration=calibration_frames)["quantization"]
+    except UserError as exc:
+        int8_report, int8_error = None, str(exc)
+    int8_note = ""
+    if int8_report is not None:
+        int8_report = {**int8_report, **export_verdict(int8_report, settings.quantization)}
+        if not int8_report["passed"]:
+            int8_note = f"lm-export would refuse it: {int8_report['failure']}"
+    gpus = gpu_providers()
+    fp16_dir, fp16_error = work / f"fp16-{side}", ""
+    if gpus:
+        try:
+            export_bundle(policy, fp16_dir, settings, precision="fp16", calibration=calibration_frames)
+        except UserError as exc:
+            fp16_error = str(exc)
+
+    torch_steps = TorchSteps(policy, samples, side)
+    count = len(samples)
+    rows: list[Row] = []
+    reference = [torch_steps.cached(i) for i in range(count)]
+
+    def measure(key: str, name: str, provider: str, step: Callable[[int], tuple[int, ...]], check: bool) -> Row:
+        say(f"{side}x{side}: ({key}) {name} on {provider}")
+        times = time_steps(step, count, args.warmup, args.steps)
+        row = Row(side, key, name, provider, float(np.median(times)), float(np.percentile(times, 99)))
+        if check:
+            row.agreement_with_b = agreement([step(i) for i in range(count)], reference)
+        return row
+
+    rows.append(measure("a", "torch eager, goal re-encoded, authors' preprocessing", "torch CPU", torch_steps.authors, True))
+    rows.append(measure("b", "torch eager, goal cached", "torch CPU", torch_steps.cached, False))
+    for provider in ["CPUExecutionProvider"] + gpus:
+        suffix = "" if provider == "CPUExecutionProvider" else f" [{provider.replace('ExecutionProvider', '')}]"
+        bundles = [("c", "bundle fp32", work / f"fp32-{side}", "")]
+        bundles.append(("d", "bundle int8", int8_dir, "" if int8_report is not None else int8_error))
+        if provider != "CPUExecutionProvider":
+            bundles.append(("e", "bundle fp16", fp16_dir, fp16_error))
+        for key, name, bundle, error in bundles:
+            if error:
+                rows.append(Row(side, key + suffix, name, provider, note=f"not built: {error}"))
+                continue
+            steps = BundleSteps(bundle, samples, args.inference, provider)
+            rows.append(measure(key + suffix, name, steps.provider, steps.step, True))
+            rows[-1].note = int8_note if key == "d" else ""
+    baseline = rows[0].median_ms
+    for row in rows:
+        if row.median_ms:
+            row.speedup_vs_a = baseline / row.median_ms
+    return rows, {"int8_checks": int8_report, "int8_error": int8_error}
+
+
+def export_verdict(report: dict[str, Any], required) -> dict[str, Any]:
+    """Whether ``lm-export`` with ``required`` (its quantization settings) would ship this int8 bundle."""
+    problems = []
+    if report["min_feature_cosine"] < required.min_feature_cosine:
+        problems.append(f"feature cosine {report['min_feature_cosine']:.4f} < {required.min_feature_cosine}")
+    if report["all_three_agreement"] < required.min_action_agreement:
+        problems.append(f"all-three agreement {report['all_three_agreement']:.1%} < {required.min_action_agreement:.0%} "
+                        f"on its {report['samples']} held-out calibration samples")
+    return {"passed": not problems, "failure": "; ".join(problems),
+            "min_feature_cosine_required": required.min_feature_cosine,
+            "min_agreement_required": required.min_action_agreement}
+
+
+def format_table(rows: list[Row]) -> str:
+    lines = [f"{'size':>5} {'':4} {'way':<55} {'provider':<26} {'median ms':>9} {'p99 ms':>8} {'vs (a)':>7} "
+             f"{'agree x/y/yaw/all with (b)':>26}"]
+    for row in rows:
+        agree = "/".join(f"{row.agreement_with_b[k] * 100:.0f}" for k in ("x", "y", "yaw", "all_three")) \
+            if row.agreement_with_b else "-"
+        timing = (f"{row.median_ms:9.1f} {row.p99_ms:8.1f} {row.speedup_vs_a:6.1f}x" if row.median_ms is not None
+                  else f"{'-':>9} {'-':>8} {'-':>7}")
+        lines.append(f"{row.size:>5} ({row.key}) {row.name:<55} {row.provider:<26} {timing} {agree:>26}"
+                     + (f"  {row.note}" if row.note else ""))
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="lm-bench", description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoint", nargs="?", help="a lastmeter checkpoint (default: the built-in random ResNet18-uni)")
+    parser.add_argument("--sizes", default="224,448", help="input sizes of the bundles, comma-separated (default 224,448)")
+    parser.add_argument("--frames", metavar="DATA",
+                        help="recorded episodes or a folder of images (default: renders of --world at its test starts)")
+    parser.add_argument("--world", default="map2", help="world rendered when no --frames are given (default map2)")
+    parser.add_argument("--samples", type=int, default=64, help="frame sets: half calibrate int8, half are stepped (default 64)")
+    parser.add_argument("--steps", type=int, default=20, help="timed steps per way, after the warm-up (default 20)")
+    parser.add_argument("--warmup", type=int, default=3, help="untimed steps first (default 3)")
+    parser.add_argument("--threads", type=int, default=0,
+                        help="torch and onnxruntime threads (default: torch's, and inference.threads)")
+    parser.add_argument("--config", metavar="FILE", help="runtime YAML over configs/runtime.yaml (its inference: section)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="runtime setting for the bundles' sessions, e.g. --set inference.spinning=true")
+    parser.add_argument("--json", default="lm-bench.json", metavar="FILE", help="where the figures go (default lm-bench.json)")
+    parser.add_argument("--work", metavar="DIR", help="keep the exported bundles here (default: a temporary directory)")
+    parser.add_argument("--resnet-weights", metavar="PATH", help="torchvision resnet18 weights for a checkpoint without them")
+    parser.add_argument("--dinov2-dir", metavar="PATH", help="local facebook/dinov2-small for a checkpoint without it")
+    parser.add_argument("-q", "--quiet", action="store_true")
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
+    except ValueError:
+        raise UserError(f"--sizes {args.sizes!r} is not a comma-separated list of sizes such as 224,448") from None
+    if not sizes or min(sizes) < 32:
+        raise UserError(f"--sizes {args.sizes!r}: every size must be at least 32")
+    if args.steps < 20:
+        raise UserError(f"--steps {args.steps}: a median and p99 need at least 20 timed steps")
+    if args.samples < 4:
+        raise UserError(f"--samples {args.samples}: at least 4 (half calibrate, half are stepped)")
+    say = (lambda text: None) if args.quiet else (lambda text: print(f"lm-bench: {text}", file=sys.stderr, flush=True))
+    import onnxruntime
+    import torch
+
+    from configs import default_config_path
+    from runtime.config import load_config
+    from runtime.settings import RuntimeConfig
+
+    inference = load_config(RuntimeConfig, default_config_path("runtime"), args.config, args.overrides).inference
+    if args.threads:
+        torch.set_num_threads(args.threads)
+        inference = dataclasses.replace(inference, threads=args.threads)
+    args.inference = inference
+    from policy import PolicyConfig
+
+    views = tuple(PolicyConfig().views)
+    if args.frames:
+        from export.calibration import load_samples
+
+        frames, source = load_samples(args.frames, views, args.samples)
+    else:
+        frames, source = render_samples(args.world, args.samples, views)
+    if len(frames) < 4:
+        raise UserError(f"{source} gave {len(frames)} sample(s): lm-bench needs 4 at least")
+    calibration, samples = frames[0::2], frames[1::2]
+    say(f"{len(frames)} frame sets from {source}: {len(calibration)} calibrate int8, {len(samples)} are stepped")
+    rows, checks = [], {}
+    with tempfile.TemporaryDirectory(prefix="lm-bench-") as tmp:
+        work = Path(args.work) if args.work else Path(tmp)
+        work.mkdir(parents=True, exist_ok=True)
+        for side in sizes:
+            size_rows, checks[side] = bench_size(args, side, calibration, samples, work, say)
+            rows += size_rows
+    print(format_table(rows))
+    result = {
+        "checkpoint": args.checkpoint or "built-in default (random ResNet18-uni)",
+        "frames": source, "stepped_samples": len(samples), "steps": args.steps, "warmup": args.warmup,
+        "threads": args.threads or os.cpu_count(), "inference": dataclasses.asdict(inference), "machine": {"cpu": platform.processor() or platform.machine(),
+                                                                "cores": os.cpu_count(), "system": platform.platform()},
+        "versions": {"torch": torch.__version__, "onnxruntime": onnxruntime.__version__},
+        "gpu": torch.cuda.is_available() or any("CUDA" in p or "Tensorrt" in p
+                                                for p in onnxruntime.get_available_providers()),
+        "rows": [asdict(row) for row in rows], "int8": {str(k): v for k, v in checks.items()},
+    }
+    Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {args.json}" + ("" if result["gpu"] else "; no GPU provider on this machine: CPU rows only"))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return run_reporting_errors("lm-bench", lambda: run(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,268 @@
+"""int8 and fp16 encoders (and optionally heads), and the checks that decide whether they ship.
+
+- CNN encoders (ResNet18): static QDQ, per-channel int8 weights, activations calibrated on real
+  frames. Dynamic int8 would turn every convolution into ConvInteger, which is 4-12x slower than
+  fp32 on x86 CPUs.
+- Transformer encoders (DINOv2): dynamic int8 of the MatMul/Gemm weights (activations quantized
+  per call); the patch-embedding convolution stays fp32 for the same reason.
+- The head: fp32, unless ``quantization.head`` asks for dynamic int8 and it passes the checks.
+- fp16: weights converted with the I/O kept as they are; only the GPU providers have fast fp16
+  kernels, so it is for TensorRT and CUDA.
+
+The checks compare the quantized bundle with fp32 onnxruntime on held-out real frames: the
+encoder's feature cosine similarity, and per-head and all-three action agreement.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import onnxruntime as ort
+
+from export.calibration import Frames
+from export.graphs import ENCODER_INPUT, HEAD_INPUTS
+from runtime.errors import UserError
+from runtime.policy import GPU_PROVIDERS
+
+log = logging.getLogger(__name__)
+
+STATIC_ENCODERS = ("resnet18",)
+DYNAMIC_ENCODERS = ("dinov2-s",)
+
+
+def gpu_providers() -> list[str]:
+    """The GPU execution providers this onnxruntime build has (fp16 needs one of them)."""
+    return [p for p in GPU_PROVIDERS if p in ort.get_available_providers()]
+
+
+def _session(path: Path, threads: int, providers: list[str] | None = None) -> ort.InferenceSession:
+    options = ort.SessionOptions()
+    if threads:
+        options.intra_op_num_threads = threads
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    options.log_severity_level = 3
+    return ort.InferenceSession(str(path), options, providers=providers or ["CPUExecutionProvider"])
+
+
+class _Images:
+    """onnxruntime's calibration reader: the encoder's input, ``batch`` images at a time."""
+
+    def __init__(self, images: np.ndarray, batch: int) -> None:
+        self._batches = iter([images[i:i + batch] for i in range(0, len(images), batch)])
+
+    def get_next(self) -> dict[str, np.ndarray] | None:
+        batch = next(self._batches, None)
+        return None if batch is None else {ENCODER_INPUT: batch}
+
+    def rewind(self) -> None:  # onnxruntime calls it for some calibration methods
+        pass
+
+
+def quantize_static_encoder(fp32: Path, out: Path, calibration: Frames, method: str, batch: int) -> int:
+    """Static QDQ int8 with per-channel weights, activation ranges from ``calibration``'s images; returns their count."""
+    from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    methods = {"minmax": CalibrationMethod.MinMax, "entropy": CalibrationMethod.Entropy,
+               "percentile": CalibrationMethod.Percentile}
+    prepared = out.with_name(out.stem + ".pre.onnx")
+    images = calibration.images()
+    try:
+        # Folds constants and fuses what can be fused first, so QDQ pairs land where kernels fuse them.
+        quant_pre_process(str(fp32), str(prepared), skip_symbolic_shape=True)
+        quantize_static(str(prepared), str(out), _Images(images, batch),
+                        quant_format=QuantFormat.QDQ, per_channel=True, activation_type=QuantType.QUInt8,
+                        weight_type=QuantType.QInt8, calibrate_method=methods[method])
+    finally:
+        prepared.unlink(missing_ok=True)
+        for stale in out.parent.glob("augmented_model*.onnx"):
+            stale.unlink()
+    return len(images)
+
+
+def quantize_dynamic_matmuls(fp32: Path, out: Path) -> Path:
+    """Dynamic int8 of the MatMul and Gemm weights; convolutions stay fp32 (ConvInteger is slow)."""
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+
+    quantize_dynamic(str(fp32), str(out), weight_type=QuantType.QInt8, op_types_to_quantize=["MatMul", "Gemm"])
+    return out
+
+
+def convert_fp16(fp32: Path, out: Path) -> Path:
+    """fp16 weights and compute; inputs and outputs keep their types, so the manifest's contract holds."""
+    import onnx
+    from onnxruntime.transformers.float16 import convert_float_to_float16
+
+    model = convert_float_to_float16(onnx.load(str(fp32)), keep_io_types=True, disable_shape_infer=False)
+    onnx.save(model, str(out))
+    return out
+
+
+@dataclass
+class PrecisionReport:
+    """How a lower-precision bundle compares with fp32 onnxruntime on held-out real frames."""
+
+    precision: str
+    encoder_method: str
+    head_precision: str
+    samples: int
+    calibration_images: int
+    frames: str
+    min_feature_cosine: float
+    mean_feature_cosine: float
+    head_agreement: dict[str, float]
+    all_three_agreement: float
+    median_abs_logit_diff: float
+    min_feature_cosine_required: float
+    min_agreement_required: float
+    latency_ms: dict[str, float]
+    provider: str
+    note: str = ""
+
+    @property
+    def passed(self) -> bool:
+        return (self.min_feature_cosine >= self.min_feature_cosine_required
+                and self.all_three_agreement >= self.min_agreement_required)
+
+    def failure(self) -> str:
+        problems = []
+        if self.min_feature_cosine < self.min_feature_cosine_required:
+            problems.append(f"feature cosine {self.min_feature_cosine:.4f} < {self.min_feature_cosine_required}")
+        if self.all_three_agreement < self.min_agreement_required:
+            problems.append(f"all-three action agreement {self.all_three_agreement:.1%} < "
+                            f"{self.min_agreement_required:.0%} on {self.samples} held-out samples (median |logit "
+                            f"change| {self.median_abs_logit_diff:.3f} at feature cosine {self.min_feature_cosine:.4f})")
+        return "; ".join(problems)
+
+    def summary(self) -> str:
+        heads = ", ".join(f"{k} {v:.1%}" for k, v in self.head_agreement.items())
+        fp32, low = self.latency_ms["fp32"], self.latency_ms[self.precision]
+        return (f"{self.precision} ({self.encoder_method} encoder, {self.head_precision} head) on {self.samples} held-out "
+                f"samples: feature cosine min {self.min_feature_cosine:.4f}, agreement {heads}, all three "
+                f"{self.all_three_agreement:.1%}; step {low:.1f} ms vs fp32 {fp32:.1f} ms ({fp32 / low:.2f}x, "
+                f"{self.provider})")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**asdict(self), "passed": self.passed}
+
+
+def _cosines(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    a, b = a.reshape(len(a), -1).astype(np.float64), b.reshape(len(b), -1).astype(np.float64)
+    return (a * b).sum(1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-12)
+
+
+class _Bundle:
+    """An encoder and a head session stepping like the runtime: goal encoded once, tokens reshaped."""
+
+    def __init__(self, encoder: ort.InferenceSession, head: ort.InferenceSession, token_shape: tuple[int, ...]) -> None:
+        self.encoder, self.head, self.token_shape = encoder, head, token_shape
+
+    def encode(self, views: np.ndarray) -> np.ndarray:
+        return self.encoder.run(None, {ENCODER_INPUT: views})[0]
+
+    def logits(self, current: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        shape = (1, *self.token_shape)
+        return self.head.run(None, {HEAD_INPUTS[0]: current.reshape(shape), HEAD_INPUTS[1]: goal.reshape(shape)})[0][0]
+
+    def step_ms(self, frames: Frames, runs: int) -> float:
+        goal = self.encode(frames.goals[0])
+        for k in range(min(3, runs)):
+            self.logits(self.encode(frames.views[k % len(frames)]), goal)
+        times = []
+        for k in range(runs):
+            start = time.perf_counter()
+            self.logits(self.encode(frames.views[k % len(frames)]), goal)
+            times.append(time.perf_counter() - start)
+        return float(np.median(times) * 1e3)
+
+
+@dataclass
+class Comparison:
+    """Per-image feature cosines, per-sample per-head agreement (N, 3) and largest |logit diff| (N,)."""
+
+    cosines: np.ndarray
+    agree: np.ndarray
+    logit_diff: np.ndarray
+
+
+def compare(fp32: _Bundle, low: _Bundle, holdout: Frames) -> Comparison:
+    """The low-precision bundle against fp32 on each held-out sample (its current and goal views)."""
+    cosines, agree, diffs = [], [], []
+    for views, goal in zip(holdout.views, holdout.goals):
+        current32, goal32 = fp32.encode(views), fp32.encode(goal)
+        current_low, goal_low = low.encode(views), low.encode(goal)
+        cosines += [*_cosines(current32, current_low), *_cosines(goal32, goal_low)]
+        logits32, logits_low = fp32.logits(current32, goal32), low.logits(current_low, goal_low)
+        agree.append(logits32.argmax(-1) == logits_low.argmax(-1))
+        diffs.append(float(np.abs(logits32 - logits_low).max()))
+    return Comparison(np.asarray(cosines), np.asarray(agree), np.asarray(diffs))
+
+
+def make_report(precision: str, method: str, head_precision: str, calibration_images: int, holdout: Frames,
+                result: Comparison, latency: dict[str, float], provider: str, settings: Any,
+                note: str = "") -> PrecisionReport:
+    cosines, agree = result.cosines, result.agree
+    return PrecisionReport(
+        precision=precision, encoder_method=method, head_precision=head_precision, samples=len(holdout),
+        calibration_images=calibration_images, frames=holdout.source,
+        min_feature_cosine=float(cosines.min()), mean_feature_cosine=float(cosines.mean()),
+        head_agreement={name: float(agree[:, i].mean()) for i, name in enumerate(("x", "y", "yaw"))},
+        all_three_agreement=float(agree.all(axis=1).mean()), median_abs_logit_diff=float(np.median(result.logit_diff)),
+        min_feature_cosine_required=settings.min_feature_cosine, min_agreement_required=settings.min_action_agreement,
+        latency_ms=latency, provider=provider, note=note)
+
+
+def lower_precision(precision: str, encoder_name: str, graphs: dict[str, Path], token_shape: tuple[int, ...],
+                    frames: Frames, settings: Any, threads: int = 0,
+                    providers: list[str] | None = None) -> tuple[dict[str, Path], PrecisionReport]:
+    """Write the int8 or fp16 graphs beside the fp32 ones and check them; return the graphs to ship.
+
+    ``settings`` is the export config's ``quantization`` section. The fp32 graphs are left in place;
+    the caller swaps the returned ones in only when the report passed.
+    """
+    encoder32, head32 = graphs["encoder"], graphs["head"]
+    calibration, holdout = frames.split(settings.holdout)
+    providers = providers or ["CPUExecutionProvider"]
+    out = {"encoder": encoder32.with_name(f"encoder.{precision}.onnx"), "head": head32}
+    images = 0  # calibration images: static QDQ only
+    if precision == "fp16":
+        method = "fp16"
+        convert_fp16(encoder32, out["encoder"])
+        out["head"] = convert_fp16(head32, head32.with_name("head.fp16.onnx"))
+    elif encoder_name in STATIC_ENCODERS:
+        method = f"static QDQ per-channel ({settings.method} calibration)"
+        images = quantize_static_encoder(encoder32, out["encoder"], calibration, settings.method, settings.batch)
+    elif encoder_name in DYNAMIC_ENCODERS:
+        method = "dynamic int8 (MatMul/Gemm)"
+        quantize_dynamic_matmuls(encoder32, out["encoder"])
+    else:
+        raise UserError(f"--precision int8 quantizes the ResNet18 and DINOv2 encoders; a {encoder_name} bundle "
+                        "is exported in fp32: drop --precision")
+
+    reference = _Bundle(_session(encoder32, threads, providers), _session(head32, threads, providers), token_shape)
+    low_encoder = _session(out["encoder"], threads, providers)
+    provider = low_encoder.get_providers()[0]
+    head_precision = "fp16" if precision == "fp16" else "fp32"
+    low = _Bundle(low_encoder, _session(out["head"], threads, providers), token_shape)
+    result = compare(reference, low, holdout)
+    note = ""
+    if precision == "int8" and settings.head:
+        # The int8 head is kept only if the bundle with it passes the same checks.
+        int8_head = quantize_dynamic_matmuls(head32, head32.with_name("head.int8.onnx"))
+        trial = _Bundle(low_encoder, _session(int8_head, threads, providers), token_shape)
+        trial_result = compare(reference, trial, holdout)
+        trial_report = make_report(precision, method, "int8", images, holdout, trial_result, {}, provider, settings)
+        if trial_report.passed:
+            out["head"], low, result, head_precision = int8_head, trial, trial_result, "int8"
+        else:
+            note = f"head kept in fp32: with an int8 head, {trial_report.failure()}"
+            int8_head.unlink()
+    runs = settings.latency_runs
+    latency = {"fp32": reference.step_ms(holdout, runs), precision: low.step_ms(holdout, runs)}
+    report = make_report(precision, method, head_precision, images, holdout, result, latency, provider, settings, note)
+    return out, report

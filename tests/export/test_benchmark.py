@@ -1,0 +1,48 @@
+"""``lm-bench``: the four ways of stepping a policy, timed and compared on the same frames."""
+
+import json
+
+from export.benchmark import agreement, authors_views, main
+
+
+def test_lm_bench_times_and_compares_the_four_ways(capsys, resnet_checkpoint, images_dir, tmp_path):
+    out_json = tmp_path / "bench.json"
+    code = main([str(resnet_checkpoint), "--sizes", "64", "--frames", str(images_dir), "--samples", "8",
+                 "--steps", "20", "--json", str(out_json), "-q"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    result = json.loads(out_json.read_text())
+    rows = {row["key"]: row for row in result["rows"]}
+    assert {"a", "b", "c", "d"} <= set(rows)
+    assert rows["a"]["speedup_vs_a"] == 1.0
+    for key in "abcd":
+        assert 0 < rows[key]["median_ms"] <= rows[key]["p99_ms"]
+    for key in "cd":
+        assert set(rows[key]["agreement_with_b"]) == {"x", "y", "yaw", "all_three"}
+        assert rows[key]["provider"] == "CPUExecutionProvider"
+    assert rows["d"]["agreement_with_b"]["all_three"] >= 0.75 and rows["c"]["agreement_with_b"]["all_three"] == 1.0
+    assert result["int8"]["64"]["int8_checks"]["passed"]
+    assert result["stepped_samples"] == 4 and result["steps"] == 20
+    assert "(d) bundle int8" in captured.out and "vs (a)" in captured.out
+
+
+def test_too_few_steps_for_a_p99_are_refused(capsys):
+    code = main(["--steps", "5"])
+    err = capsys.readouterr().err
+    assert code == 2 and "at least 20 timed steps" in err and "Traceback" not in err
+
+
+def test_the_authors_preprocessing_resizes_to_640x480_then_crops_the_centre():
+    import numpy as np
+
+    image = np.zeros((240, 320, 3), np.uint8)
+    image[:, 150:170] = 255  # a bright column at the centre survives the crop
+    views = authors_views({"front": image}, ("front",), 224)
+    assert tuple(views.shape) == (1, 1, 3, 224, 224)
+    assert float(views.max()) <= 1.0 and float(views[0, 0, :, :, 112].mean()) > 0.9
+    assert float(views[0, 0, :, :, 0].mean()) < 0.05
+
+
+def test_agreement_counts_heads_and_whole_actions():
+    got = agreement([(1, 1, 1), (0, 1, 2)], [(1, 1, 1), (0, 2, 2)])
+    assert got == {"x": 1.0, "y": 0.5, "yaw": 1.0, "all_three": 0.5}

@@ -1,0 +1,159 @@
+"""``lm-export --precision int8 / fp16``: quantized bundles that ship only when they act like fp32."""
+
+import json
+
+import numpy as np
+import onnx
+import pytest
+
+from export.calibration import load_frames
+from export.quantize import lower_precision
+from export.settings import QuantizationConfig
+from policy import save_checkpoint
+from runtime.policy import Policy
+from runtime.recording import EpisodeRecorder
+from tests.conftest import tiny_policy
+from tests.export.conftest import room_image
+from tests.export.test_export_cli import assert_one_line_error, run_cli
+
+VIEWS = ("front", "left", "right", "back")
+
+
+def write_episode(path, rng, steps=4):
+    with EpisodeRecorder(path) as recorder:
+        recorder.views("goal", {v: room_image(rng) for v in VIEWS}, 0.0)
+        for k in range(steps):
+            recorder.views("cam", {v: room_image(rng) for v in VIEWS}, 0.1 * (k + 1))
+            recorder.json("/decision", {"step": k, "classes": [1, 1, 1]}, 0.1 * (k + 1))
+
+
+def test_int8_bundle_is_quantized_checked_and_runs_like_fp32(capsys, resnet_checkpoint, images_dir, tmp_path):
+    code, out, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "int8", "--precision", "int8",
+                             "--calibration", images_dir, "-q")
+    assert code == 0, err
+    assert "int8: feature cosine" in out
+    manifest = json.loads((tmp_path / "int8" / "manifest.json").read_text())
+    assert manifest["precision"] == "int8"
+    report = manifest["quantization"]
+    assert report["passed"] and report["min_feature_cosine"] >= 0.99 and report["all_three_agreement"] >= 0.99
+    assert report["head_precision"] == "fp32" and report["samples"] == 6
+    assert set(report["latency_ms"]) == {"fp32", "int8"}
+    ops = {node.op_type for node in onnx.load(str(tmp_path / "int8" / "encoder.onnx")).graph.node}
+    assert {"QuantizeLinear", "DequantizeLinear"} <= ops
+    assert not list((tmp_path / "int8").glob("*.int8.onnx")), "only the bundle's own graphs are shipped"
+
+    code, _, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "fp32", "-q")
+    assert code == 0, err
+    int8, fp32 = Policy.load(tmp_path / "int8"), Policy.load(tmp_path / "fp32")
+    assert fp32.manifest.precision == "fp32" and int8.manifest.precision == "int8"
+    rng = np.random.default_rng(5)
+    goal = {v: room_image(rng) for v in VIEWS}
+    int8.set_goal(goal)
+    fp32.set_goal(goal)
+    frames = {v: room_image(rng) for v in VIEWS}
+    assert int8.step(frames).classes == fp32.step(frames).classes
+
+
+def test_int8_that_fails_its_checks_is_not_written(capsys, resnet_checkpoint, images_dir, tmp_path):
+    code, _, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "b", "--precision", "int8",
+                           "--calibration", images_dir, "-q", "--set", "quantization.min_feature_cosine=1.0")
+    assert_one_line_error(code, err, "fails its checks, not written: feature cosine")
+    assert not (tmp_path / "b").exists()
+    assert not list(tmp_path.iterdir()), "no half-written bundle is left behind"
+
+
+def test_int8_needs_calibration_frames_and_calibration_needs_int8(capsys, resnet_checkpoint, images_dir, tmp_path):
+    code, _, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "b", "--precision", "int8")
+    assert_one_line_error(code, err, "needs real frames to calibrate and check on: pass --calibration")
+    code, _, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "b", "--calibration", images_dir)
+    assert_one_line_error(code, err, "--calibration is for --precision int8 or fp16")
+    code, _, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "b", "--precision", "int8",
+                           "--calibration", tmp_path / "nothing-here")
+    assert_one_line_error(code, err, "does not exist")
+
+
+def test_fp16_is_refused_on_a_machine_without_gpu_providers(capsys, resnet_checkpoint, images_dir, tmp_path):
+    import onnxruntime
+
+    if {"CUDAExecutionProvider", "TensorrtExecutionProvider"} & set(onnxruntime.get_available_providers()):
+        pytest.skip("this onnxruntime has a GPU provider")
+    code, _, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "b", "--precision", "fp16",
+                           "--calibration", images_dir)
+    assert_one_line_error(code, err, "fp16 is for the GPU providers (TensorRT, CUDA)")
+    assert "use --precision int8" in err
+
+
+def test_gsam2_head_bundles_stay_fp32(capsys, tmp_path, images_dir):
+    checkpoint = save_checkpoint(tiny_policy("gsam2-head"), tmp_path / "gsam2.pt")
+    code, _, err = run_cli(capsys, checkpoint, "-o", tmp_path / "b", "--precision", "int8", "--calibration", images_dir)
+    assert_one_line_error(code, err, "applies to ResNet18 and DINOv2 bundles")
+
+
+def test_calibration_frames_come_from_recorded_episodes_with_their_goals(tmp_path):
+    rng = np.random.default_rng(1)
+    for index in range(3):
+        write_episode(tmp_path / f"episode_{index}.mcap", rng)
+    frames = load_frames(tmp_path, VIEWS, (32, 48), limit=6)
+    assert frames.views.shape == (6, 4, 32, 48, 3) and frames.goals.shape == (6, 4, 32, 48, 3)
+    assert frames.views.dtype == np.uint8
+    # The samples of one episode share its goal; different episodes have different goals.
+    assert len({frames.goals[i].tobytes() for i in range(6)}) == 3
+    calibration, holdout = frames.split(0.5)
+    assert len(calibration) == 3 and len(holdout) == 3
+    assert calibration.images().shape[0] == 3 * 4 + len({g.tobytes() for g in calibration.goals}) * 4
+
+
+def test_episodes_without_this_bundles_views_are_refused(tmp_path):
+    from runtime.errors import UserError
+
+    write_episode(tmp_path / "episode.mcap", np.random.default_rng(2))
+    with pytest.raises(UserError, match="no goal views for top"):
+        load_frames(tmp_path, ("front", "top"), (32, 32), limit=4)
+
+
+def test_a_folder_of_too_few_images_is_refused(tmp_path, images_dir):
+    from runtime.errors import UserError
+
+    import shutil
+
+    for file in sorted(images_dir.iterdir())[:5]:
+        shutil.copy(file, tmp_path)
+    with pytest.raises(UserError, match="pass 8 images or more"):
+        load_frames(tmp_path, VIEWS, (64, 64), limit=10)
+
+
+def exported_graphs(policy, tmp_path):
+    from export.graphs import export_encoder, export_head
+
+    return {"encoder": export_encoder(policy, tmp_path / "encoder.onnx", 18),
+            "head": export_head(policy, tmp_path / "head.onnx", 18)}
+
+
+def test_dinov2_gets_dynamic_int8_and_the_head_int8_only_if_it_passes(tmp_path, images_dir):
+    policy = tiny_policy("dinov2-s", seed=1)
+    graphs = exported_graphs(policy, tmp_path)
+    frames = load_frames(images_dir, VIEWS, policy.config.image_size, limit=12)
+    settings = QuantizationConfig(head=True, latency_runs=2)
+    lowered, report = lower_precision("int8", "dinov2-s", graphs, policy.config.token_shape, frames, settings)
+    assert report.encoder_method.startswith("dynamic int8")
+    ops = {node.op_type for node in onnx.load(str(lowered["encoder"])).graph.node}
+    assert "MatMulInteger" in ops and "ConvInteger" not in ops, "convolutions stay fp32"
+    assert report.min_feature_cosine > 0.9
+    if report.head_precision == "int8":
+        assert report.passed and lowered["head"].name == "head.int8.onnx"
+    else:
+        assert "head kept in fp32" in report.note and lowered["head"] == graphs["head"]
+
+
+def test_fp16_conversion_keeps_the_graphs_contract(tmp_path, images_dir):
+    policy = tiny_policy("resnet18", seed=4)
+    graphs = exported_graphs(policy, tmp_path)
+    frames = load_frames(images_dir, VIEWS, policy.config.image_size, limit=8)
+    # The CPU provider runs fp16 graphs (slowly): enough to check what the conversion computes.
+    lowered, report = lower_precision("fp16", "resnet18", graphs, policy.config.token_shape, frames,
+                                      QuantizationConfig(latency_runs=2), providers=["CPUExecutionProvider"])
+    model = onnx.load(str(lowered["encoder"]))
+    assert model.graph.input[0].type.tensor_type.elem_type == onnx.TensorProto.UINT8
+    assert model.graph.output[0].type.tensor_type.elem_type == onnx.TensorProto.FLOAT
+    assert any(t.data_type == onnx.TensorProto.FLOAT16 for t in model.graph.initializer)
+    assert report.head_precision == "fp16" and report.min_feature_cosine > 0.99
