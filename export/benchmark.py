@@ -195,7 +195,7 @@ def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: 
         int8_report, int8_error = None, str(exc)
     int8_note = ""
     if int8_report is not None:
-        int8_report = {**int8_report, **export_verdict(int8_report, settings.quantization)}
+        int8_report = export_verdict(int8_report, settings.quantization)
         if not int8_report["passed"]:
             int8_note = f"lm-export would refuse it: {int8_report['failure']}"
     gpus = gpu_providers()
@@ -242,16 +242,12 @@ def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: 
 
 
 def export_verdict(report: dict[str, Any], required) -> dict[str, Any]:
-    """Whether ``lm-export`` with ``required`` (its quantization settings) would ship this int8 bundle."""
-    problems = []
-    if report["min_feature_cosine"] < required.min_feature_cosine:
-        problems.append(f"feature cosine {report['min_feature_cosine']:.4f} < {required.min_feature_cosine}")
-    if report["all_three_agreement"] < required.min_action_agreement:
-        problems.append(f"all-three agreement {report['all_three_agreement']:.1%} < {required.min_action_agreement:.0%} "
-                        f"on its {report['samples']} held-out calibration samples")
-    return {"passed": not problems, "failure": "; ".join(problems),
-            "min_feature_cosine_required": required.min_feature_cosine,
-            "min_agreement_required": required.min_action_agreement}
+    """``report`` judged by ``required`` (lm-export's quantization settings): would lm-export ship it?"""
+    from export.quantize import PrecisionReport
+
+    judged = dataclasses.replace(PrecisionReport.from_dict(report), min_feature_cosine_required=required.min_feature_cosine,
+                                 min_agreement_required=required.min_action_agreement)
+    return {**judged.to_dict(), "failure": judged.failure()}
 
 
 def format_table(rows: list[Row]) -> str:

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +27,8 @@ import onnxruntime as ort
 from export.calibration import Frames
 from export.graphs import ENCODER_INPUT, HEAD_INPUTS
 from runtime.errors import UserError
-from runtime.policy import GPU_PROVIDERS
+from runtime.policy import GPU_PROVIDERS, session_options
+from runtime.settings import InferenceConfig
 
 log = logging.getLogger(__name__)
 
@@ -41,11 +42,8 @@ def gpu_providers() -> list[str]:
 
 
 def _session(path: Path, threads: int, providers: list[str] | None = None) -> ort.InferenceSession:
-    options = ort.SessionOptions()
-    if threads:
-        options.intra_op_num_threads = threads
-    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    options.log_severity_level = 3
+    """A session tuned as the runtime's (spinning off, sequential), so the checks time what the robot runs."""
+    options = session_options(InferenceConfig(threads=threads))
     return ort.InferenceSession(str(path), options, providers=providers or ["CPUExecutionProvider"])
 
 
@@ -149,6 +147,11 @@ class PrecisionReport:
 
     def to_dict(self) -> dict[str, Any]:
         return {**asdict(self), "passed": self.passed}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "PrecisionReport":
+        """A report back from a manifest's ``quantization`` entry."""
+        return cls(**{f.name: data[f.name] for f in fields(cls)})
 
 
 def _cosines(a: np.ndarray, b: np.ndarray) -> np.ndarray:
