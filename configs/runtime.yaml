@@ -14,6 +14,9 @@ inference:
   warmup_runs: 3
   # TensorRT engine cache directory (empty = none).
   trt_cache_dir: ""
+  # Use the bundle's step.onnx + goal.onnx where it has them (one session run a step, the goal's
+  # share of the head once an episode); false: encoder.onnx + head.onnx.
+  step_graph: true
 
 action:
   # velocity (hold for ttl_s, re-sent every period) or displacement (one relative move per decision).

@@ -6,7 +6,8 @@
     640x480 and then the encoder's own transform (resize to 256/224 of the input, centre crop);
 (b) torch eager with the goal encoded once (the reference the bundles must act like);
 (c) the bundle in fp32 and (d) in int8 (static QDQ calibrated on half the frames, timed and
-    checked on the other half), with onnxruntime, as ``lm-run`` steps it (preprocessing included).
+    checked on the other half), with onnxruntime, as ``lm-run`` steps it (preprocessing included):
+    its step graph with the goal state, and as (c2) and (d2) its encoder and head graphs in turn.
 Each at every input size. Where onnxruntime has the CUDA or TensorRT provider, (c) and (d) run on
 each of them too, with (e) an fp16 bundle.
 Without a checkpoint it measures the built-in default model (random ResNet18-uni).
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import platform
 import sys
@@ -48,11 +50,32 @@ class Row:
     note: str = ""
 
 
+def approach_poses(starts: list, goal: tuple[float, float, float], count: int) -> list[tuple[float, float, float]]:
+    """``count`` robot poses: the balanced test starts, then poses on the way from them to the goal.
+
+    A closed-loop episode spends most of its steps between its start and the goal, so where more
+    frame sets are asked for than there are starts, the rest lie on the straight line from a start
+    (taken in turn) to the goal, at golden-ratio fractions of the way, heading turned as far.
+    """
+    from export.calibration import GOLDEN
+    from runtime.eval_cli import spread
+
+    if count <= len(starts):
+        return [start.pose for start in spread(starts, count)]
+    poses = [start.pose for start in starts]
+    gx, gy, gyaw = goal
+    for k in range(count - len(starts)):
+        x, y, yaw = starts[k % len(starts)].pose
+        f = ((k + 1) * GOLDEN) % 1.0
+        turn = math.atan2(math.sin(gyaw - yaw), math.cos(gyaw - yaw))
+        poses.append((x + f * (gx - x), y + f * (gy - y), yaw + f * turn))
+    return poses
+
+
 def render_samples(world_name: str, count: int, views: tuple[str, ...]) -> tuple[list, str]:
-    """Camera-sized frames of the mock world at the thesis' test starts, with the goal's views."""
+    """Camera-sized frames of the mock world at its test starts and on the way to the goal, with the goal's views."""
     from drivers.mock.scene import SceneRenderer
     from drivers.mock.world import load_world
-    from runtime.eval_cli import spread
 
     world = load_world(world_name)
     placed = {world.target_body: world.target_pose} if world.target_pose else None
@@ -60,8 +83,10 @@ def render_samples(world_name: str, count: int, views: tuple[str, ...]) -> tuple
     try:
         goal_pose = world.goal_pose(renderer.body_pose(world.target_body))
         goal = renderer.render(*goal_pose)
-        starts = spread(world.starts(goal_pose, "test"), count)
-        return [(renderer.render(*start.pose), goal) for start in starts], f"{len(starts)} renders of {world.name}"
+        starts = world.starts(goal_pose, "test")
+        poses = approach_poses(starts, goal_pose, count)
+        where = "test starts" if len(poses) <= len(starts) else f"{len(starts)} test starts and on the way to the goal"
+        return [(renderer.render(*pose), goal) for pose in poses], f"{len(poses)} renders of {world.name} ({where})"
     finally:
         renderer.close()
 
@@ -141,7 +166,7 @@ class BundleSteps:
 
         providers = (provider,) if provider == "CPUExecutionProvider" else (provider, "CPUExecutionProvider")
         self.policy = Policy.load(bundle, dataclasses.replace(inference, providers=providers))
-        self.provider = self.policy.providers["encoder"]
+        self.provider = self.policy.provider
         self.samples = samples
         self._goal: int | None = None
 
@@ -232,8 +257,12 @@ def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: 
                 rows.append(Row(side, key + suffix, name, provider, note=f"not built: {error}"))
                 continue
             steps = BundleSteps(bundle, samples, args.inference, provider)
-            rows.append(measure(key + suffix, name, steps.provider, steps.step, True))
+            way = f"{name}, step + goal graphs" if steps.policy.step_graph else f"{name}, encoder + head"
+            rows.append(measure(key + suffix, way, steps.provider, steps.step, True))
             rows[-1].note = int8_note if key == "d" else ""
+            if steps.policy.step_graph:  # the same bundle the two-graph way, for the difference
+                two = BundleSteps(bundle, samples, dataclasses.replace(args.inference, step_graph=False), provider)
+                rows.append(measure(f"{key}2{suffix}", f"{name}, encoder + head", two.provider, two.step, True))
     baseline = rows[0].median_ms
     for row in rows:
         if row.median_ms:
@@ -270,7 +299,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--frames", metavar="DATA",
                         help="recorded episodes or a folder of images (default: renders of --world at its test starts)")
     parser.add_argument("--world", default="map2", help="world rendered when no --frames are given (default map2)")
-    parser.add_argument("--samples", type=int, default=64, help="frame sets: half calibrate int8, half are stepped (default 64)")
+    parser.add_argument("--samples", type=int, default=64,
+                        help="frame sets: half calibrate int8, half are stepped (default 64); beyond the world's "
+                             "test starts, poses on the way to the goal")
     parser.add_argument("--steps", type=int, default=20, help="timed steps per way, after the warm-up (default 20)")
     parser.add_argument("--warmup", type=int, default=3, help="untimed steps first (default 3)")
     parser.add_argument("--threads", type=int, default=0,

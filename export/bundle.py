@@ -22,10 +22,12 @@ from export.graphs import ENCODER_INPUT, ENCODER_OUTPUT, HEAD_OUTPUT, export_enc
 from export.parity import ParityReport, check_onnx, check_parity
 from export.progress import Progress
 from export.settings import ExportConfig
+from export.step_graph import check_step_graphs, has_step_graphs, step_io_names, write_step_graphs
 from policy.config import IMAGENET_MEAN, IMAGENET_STD, PolicyConfig
 from policy.model import NavigationPolicy
 from runtime.errors import UserError
-from runtime.manifest import BUNDLE_FORMAT, ENCODER_FILE, HEAD_FILE, MANIFEST_NAME, action_table, sha256_file
+from runtime.manifest import (BUNDLE_FORMAT, ENCODER_FILE, GOAL_FILE, HEAD_FILE, MANIFEST_NAME, STEP_FILE, action_table,
+                              sha256_file)
 
 
 PRECISIONS = ("fp32", "int8", "fp16")
@@ -268,6 +270,16 @@ def export_bundle(
         precision_report = None
         if precision != "fp32":
             graphs, precision_report = _lower_precision(precision, config, graphs, calibration, settings, progress)
+        step_check = None
+        if has_step_graphs(config, precision_report.head_precision if precision_report else "fp32"):
+            with progress.step(f"composing {STEP_FILE} (encoder + head, one run a step) and {GOAL_FILE} (once an episode)"):
+                step_graphs = write_step_graphs(policy, graphs["encoder"], staging, settings.opset)
+                for role, path in step_graphs.items():
+                    _stamp_metadata(path, role, config)
+                    check_onnx(path)
+                graphs.update(step_graphs)
+                step_check = check_step_graphs(config, graphs, settings.parity)
+            progress.note(f"step + goal against encoder + head: max |logit diff| {step_check:.2e}")
         grounding = None
         if sam2 is not None:
             from export.sam2 import export_sam2
@@ -295,6 +307,9 @@ def export_bundle(
                 manifest["grounding"] = grounding
             if precision_report is not None:
                 manifest["quantization"] = precision_report.to_dict()
+            if step_check is not None:
+                manifest["io_names"].update(step_io_names(config))
+                manifest["parity"]["step_max_abs_logit_diff"] = step_check
             (staging / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2) + "\n")
             if out_dir.exists():
                 shutil.rmtree(out_dir)  # a previous bundle, checked by check_output_dir

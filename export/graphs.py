@@ -2,13 +2,18 @@
 
 ``encoder.onnx`` takes uint8 RGB views (N, H, W, 3) and does the scaling and ImageNet
 normalisation itself, so no deployment can forget or reorder it; ``head.onnx`` takes the current
-and goal tokens (B, V, C, h, w) and returns the logits (B, 3, 3). The runtime runs the encoder
-on the goal views once per episode and on the current views every step.
+and goal tokens (B, V, C, h, w) and returns the logits (B, 3, 3). These two are the checked
+contract. For image-encoder policies the bundle also carries the same policy split for speed:
+``goal.onnx`` (goal tokens -> the head's goal-only work: attention keys and values, the goal's
+share of the first decoder layer) run once per episode, and ``step.onnx`` (the encoder and the
+rest of the head in one graph: views and goal state -> logits and the views' tokens), one
+session run per step.
 """
 
 from __future__ import annotations
 
 import contextlib
+import copy
 import logging
 import os
 import re
@@ -20,6 +25,7 @@ from torch import nn
 
 from policy.config import BOX_FEATURES
 from policy.model import NavigationPolicy
+from policy.resnet import ResNet18Trunk
 from runtime.errors import UserError
 
 log = logging.getLogger(__name__)
@@ -29,6 +35,14 @@ ENCODER_OUTPUT = "tokens"
 HEAD_INPUTS = ("current_tokens", "goal_tokens")
 BOX_INPUTS = ("current_box", "goal_box")
 HEAD_OUTPUT = "logits"
+GOAL_INPUT = "goal_tokens"
+GOAL_STATE = ("goal_keys", "goal_values", "goal_decoder", "goal_queries")
+STEP_OUTPUTS = (HEAD_OUTPUT, "view_tokens")
+
+
+def goal_state_names(config) -> tuple[str, ...]:
+    """The goal state's tensors: bi attention adds the goal-to-current queries."""
+    return GOAL_STATE if config.attention == "bi" else GOAL_STATE[:3]
 
 
 def head_inputs(config) -> tuple[str, ...]:
@@ -36,27 +50,68 @@ def head_inputs(config) -> tuple[str, ...]:
     return HEAD_INPUTS + (BOX_INPUTS if config.box_inputs else ())
 
 
-class EncoderGraph(nn.Module):
-    """uint8 RGB views (N, H, W, 3) -> feature maps (N, C, h, w)."""
+class PolicyGraph(nn.Module):
+    """One part of the policy as a module whose ``forward`` arguments are the graph's inputs."""
 
     def __init__(self, policy: NavigationPolicy) -> None:
         super().__init__()
         self.policy = policy
+
+
+class EncoderGraph(PolicyGraph):
+    """uint8 RGB views (N, H, W, 3) -> feature maps (N, C, h, w).
+
+    A ResNet18's ImageNet normalisation is folded into its first convolution: ``(x / 255 - mean)
+    / std`` through ``conv1`` equals ``x - 255 mean`` through ``conv1`` with its weights divided by
+    ``255 std`` per input channel, padding included (a zero of the shifted image is a zero of the
+    normalised one). The graph then does one subtraction per pixel instead of a division, a
+    subtraction and a division (measured: about 3 ms of a 33 ms int8 encoder at 4 x 224 x 224).
+    """
+
+    def __init__(self, policy: NavigationPolicy) -> None:
+        super().__init__(policy)
+        self.first_conv: nn.Conv2d | None = None
+        if isinstance(policy.encoder, ResNet18Trunk):
+            self.first_conv = copy.deepcopy(policy.encoder.conv1)
+            with torch.no_grad():
+                self.first_conv.weight.div_((255.0 * policy.std).view(1, 3, 1, 1))
+            self.register_buffer("pixel_mean", 255.0 * policy.mean.view(1, 3, 1, 1), persistent=False)
 
     def forward(self, views: torch.Tensor) -> torch.Tensor:
-        images = views.permute(0, 3, 1, 2).to(torch.float32) / 255.0
-        return self.policy.encode_images(images)
+        images = views.permute(0, 3, 1, 2).to(torch.float32)
+        if self.first_conv is None:
+            return self.policy.encode_images(images / 255.0)
+        return self.policy.encoder.after_conv1(self.first_conv(images - self.pixel_mean))
 
 
-class HeadGraph(nn.Module):
+class HeadGraph(PolicyGraph):
     """Current and goal tokens (B, V, C, h, w) -> logits (B, 3, 3)."""
-
-    def __init__(self, policy: NavigationPolicy) -> None:
-        super().__init__()
-        self.policy = policy
 
     def forward(self, current_tokens: torch.Tensor, goal_tokens: torch.Tensor) -> torch.Tensor:
         return self.policy.head(current_tokens, goal_tokens)
+
+
+class GoalGraph(PolicyGraph):
+    """Goal tokens (B, V, C, h, w) -> the goal state of ``NavigationPolicy.goal_state``."""
+
+    def forward(self, goal_tokens: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        return self.policy.goal_state(goal_tokens)
+
+
+class StepHeadGraph(PolicyGraph):
+    """Current tokens and a uni-attention goal state -> logits (B, 3, 3)."""
+
+    def forward(self, current_tokens: torch.Tensor, goal_keys: torch.Tensor, goal_values: torch.Tensor,
+                goal_decoder: torch.Tensor) -> torch.Tensor:
+        return self.policy.head_from_goal_state(current_tokens, goal_keys, goal_values, goal_decoder)
+
+
+class BiStepHeadGraph(StepHeadGraph):
+    """Current tokens and a bi-attention goal state (with the goal's queries) -> logits (B, 3, 3)."""
+
+    def forward(self, current_tokens: torch.Tensor, goal_keys: torch.Tensor, goal_values: torch.Tensor,  # type: ignore[override]
+                goal_decoder: torch.Tensor, goal_queries: torch.Tensor) -> torch.Tensor:
+        return self.policy.head_from_goal_state(current_tokens, goal_keys, goal_values, goal_decoder, goal_queries)
 
 
 def encoder_example(policy: NavigationPolicy, num_images: int = 2) -> torch.Tensor:
@@ -65,12 +120,8 @@ def encoder_example(policy: NavigationPolicy, num_images: int = 2) -> torch.Tens
     return torch.zeros(num_images, height, width, 3, dtype=torch.uint8)
 
 
-class BoxHeadGraph(nn.Module):
+class BoxHeadGraph(PolicyGraph):
     """gsam2 tokens (B, 1, 256, gh, gw) and object boxes (B, 5) of current and goal -> logits (B, 3, 3)."""
-
-    def __init__(self, policy: NavigationPolicy) -> None:
-        super().__init__()
-        self.policy = policy
 
     def forward(self, current_tokens: torch.Tensor, goal_tokens: torch.Tensor, current_box: torch.Tensor,
                 goal_box: torch.Tensor) -> torch.Tensor:
@@ -164,3 +215,42 @@ def export_encoder(policy: NavigationPolicy, path: Path, opset: int) -> Path:
 def export_head(policy: NavigationPolicy, path: Path, opset: int) -> Path:
     graph = (BoxHeadGraph if policy.config.box_inputs else HeadGraph)(policy).eval()
     return export_graph(graph, head_example(policy), head_inputs(policy.config), HEAD_OUTPUT, path, opset)
+
+
+def export_goal_graphs(policy: NavigationPolicy, goal_path: Path, step_head_path: Path, opset: int) -> tuple[Path, Path]:
+    """``goal.onnx`` and the head part of ``step.onnx`` (current tokens + goal state -> logits)."""
+    current, goal = head_example(policy)
+    with torch.no_grad():
+        state = policy.goal_state(goal)
+    names = goal_state_names(policy.config)
+    export_graph(GoalGraph(policy).eval(), (goal,), (GOAL_INPUT,), names, goal_path, opset)
+    step = (BiStepHeadGraph if policy.config.attention == "bi" else StepHeadGraph)(policy).eval()
+    export_graph(step, (current, *state), (HEAD_INPUTS[0], *names), HEAD_OUTPUT, step_head_path, opset)
+    return goal_path, step_head_path
+
+
+def compose_step(encoder: Path, step_head: Path, out: Path, token_shape: tuple[int, ...]) -> Path:
+    """``step.onnx``: the encoder's graph feeding the step head's, in one model (one session run a step).
+
+    The views' tokens (1, V, C, h, w) are a second output, which ``set_goal`` reads for the goal views.
+    """
+    import numpy as np
+    import onnx
+    from onnx import compose, helper, numpy_helper
+
+    first, second = onnx.load(str(encoder)), onnx.load(str(step_head))
+    for model in (first, second):
+        del model.metadata_props[:]
+    shape = (1, *token_shape)
+    batched = f"{ENCODER_OUTPUT}_batch_of_one"
+    first.graph.initializer.append(numpy_helper.from_array(np.array(shape, np.int64), batched + "_shape"))
+    first.graph.node.extend([helper.make_node("Reshape", [ENCODER_OUTPUT, batched + "_shape"], [batched]),
+                             helper.make_node("Identity", [batched], [STEP_OUTPUTS[1]])])
+    del first.graph.output[:]
+    first.graph.output.extend([helper.make_tensor_value_info(name, onnx.TensorProto.FLOAT, shape)
+                               for name in (batched, STEP_OUTPUTS[1])])
+    second = compose.add_prefix(second, "head/", rename_inputs=False, rename_outputs=False)
+    second.ir_version = first.ir_version = max(first.ir_version, second.ir_version)
+    merged = compose.merge_models(first, second, io_map=[(batched, HEAD_INPUTS[0])])
+    onnx.save(merged, str(out))
+    return out

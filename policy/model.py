@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from policy.config import IMAGENET_MEAN, IMAGENET_STD, PolicyConfig
@@ -22,6 +23,26 @@ def panorama_tokens(tokens: torch.Tensor) -> torch.Tensor:
     batch, views, channels, height, width = tokens.shape
     panorama = tokens.permute(0, 2, 3, 1, 4).reshape(batch, channels, height, views * width)
     return panorama.flatten(2).transpose(1, 2)
+
+
+def _project(attention: nn.MultiheadAttention, tokens: torch.Tensor, which: int) -> torch.Tensor:
+    """``attention``'s query (0), key (1) or value (2) projection of ``tokens`` (B, L, C)."""
+    channels = attention.embed_dim
+    rows = slice(which * channels, (which + 1) * channels)
+    return F.linear(tokens, attention.in_proj_weight[rows], attention.in_proj_bias[rows])
+
+
+def _attend(attention: nn.MultiheadAttention, queries: torch.Tensor, keys: torch.Tensor,
+            values: torch.Tensor) -> torch.Tensor:
+    """``attention``'s output for projected queries, keys and values (B, L, C): what it computes in eval mode."""
+    batch, length, channels = queries.shape
+    heads = attention.num_heads
+
+    def split(tokens: torch.Tensor) -> torch.Tensor:
+        return tokens.reshape(batch, -1, heads, channels // heads).transpose(1, 2)
+
+    mixed = F.scaled_dot_product_attention(split(queries), split(keys), split(values))
+    return attention.out_proj(mixed.transpose(1, 2).reshape(batch, length, channels))
 
 
 class CrossAttention(nn.Module):
@@ -112,6 +133,40 @@ class NavigationPolicy(nn.Module):
                 raise TypeError("this gsam2-head policy also takes the current and goal object boxes (B, 5)")
             parts += [current_box, goal_box]
         return self.decoder(torch.cat(parts, dim=-1)).view(-1, len(HEADS), NUM_CLASSES)
+
+    def goal_state(self, goal_tokens: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The head's work that depends on the goal alone, done once per episode instead of every step.
+
+        Goal tokens (B, V, C, h, w) -> (keys, values, decoder term[, goal queries]): the
+        current-to-goal attention's key and value projections of the goal tokens, the goal's share
+        of the first decoder layer (its pooled tokens through that layer's goal columns, plus the
+        bias), and with bi attention the goal-to-current queries. ``head_from_goal_state`` finishes
+        the step; together they equal ``head`` (the attention and pooling are linear where split).
+        """
+        if self.config.box_inputs:
+            raise TypeError("a gsam2 head with object boxes keeps the two-input head")
+        goal = panorama_tokens(self._standardise(goal_tokens))
+        to_goal = self.attention.current_to_goal
+        first, half = self.decoder[0], self.decoder[0].in_features // 2
+        term = F.linear(self._pool(goal, goal_tokens.shape), first.weight[:, half:], first.bias)
+        state = (_project(to_goal, goal, 1), _project(to_goal, goal, 2), term)
+        if self.attention.goal_to_current is not None:
+            state += (_project(self.attention.goal_to_current, goal, 0),)
+        return state
+
+    def head_from_goal_state(self, current_tokens: torch.Tensor, *state: torch.Tensor) -> torch.Tensor:
+        """Current tokens (B, V, C, h, w) and ``goal_state`` -> logits (B, 3, 3), as ``head`` gives them."""
+        keys, values, term = state[:3]
+        current = panorama_tokens(self._standardise(current_tokens))
+        to_goal = self.attention.current_to_goal
+        attended = current + _attend(to_goal, _project(to_goal, current, 0), keys, values)
+        first, half = self.decoder[0], self.decoder[0].in_features // 2
+        hidden = F.linear(self._pool(attended, current_tokens.shape), first.weight[:, :half]) + term
+        back = self.attention.goal_to_current
+        if back is not None:  # the goal's residual is in ``term``; its attended update depends on this step
+            update = _attend(back, state[3], _project(back, current, 1), _project(back, current, 2))
+            hidden = hidden + F.linear(self._pool(update, current_tokens.shape), first.weight[:, half:])
+        return self.decoder[1:](hidden).view(-1, len(HEADS), NUM_CLASSES)
 
     def _standardise(self, tokens: torch.Tensor) -> torch.Tensor:
         return (tokens - self.token_mean.view(1, 1, -1, 1, 1)) / self.token_std.view(1, 1, -1, 1, 1)

@@ -71,7 +71,11 @@ class ResNet18Trunk(nn.Module):
                 nn.init.zeros_(module.bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
+        return self.after_conv1(self.conv1(x))
+
+    def after_conv1(self, x: torch.Tensor) -> torch.Tensor:
+        """The trunk from the first convolution's output on (the exported encoder has its own first convolution)."""
+        x = self.maxpool(self.relu(self.bn1(x)))
         return self.layer4(self.layer3(self.layer2(self.layer1(x))))
 
 

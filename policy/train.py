@@ -189,7 +189,17 @@ def accuracy(logits: torch.Tensor, labels: torch.Tensor) -> tuple[list[float], f
 
 def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr: float, holdout: float, seed: int,
           train_encoder: bool, out: Path, resnet_weights=None, dinov2_dir=None, log=print,
-          cache: Path | None = None, normalise_tokens: bool = True, sam2_dir: str | Path | None = None) -> dict:
+          cache: Path | None = None, normalise_tokens: bool = True, sam2_dir: str | Path | None = None,
+          token_noise: float = 0.0) -> dict:
+    """Behaviour cloning of ``config``'s head on ``data``; the best held-out epoch is saved to ``out``.
+
+    ``token_noise`` adds Gaussian noise of that many token standard deviations (per channel) to
+    the current and goal tokens of every training batch, never to the held-out check: a head
+    trained so keeps its decisions when an int8 encoder perturbs the tokens slightly, where a head
+    trained without it flips near-tie decisions (lm-export --precision int8 checks agreement).
+    """
+    if token_noise < 0:
+        raise UserError(f"token noise {token_noise} is negative: pass 0 (off) or a fraction of a token std such as 0.2")
     random.seed(seed)
     torch.manual_seed(seed)
     np.random.seed(seed)
@@ -243,10 +253,17 @@ def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr:
             return goal_tokens[data.goal_index[index]]
         return model.encode(to_float(data.goals[data.goal_index[index]]))
 
-    def head_for(index):
+    def noisy(tokens: torch.Tensor) -> torch.Tensor:
+        scale = token_noise * model.token_std.view(1, 1, -1, 1, 1)
+        return tokens + scale * torch.randn_like(tokens)
+
+    def head_for(index, training: bool = False):
         """Logits of samples ``index``: tokens of current and goal, and the object boxes of a gsam2 head."""
         extra = (boxes[index], goal_boxes[data.goal_index[index]]) if config.box_inputs else ()
-        return model.head(tokens_for(index), goals_for(index), *extra)
+        current, goal = tokens_for(index), goals_for(index)
+        if training and token_noise:
+            current, goal = noisy(current), noisy(goal)
+        return model.head(current, goal, *extra)
 
     optimiser = torch.optim.Adam(parameters, lr=lr)
     loss_fn = nn.CrossEntropyLoss()
@@ -260,7 +277,7 @@ def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr:
         total, batches, correct = 0.0, 0, []
         for start in range(0, len(order), batch_size):
             index = order[start:start + batch_size]
-            logits = head_for(index)
+            logits = head_for(index, training=True)
             target = labels[index]
             loss = sum(loss_fn(logits[:, head], target[:, head]) for head in range(3))
             optimiser.zero_grad()
@@ -286,7 +303,7 @@ def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr:
         if score > best[0]:
             best = (score, epoch)
             save_checkpoint(model, out)
-    return {"history": history, "best_epoch": best[1], "samples": int(len(data.labels)),
+    return {"history": history, "best_epoch": best[1], "samples": int(len(data.labels)), "token_noise": token_noise,
             "train_samples": int(len(train_idx)), "held_out_samples": int(len(held_idx)), "checkpoint": str(out)}
 
 
@@ -349,6 +366,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cache", metavar="FILE", help="keep the frozen-encoder features here and reuse them next time")
     parser.add_argument("--no-token-norm", action="store_true",
                         help="do not standardise the encoder's tokens with statistics of the training set")
+    parser.add_argument("--token-noise", type=float, default=0.0, metavar="SIGMA",
+                        help="train on tokens with Gaussian noise of SIGMA token stds added (e.g. 0.2), so the head "
+                             "keeps its decisions under an int8 encoder; default 0 (the thesis)")
     args = parser.parse_args(argv)
 
     def action() -> int:
@@ -361,7 +381,7 @@ def main(argv: list[str] | None = None) -> int:
         result = train(data, config, args.epochs, args.batch_size, args.lr, args.holdout, args.seed, args.train_encoder,
                        out, args.resnet_weights, args.dinov2_dir, log=lambda text: print(f"lm-train: {text}", file=sys.stderr),
                        cache=Path(args.cache) if args.cache else None, normalise_tokens=not args.no_token_norm,
-                       sam2_dir=args.sam2_dir)
+                       sam2_dir=args.sam2_dir, token_noise=args.token_noise)
         result["wall_time_s"] = time.monotonic() - began
         result["config"] = config.to_dict()
         out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")

@@ -119,7 +119,8 @@ def load_policy(args: argparse.Namespace, config, say):
         return model, policy
     policy = Policy.load(model, config.inference)
     say(f"loaded {model} ({policy.manifest.encoder}-{policy.manifest.attention}, "
-        f"{policy.image_size[0]}x{policy.image_size[1]}, {policy.manifest.precision}) on {policy.providers['encoder']}")
+        f"{policy.image_size[0]}x{policy.image_size[1]}, {policy.manifest.precision}, "
+        f"{'step + goal graphs' if policy.step_graph else 'encoder + head graphs'}) on {policy.provider}")
     return model, policy
 
 

@@ -19,6 +19,9 @@ BUNDLE_FORMAT = "lastmeter.bundle/1"
 MANIFEST_NAME = "manifest.json"
 ENCODER_FILE = "encoder.onnx"
 HEAD_FILE = "head.onnx"
+# The same policy split for one session run a step (image-encoder bundles; see export/step_graph.py).
+GOAL_FILE = "goal.onnx"
+STEP_FILE = "step.onnx"
 
 #: What the three heads' classes mean: class k moves by ACTION_SIGNS[k] along its axis.
 ACTION_HEADS = ("x", "y", "yaw")

@@ -154,6 +154,11 @@ class BundleRunner:
         return {name: session.get_providers()[0] for name, session in self._sessions.items()}
 
     @property
+    def provider(self) -> str:
+        """The provider of the session that does most of a step's work (the first one opened)."""
+        return next(iter(self._sessions.values())).get_providers()[0]
+
+    @property
     def views(self) -> tuple[str, ...]:
         return self.manifest.views
 
@@ -172,17 +177,28 @@ class BundleRunner:
 
 
 class Policy(BundleRunner):
-    """A loaded, verified bundle ready to step; the robot side of ``lm-export``'s output."""
+    """A loaded, verified bundle ready to step; the robot side of ``lm-export``'s output.
+
+    Where the bundle has ``step.onnx`` and ``goal.onnx`` (and ``inference.step_graph`` is on), a
+    step is one run of the step session with the goal state that ``set_goal`` computed; otherwise
+    the encoder and head sessions run in turn with the goal tokens.
+    """
 
     def __init__(self, bundle: Path, manifest: Manifest, sessions: dict[str, ort.InferenceSession]) -> None:
         self.bundle = bundle
         self.manifest = manifest
         self._sessions = sessions
-        self._goal_tokens: np.ndarray | None = None
+        self._goal: dict[str, np.ndarray] | None = None
         self.prompt: str | None = None
         io = manifest.raw.get("io_names", {})
         self._encoder_input = io.get("encoder", {}).get("input", "views")
         self._head_inputs = tuple(io.get("head", {}).get("inputs", ("current_tokens", "goal_tokens")))
+        self.step_graph = "step" in sessions
+        if self.step_graph:
+            self._goal_input = io["goal"]["input"]
+            self._goal_names = tuple(io["goal"]["outputs"])
+            self._step_input = io["step"]["inputs"][0]
+            self._step_outputs = tuple(io["step"]["outputs"])  # logits, the views' tokens
 
     @classmethod
     def load(cls, bundle: str | Path, config: InferenceConfig | None = None) -> "Policy":
@@ -196,7 +212,8 @@ class Policy(BundleRunner):
             )
         if "encoder" not in manifest.graphs or "head" not in manifest.graphs:
             raise UserError(f"{bundle} lacks an encoder or head graph: re-export the bundle")
-        sessions = open_sessions(bundle, manifest, ("encoder", "head"), config)
+        fused = config.step_graph and {"step", "goal"} <= set(manifest.graphs)
+        sessions = open_sessions(bundle, manifest, ("step", "goal") if fused else ("encoder", "head"), config)
         policy = cls(bundle, manifest, sessions)
         policy.warm_up(config.warmup_runs)
         return policy
@@ -208,38 +225,56 @@ class Policy(BundleRunner):
     def warm_up(self, runs: int) -> None:
         height, width = self.image_size
         views = np.zeros((len(self.views), height, width, 3), np.uint8)
+        goal = self._goal
         for _ in range(runs):
-            tokens = self.encode(views)
-            self._head(tokens, tokens)
+            self._set_goal_views(views)
+            self.infer(views)
+        self._goal = goal
 
     def encode(self, views: np.ndarray) -> np.ndarray:
         """(V, H, W, 3) uint8 views in the manifest's order -> tokens (1, V, C, h, w)."""
+        if self.step_graph:
+            # The step graph also returns its views' tokens; the goal state it is given does not
+            # change them, so a zero state serves.
+            state = {name: np.zeros(self._state_shape(name), np.float32) for name in self._goal_names}
+            return self._sessions["step"].run([self._step_outputs[1]], {self._step_input: views, **state})[0]
         tokens = self._sessions["encoder"].run(None, {self._encoder_input: views})[0]
         return tokens.reshape(1, *self.manifest.token_shape)
 
-    def _head(self, current: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        return self._sessions["head"].run(None, {self._head_inputs[0]: current, self._head_inputs[1]: goal})[0]
+    def _state_shape(self, name: str) -> list[int]:
+        spec = next(i for i in self.manifest.graphs["step"].inputs if i["name"] == name)
+        return [1 if isinstance(d, str) else int(d) for d in spec["shape"]]
+
+    def _set_goal_views(self, views: np.ndarray) -> None:
+        tokens = self.encode(views)
+        if self.step_graph:
+            state = self._sessions["goal"].run(list(self._goal_names), {self._goal_input: tokens})
+            self._goal = dict(zip(self._goal_names, state))
+        else:
+            self._goal = {self._head_inputs[1]: tokens}
 
     def prepare(self, images: Mapping[str, np.ndarray]) -> np.ndarray:
         """Camera images by view name -> the encoder's input."""
         return stack_views(images, self.views, self.image_size)
 
     def set_goal(self, goal_views: Mapping[str, np.ndarray], prompt: str | None = None) -> None:
-        """Encode the goal views once for this episode."""
-        self._goal_tokens = self.encode(self.prepare(goal_views))
+        """Encode the goal views once for this episode (and, with the step graph, the head's goal-only work)."""
+        self._set_goal_views(self.prepare(goal_views))
         self.prompt = prompt
 
     @property
     def has_goal(self) -> bool:
-        return self._goal_tokens is not None
+        return self._goal is not None
 
     def infer(self, views: np.ndarray) -> np.ndarray:
         """Prepared current views -> raw logits, as the graph returns them."""
-        if self._goal_tokens is None:
+        if self._goal is None:
             raise RuntimeError("set_goal() must be called before step()")
-        return self._head(self.encode(views), self._goal_tokens)
+        if self.step_graph:
+            return self._sessions["step"].run([self._step_outputs[0]], {self._step_input: views, **self._goal})[0]
+        return self._sessions["head"].run(None, {self._head_inputs[0]: self.encode(views), **self._goal})[0]
 
     def step(self, images: Mapping[str, np.ndarray]) -> Decision:
-        """Camera images -> the decision, with the goal tokens of ``set_goal``."""
+        """Camera images -> the decision, with the goal state of ``set_goal``."""
         logits = self.infer(self.prepare(images))
         return Decision.from_logits(np.asarray(logits)[0])

@@ -26,6 +26,9 @@ class InferenceConfig:
     warmup_runs: int = 3
     # TensorRT engine cache directory (empty = no cache).
     trt_cache_dir: str = ""
+    # Run a bundle's step.onnx (encoder + head, one session run a step) and goal.onnx (the
+    # head's goal-only work, once an episode) where it has them; false: encoder.onnx + head.onnx.
+    step_graph: bool = True
 
     def __post_init__(self) -> None:
         if self.optimization not in ("disable", "basic", "extended", "all"):

@@ -13,14 +13,16 @@ def test_lm_bench_times_and_compares_the_four_ways(capsys, resnet_checkpoint, im
     assert code == 0, captured.err
     result = json.loads(out_json.read_text())
     rows = {row["key"]: row for row in result["rows"]}
-    assert {"a", "b", "c", "d"} <= set(rows)
+    assert {"a", "b", "c", "d", "c2", "d2"} <= set(rows)  # the step graph, and encoder + head (2)
+    assert "step + goal graphs" in rows["d"]["name"] and rows["d2"]["name"].endswith("encoder + head")
     assert rows["a"]["speedup_vs_a"] == 1.0
     for key in "abcd":
         assert 0 < rows[key]["median_ms"] <= rows[key]["p99_ms"]
-    for key in "cd":
+    for key in ("c", "d", "c2", "d2"):
         assert set(rows[key]["agreement_with_b"]) == {"x", "y", "yaw", "all_three"}
         assert rows[key]["provider"] == "CPUExecutionProvider"
     assert rows["d"]["agreement_with_b"]["all_three"] >= 0.75 and rows["c"]["agreement_with_b"]["all_three"] == 1.0
+    assert rows["d2"]["agreement_with_b"] == rows["d"]["agreement_with_b"]  # the same int8 encoder either way
     assert result["int8"]["64"]["int8_checks"]["passed"]
     assert result["stepped_samples"] == 4 and result["steps"] == 20
     assert "(d) bundle int8" in captured.out and "vs (a)" in captured.out
@@ -46,3 +48,23 @@ def test_the_authors_preprocessing_resizes_to_640x480_then_crops_the_centre():
 def test_agreement_counts_heads_and_whole_actions():
     got = agreement([(1, 1, 1), (0, 1, 2)], [(1, 1, 1), (0, 2, 2)])
     assert got == {"x": 1.0, "y": 0.5, "yaw": 1.0, "all_three": 0.5}
+
+
+def test_more_frame_sets_than_test_starts_lie_on_the_way_to_the_goal():
+    import math
+
+    from drivers.mock.world import load_world
+    from export.benchmark import approach_poses
+
+    world = load_world("map2")
+    goal = world.goal_pose(world.target_pose or (1.0, 0.0, 0.0))
+    starts = world.starts(goal, "test")
+    assert len(approach_poses(starts, goal, 7)) == 7
+    poses = approach_poses(starts, goal, len(starts) + 50)
+    assert len(poses) == len(starts) + 50 and poses[:len(starts)] == [s.pose for s in starts]
+    for k, (x, y, _) in enumerate(poses[len(starts):]):
+        sx, sy, _ = starts[k % len(starts)].pose
+        # on the segment from its start to the goal: the two parts add up to the whole
+        whole = math.dist((sx, sy), goal[:2])
+        assert math.isclose(math.dist((sx, sy), (x, y)) + math.dist((x, y), goal[:2]), whole, abs_tol=1e-9)
+        assert 0 < math.dist((x, y), goal[:2]) < whole

@@ -52,7 +52,7 @@ def test_the_manifest_describes_the_bundle(exported):
     assert manifest["normalization"]["mean"] == [0.485, 0.456, 0.406]
     assert set(manifest["versions"]) >= {"torch", "onnx", "onnxruntime"}
     assert manifest["parity"]["samples"] >= 8 and manifest["parity"]["max_abs_logit_diff"] <= 1e-4
-    expected_graphs = {"head"} if config.encoder == "gsam2-head" else {"encoder", "head"}
+    expected_graphs = {"head"} if config.encoder == "gsam2-head" else {"encoder", "head", "goal", "step"}
     assert set(manifest["graphs"]) == expected_graphs
     assert sorted(p.name for p in out.iterdir()) == sorted([f"{g}.onnx" for g in expected_graphs] + ["manifest.json"])
     verify_bundle(out)  # sha256 of every graph matches
@@ -69,6 +69,10 @@ def test_graphs_take_uint8_views_with_a_dynamic_batch_and_static_size(exported):
     model = onnx.load(str(out / "encoder.onnx"))
     props = {p.key: p.value for p in model.metadata_props}
     assert props["lastmeter.role"] == "encoder" and props["lastmeter.encoder"] == policy.config.encoder
+    if policy.config.encoder == "resnet18":
+        # the ImageNet normalisation is folded into the first convolution: one subtraction per pixel
+        ops = [node.op_type for node in model.graph.node]
+        assert "Div" not in ops and ops.count("Sub") == 1
 
 
 def test_onnxruntime_gives_pytorchs_logits_and_actions(exported):
@@ -97,6 +101,28 @@ def test_onnxruntime_gives_pytorchs_logits_and_actions(exported):
         assert logits.shape == (batch, 3, 3)
         assert np.max(np.abs(logits - expected)) <= 1e-4
         assert np.array_equal(logits.argmax(-1), expected.argmax(-1))
+
+
+def test_the_step_and_goal_graphs_give_the_encoder_and_heads_logits(exported):
+    policy, out, manifest = exported
+    if policy.config.encoder == "gsam2-head":
+        assert "step" not in manifest["io_names"]  # its runner steps the head with its own features
+        return
+    io = manifest["io_names"]
+    state_names = ["goal_keys", "goal_values", "goal_decoder"] + (["goal_queries"] if policy.config.attention == "bi" else [])
+    assert io["goal"] == {"input": "goal_tokens", "outputs": state_names}
+    assert io["step"] == {"inputs": ["views", *state_names], "outputs": ["logits", "view_tokens"]}
+    assert manifest["parity"]["step_max_abs_logit_diff"] <= 1e-4
+    rng = np.random.default_rng(5)
+    shape = (len(policy.config.views), *policy.config.image_size, 3)
+    current, goal_views = (rng.integers(0, 256, shape, dtype=np.uint8) for _ in range(2))
+    session = {g: ort.InferenceSession(str(out / f"{g}.onnx"), providers=["CPUExecutionProvider"]) for g in ("step", "goal")}
+    (goal_tokens,) = session["step"].run(["view_tokens"], {"views": goal_views, **{
+        name: np.zeros([1 if isinstance(d, str) else d for d in spec["shape"]], np.float32)
+        for name, spec in ((i["name"], i) for i in manifest["graphs"]["step"]["inputs"][1:])}})
+    state = dict(zip(state_names, session["goal"].run(state_names, {"goal_tokens": goal_tokens})))
+    logits = session["step"].run(["logits"], {"views": current, **state})[0]
+    assert np.max(np.abs(logits - run_bundle(out, manifest, current, goal_views))) <= 1e-4
 
 
 def test_a_tampered_graph_fails_verification(exported, tmp_path):

@@ -177,3 +177,29 @@ def test_a_gsam2_head_also_reads_where_the_object_is():
     with pytest.raises(TypeError, match="object boxes"):
         policy(current, goal)
     assert not build_policy(PolicyConfig(encoder="resnet18", object_box=True)).config.box_inputs
+
+
+@pytest.mark.parametrize("attention", ["uni", "bi"])
+@pytest.mark.parametrize("pooling", ["panorama", "view"])
+def test_the_goal_state_computed_once_gives_the_heads_logits(attention, pooling):
+    policy = tiny_policy("resnet18", attention, pooling=pooling)
+    shape = (3, *policy.config.token_shape)
+    torch.manual_seed(1)
+    current, goal = torch.randn(shape) * 2, torch.randn(shape) * 2
+    policy.set_token_statistics(torch.cat([current, goal]))
+    with torch.no_grad():
+        state = policy.goal_state(goal)
+        assert len(state) == (4 if attention == "bi" else 3)
+        split = policy.head_from_goal_state(current, *state)
+        whole = policy.head(current, goal)
+    assert torch.allclose(split, whole, atol=1e-5), float((split - whole).abs().max())
+    # another current frame with the same goal state: still the head's answer
+    with torch.no_grad():
+        other = torch.randn(shape)
+        assert torch.allclose(policy.head_from_goal_state(other, *state), policy.head(other, goal), atol=1e-5)
+
+
+def test_a_box_reading_gsam2_head_has_no_goal_state():
+    policy = tiny_policy("gsam2-head")
+    with pytest.raises(TypeError, match="object boxes"):
+        policy.goal_state(torch.zeros(1, *policy.config.token_shape))

@@ -23,21 +23,57 @@ def frames(seed=0, size=(64, 64)):
 
 def test_a_bundle_loads_and_reports_the_provider_each_session_got(tiny_bundle):
     policy = Policy.load(tiny_bundle, InferenceConfig(warmup_runs=1))
-    assert policy.providers == {"encoder": "CPUExecutionProvider", "head": "CPUExecutionProvider"}
+    assert policy.step_graph and policy.providers == {"step": "CPUExecutionProvider", "goal": "CPUExecutionProvider"}
     assert policy.views == ("front", "left", "right", "back") and policy.image_size == (64, 64)
+    two = Policy.load(tiny_bundle, InferenceConfig(warmup_runs=1, step_graph=False))
+    assert not two.step_graph and two.providers == {"encoder": "CPUExecutionProvider", "head": "CPUExecutionProvider"}
 
 
-def test_a_step_reuses_the_goal_tokens_encoded_once(tiny_bundle, monkeypatch):
+class Counting:
+    """A session stand-in that counts its runs."""
+
+    def __init__(self, session):
+        self.session, self.runs = session, 0
+
+    def run(self, *args, **kwargs):
+        self.runs += 1
+        return self.session.run(*args, **kwargs)
+
+
+def test_a_step_is_one_session_run_with_the_goal_state_computed_once(tiny_bundle):
     policy = Policy.load(tiny_bundle, InferenceConfig(warmup_runs=0))
+    goal, step = Counting(policy._sessions["goal"]), Counting(policy._sessions["step"])
+    policy._sessions.update(goal=goal, step=step)
+    policy.set_goal(frames(1))
+    assert (goal.runs, step.runs) == (1, 1)  # the goal views' tokens, then their goal state
+    decision = policy.step(frames(2))
+    policy.step(frames(3))
+    assert (goal.runs, step.runs) == (1, 3)
+    assert decision.logits.shape == (3, 3) and len(decision.classes) == 3
+    assert np.allclose(decision.probabilities.sum(-1), 1.0)
+
+
+def test_a_bundle_from_before_step_graphs_steps_its_encoder_and_head(bundle_copy):
+    manifest = json.loads((bundle_copy / "manifest.json").read_text())
+    for graph in ("step", "goal"):
+        del manifest["graphs"][graph], manifest["io_names"][graph]
+        (bundle_copy / f"{graph}.onnx").unlink()
+    (bundle_copy / "manifest.json").write_text(json.dumps(manifest))
+    policy = Policy.load(bundle_copy, InferenceConfig(warmup_runs=1))
+    assert not policy.step_graph and set(policy.providers) == {"encoder", "head"}
+    policy.set_goal(frames(1))
+    assert policy.step(frames(2)).logits.shape == (3, 3)
+
+
+def test_without_the_step_graph_a_step_encodes_only_the_current_views(tiny_bundle, monkeypatch):
+    policy = Policy.load(tiny_bundle, InferenceConfig(warmup_runs=0, step_graph=False))
     policy.set_goal(frames(1))
     calls = []
     original = policy.encode
     monkeypatch.setattr(policy, "encode", lambda views: calls.append(len(views)) or original(views))
-    decision = policy.step(frames(2))
+    policy.step(frames(2))
     policy.step(frames(3))
     assert calls == [4, 4]  # only the current views, once per step
-    assert decision.logits.shape == (3, 3) and len(decision.classes) == 3
-    assert np.allclose(decision.probabilities.sum(-1), 1.0)
 
 
 def test_frames_of_another_size_and_greyscale_are_prepared(tiny_bundle):
@@ -47,10 +83,11 @@ def test_frames_of_another_size_and_greyscale_are_prepared(tiny_bundle):
     assert policy.step(grey).logits.shape == (3, 3)
 
 
-def test_the_policy_matches_a_manual_onnxruntime_run(tiny_bundle):
+@pytest.mark.parametrize("step_graph", [True, False])
+def test_the_policy_matches_a_manual_onnxruntime_run_of_encoder_and_head(tiny_bundle, step_graph):
     import onnxruntime as ort
 
-    policy = Policy.load(tiny_bundle, InferenceConfig(warmup_runs=0))
+    policy = Policy.load(tiny_bundle, InferenceConfig(warmup_runs=2, step_graph=step_graph))
     goal, current = frames(4), frames(5)
     policy.set_goal(goal)
     enc = ort.InferenceSession(str(tiny_bundle / "encoder.onnx"), providers=["CPUExecutionProvider"])
@@ -87,17 +124,18 @@ def test_a_manifest_from_another_format_version_is_refused(bundle_copy):
         Policy.load(bundle_copy)
 
 
-def test_a_manifest_whose_input_shape_disagrees_with_the_graph_is_refused(bundle_copy):
+@pytest.mark.parametrize("graph", ["encoder", "step"])
+def test_a_manifest_whose_input_shape_disagrees_with_the_graph_is_refused(bundle_copy, graph):
     manifest = json.loads((bundle_copy / "manifest.json").read_text())
-    manifest["graphs"]["encoder"]["inputs"][0]["shape"] = ["batch", 96, 96, 3]
+    manifest["graphs"][graph]["inputs"][0]["shape"] = ["batch", 96, 96, 3]
     (bundle_copy / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(UserError, match="manifest says"):
-        Policy.load(bundle_copy)
+        Policy.load(bundle_copy, InferenceConfig(step_graph=graph == "step"))
 
 
 def test_unavailable_providers_are_skipped_and_none_at_all_is_an_error(tiny_bundle):
     policy = Policy.load(tiny_bundle, InferenceConfig(providers=("NoSuchExecutionProvider", "CPUExecutionProvider"), warmup_runs=0))
-    assert policy.providers["head"] == "CPUExecutionProvider"
+    assert policy.providers["step"] == "CPUExecutionProvider"
     with pytest.raises(UserError, match="none of the execution providers"):
         Policy.load(tiny_bundle, InferenceConfig(providers=("NoSuchExecutionProvider",)))
 

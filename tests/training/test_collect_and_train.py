@@ -56,6 +56,23 @@ def test_lm_train_takes_view_pooling_and_a_cache_made_for_another_head(demonstra
     assert model.decoder[0].in_features == 2 * 4 * 512
 
 
+def test_token_noise_changes_training_and_is_recorded(demonstrations, tmp_path, capsys):
+    common = [str(demonstrations), "--image-size", "64x64", "--epochs", "1", "--seed", "3",
+              "--cache", str(tmp_path / "features.pt")]
+    assert train_main(common + ["-o", str(tmp_path / "plain.pt")]) == 0
+    assert train_main(common + ["-o", str(tmp_path / "noisy.pt"), "--token-noise", "0.3"]) == 0
+    plain, _ = load_checkpoint(tmp_path / "plain.pt")
+    noisy, _ = load_checkpoint(tmp_path / "noisy.pt")
+    # same data, seed and cached features: only the noise on the training tokens differs
+    assert torch.equal(plain.token_std, noisy.token_std)
+    assert not torch.equal(plain.decoder[0].weight, noisy.decoder[0].weight)
+    assert json.loads((tmp_path / "noisy.json").read_text())["token_noise"] == 0.3
+    capsys.readouterr()
+    assert train_main(common + ["-o", str(tmp_path / "bad.pt"), "--token-noise", "-1"]) == 2
+    err = capsys.readouterr().err
+    assert "token noise -1.0 is negative" in err and "Traceback" not in err
+
+
 def test_the_feature_cache_is_reused_and_refused_for_other_data(demonstrations, tmp_path, capsys):
     cache = tmp_path / "features.pt"
     args = [str(demonstrations), "-o", str(tmp_path / "a.pt"), "--image-size", "64x64", "--epochs", "1", "--cache", str(cache)]
