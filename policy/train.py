@@ -187,6 +187,11 @@ def accuracy(logits: torch.Tensor, labels: torch.Tensor) -> tuple[list[float], f
     return per_head, float((predicted == labels).all(-1).float().mean())
 
 
+def check_token_noise(sigma: float) -> None:
+    if sigma < 0:
+        raise UserError(f"token noise {sigma} is negative: pass 0 (off) or a fraction of a token std such as 0.2")
+
+
 def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr: float, holdout: float, seed: int,
           train_encoder: bool, out: Path, resnet_weights=None, dinov2_dir=None, log=print,
           cache: Path | None = None, normalise_tokens: bool = True, sam2_dir: str | Path | None = None,
@@ -198,8 +203,7 @@ def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr:
     trained so keeps its decisions when an int8 encoder perturbs the tokens slightly, where a head
     trained without it flips near-tie decisions (lm-export --precision int8 checks agreement).
     """
-    if token_noise < 0:
-        raise UserError(f"token noise {token_noise} is negative: pass 0 (off) or a fraction of a token std such as 0.2")
+    check_token_noise(token_noise)
     random.seed(seed)
     torch.manual_seed(seed)
     np.random.seed(seed)
@@ -374,6 +378,7 @@ def main(argv: list[str] | None = None) -> int:
     def action() -> int:
         config = PolicyConfig(encoder=args.encoder, attention=args.attention, pooling=args.pooling,
                               image_size=parse_image_size(args.image_size), object_box=not args.no_object_box)
+        check_token_noise(args.token_noise)  # before minutes of decoding episodes
         began = time.monotonic()
         data = load_episodes([Path(p) for p in args.data], config.views, config.image_size, args.stride,
                              target_masks=config.encoder == "gsam2-head")
