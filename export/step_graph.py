@@ -25,8 +25,8 @@ from runtime.manifest import GOAL_FILE, STEP_FILE
 
 
 def has_step_graphs(config: PolicyConfig, head_precision: str) -> bool:
-    """Image-encoder policies with an fp32 head get them; gsam2 heads (boxes, own runner) and int8/fp16 heads do not."""
-    return config.encoder != "gsam2-head" and not config.box_inputs and head_precision == "fp32"
+    """Image-encoder policies with an fp32 head get them; gsam2 heads (own runner) and int8/fp16 heads do not."""
+    return config.encoder != "gsam2-head" and head_precision == "fp32"
 
 
 def write_step_graphs(policy: NavigationPolicy, encoder: Path, staging: Path, opset: int) -> dict[str, Path]:
