@@ -67,10 +67,11 @@ def check_step_graphs(config: PolicyConfig, graphs: dict[str, Path], parity: Par
     worst, worst_tokens = 0.0, 0.0
     for _ in range(parity.samples):
         current = views()
-        expected = sessions["head"].run(None, {HEAD_INPUTS[0]: tokens(current), HEAD_INPUTS[1]: goal_tokens})[0]
+        current_tokens = tokens(current)
+        expected = sessions["head"].run(None, {HEAD_INPUTS[0]: current_tokens, HEAD_INPUTS[1]: goal_tokens})[0]
         logits, step_tokens = sessions["step"].run(list(STEP_OUTPUTS), {ENCODER_INPUT: current, **state})
         worst = max(worst, float(np.abs(logits - expected).max()))
-        worst_tokens = max(worst_tokens, float(np.abs(step_tokens - tokens(current)).max()))
+        worst_tokens = max(worst_tokens, float(np.abs(step_tokens - current_tokens).max()))
     if worst > parity.max_abs_logit_diff or worst_tokens > parity.max_abs_logit_diff:
         raise UserError(f"{STEP_FILE} + {GOAL_FILE} disagree with encoder + head by {worst:.2e} in the logits "
                         f"(tokens {worst_tokens:.2e}; limit {parity.max_abs_logit_diff:.0e}), bundle not written: "

@@ -199,6 +199,11 @@ class Policy(BundleRunner):
             self._goal_names = tuple(io["goal"]["outputs"])
             self._step_input = io["step"]["inputs"][0]
             self._step_outputs = tuple(io["step"]["outputs"])  # logits, the views' tokens
+            # The step graph also returns its views' tokens, which the goal state does not change:
+            # ``encode`` feeds it this zero state (batch dimensions as 1).
+            self._zero_state = {spec["name"]: np.zeros([1 if isinstance(d, str) else int(d) for d in spec["shape"]],
+                                                       np.float32)
+                                for spec in manifest.graphs["step"].inputs if spec["name"] in self._goal_names}
 
     @classmethod
     def load(cls, bundle: str | Path, config: InferenceConfig | None = None) -> "Policy":
@@ -234,16 +239,9 @@ class Policy(BundleRunner):
     def encode(self, views: np.ndarray) -> np.ndarray:
         """(V, H, W, 3) uint8 views in the manifest's order -> tokens (1, V, C, h, w)."""
         if self.step_graph:
-            # The step graph also returns its views' tokens; the goal state it is given does not
-            # change them, so a zero state serves.
-            state = {name: np.zeros(self._state_shape(name), np.float32) for name in self._goal_names}
-            return self._sessions["step"].run([self._step_outputs[1]], {self._step_input: views, **state})[0]
+            return self._sessions["step"].run([self._step_outputs[1]], {self._step_input: views, **self._zero_state})[0]
         tokens = self._sessions["encoder"].run(None, {self._encoder_input: views})[0]
         return tokens.reshape(1, *self.manifest.token_shape)
-
-    def _state_shape(self, name: str) -> list[int]:
-        spec = next(i for i in self.manifest.graphs["step"].inputs if i["name"] == name)
-        return [1 if isinstance(d, str) else int(d) for d in spec["shape"]]
 
     def _set_goal_views(self, views: np.ndarray) -> None:
         tokens = self.encode(views)
