@@ -17,6 +17,14 @@ inference:
   # Use the bundle's step.onnx + goal.onnx where it has them (one session run a step, the goal's
   # share of the head once an episode); false: encoder.onnx + head.onnx.
   step_graph: true
+  # int8 bundles: onnxruntime's kernel for the convolutions, gemm (its QGEMM, on AMX tiles where the
+  # CPU has them), indirect (its symmetric indirect convolution) or auto (gemm where the CPU has
+  # AMX-INT8). The outputs are the same; on a 2-core AMX Xeon gemm makes the step 15% faster.
+  int8_conv: auto
+  # ... for convolutions with at least this many weights per output channel (C_in * kh * kw).
+  int8_gemm_min_depth: 1024
+  # Threads that resize the camera images to the bundle's size (0 = one per core, at most one per view).
+  preprocess_threads: 0
 
 action:
   # velocity (hold for ttl_s, re-sent every period) or displacement (one relative move per decision).

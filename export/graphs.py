@@ -66,6 +66,10 @@ class EncoderGraph(PolicyGraph):
     ``255 std`` per input channel, padding included (a zero of the shifted image is a zero of the
     normalised one). The graph then does one subtraction per pixel instead of a division, a
     subtraction and a division (measured: about 3 ms of a 33 ms int8 encoder at 4 x 224 x 224).
+
+    The mean is stored at the full image shape, not broadcast from (1, 3, 1, 1): onnxruntime
+    moves the subtraction to the NHWC input, where a per-channel constant broadcasts over runs of
+    3 values (2.4 ms for 4 x 224 x 224); the full-shape one is a plain elementwise op (0.24 ms).
     """
 
     def __init__(self, policy: NavigationPolicy) -> None:
@@ -75,7 +79,9 @@ class EncoderGraph(PolicyGraph):
             self.first_conv = copy.deepcopy(policy.encoder.conv1)
             with torch.no_grad():
                 self.first_conv.weight.div_((255.0 * policy.std).view(1, 3, 1, 1))
-            self.register_buffer("pixel_mean", 255.0 * policy.mean.view(1, 3, 1, 1), persistent=False)
+            height, width = policy.config.image_size
+            mean = (255.0 * policy.mean.view(1, 3, 1, 1)).expand(1, 3, height, width).contiguous()
+            self.register_buffer("pixel_mean", mean, persistent=False)
 
     def forward(self, views: torch.Tensor) -> torch.Tensor:
         images = views.permute(0, 3, 1, 2).to(torch.float32)

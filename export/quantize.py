@@ -26,6 +26,7 @@ import onnxruntime as ort
 
 from export.calibration import Frames
 from export.graphs import ENCODER_INPUT, HEAD_INPUTS
+from runtime import int8_kernels
 from runtime.errors import UserError
 from runtime.policy import GPU_PROVIDERS, session_options
 from runtime.settings import InferenceConfig
@@ -42,9 +43,11 @@ def gpu_providers() -> list[str]:
 
 
 def _session(path: Path, threads: int, providers: list[str] | None = None) -> ort.InferenceSession:
-    """A session tuned as the runtime's (spinning off, sequential), so the checks time what the robot runs."""
-    options = session_options(InferenceConfig(threads=threads))
-    return ort.InferenceSession(str(path), options, providers=providers or ["CPUExecutionProvider"])
+    """A session tuned as the runtime's (spinning off, sequential, its int8 convolution kernel for
+    this CPU), so the checks time what the robot runs."""
+    config = InferenceConfig(threads=threads)
+    source, _ = int8_kernels.session_source(path, config.int8_conv, config.int8_gemm_min_depth)
+    return ort.InferenceSession(source, session_options(config), providers=providers or ["CPUExecutionProvider"])
 
 
 class _Images:

@@ -9,13 +9,16 @@ up. ``set_goal`` encodes the goal views once per episode; ``step`` reuses those 
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
 
+from runtime import int8_kernels
 from runtime.errors import UserError
 from runtime.manifest import Manifest, verify_bundle
 from runtime.preprocess import stack_views
@@ -118,19 +121,27 @@ def _check_io(session: ort.InferenceSession, spec, name: str, bundle: Path) -> N
             )
 
 
-def open_sessions(bundle: Path, manifest: Manifest, names: tuple[str, ...],
-                  config: InferenceConfig) -> dict[str, ort.InferenceSession]:
+def open_sessions(bundle: Path, manifest: Manifest, names: tuple[str, ...], config: InferenceConfig,
+                  routing: dict[str, int8_kernels.Routing] | None = None) -> dict[str, ort.InferenceSession]:
     """One onnxruntime session per named graph, its IO checked against the manifest.
 
-    A provider that silently fell back (CUDA or TensorRT libraries missing) is logged.
+    A provider that silently fell back (CUDA or TensorRT libraries missing) is logged. An int8
+    graph's convolutions get the kernel ``inference.int8_conv`` picks for this CPU
+    (runtime/int8_kernels.py); ``routing``, where given, gets what was done to each graph.
     """
     providers = provider_list(config, manifest.precision)
     options = session_options(config)
     sessions = {}
     for name in names:
         spec = manifest.graphs[name]
+        source: str | bytes = str(bundle / spec.file)
+        if manifest.precision == "int8" and name in ("encoder", "step"):
+            source, routed = int8_kernels.session_source(bundle / spec.file, config.int8_conv,
+                                                         config.int8_gemm_min_depth)
+            if routed is not None and routing is not None:
+                routing[name] = routed
         try:
-            session = ort.InferenceSession(str(bundle / spec.file), options, providers=providers)
+            session = ort.InferenceSession(source, options, providers=providers)
         except Exception as exc:  # onnxruntime raises its own types for broken graphs
             raise UserError(f"onnxruntime cannot load {bundle / spec.file}: {str(exc).splitlines()[0]}") from None
         _check_io(session, spec, name, bundle)
@@ -147,6 +158,8 @@ class BundleRunner:
 
     manifest: Manifest
     _sessions: dict[str, ort.InferenceSession]
+    # Per int8 graph: its convolutions moved to onnxruntime's QGEMM kernel (runtime/int8_kernels.py).
+    int8_routing: dict[str, int8_kernels.Routing] = {}
 
     @property
     def providers(self) -> dict[str, str]:
@@ -190,6 +203,7 @@ class Policy(BundleRunner):
         self._sessions = sessions
         self._goal: dict[str, np.ndarray] | None = None
         self.prompt: str | None = None
+        self._pool: ThreadPoolExecutor | None = None  # resizes the views (inference.preprocess_threads)
         io = manifest.raw.get("io_names", {})
         self._encoder_input = io.get("encoder", {}).get("input", "views")
         self._head_inputs = tuple(io.get("head", {}).get("inputs", ("current_tokens", "goal_tokens")))
@@ -218,8 +232,13 @@ class Policy(BundleRunner):
         if "encoder" not in manifest.graphs or "head" not in manifest.graphs:
             raise UserError(f"{bundle} lacks an encoder or head graph: re-export the bundle")
         fused = config.step_graph and {"step", "goal"} <= set(manifest.graphs)
-        sessions = open_sessions(bundle, manifest, ("step", "goal") if fused else ("encoder", "head"), config)
+        routing: dict[str, int8_kernels.Routing] = {}
+        sessions = open_sessions(bundle, manifest, ("step", "goal") if fused else ("encoder", "head"), config, routing)
         policy = cls(bundle, manifest, sessions)
+        policy.int8_routing = routing
+        threads = config.preprocess_threads or min(len(manifest.views), os.cpu_count() or 1)
+        if threads > 1:
+            policy._pool = ThreadPoolExecutor(threads, thread_name_prefix="lm-preprocess")
         policy.warm_up(config.warmup_runs)
         return policy
 
@@ -253,7 +272,7 @@ class Policy(BundleRunner):
 
     def prepare(self, images: Mapping[str, np.ndarray]) -> np.ndarray:
         """Camera images by view name -> the encoder's input."""
-        return stack_views(images, self.views, self.image_size)
+        return stack_views(images, self.views, self.image_size, self._pool)
 
     def set_goal(self, goal_views: Mapping[str, np.ndarray], prompt: str | None = None) -> None:
         """Encode the goal views once for this episode (and, with the step graph, the head's goal-only work)."""

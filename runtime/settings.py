@@ -29,12 +29,22 @@ class InferenceConfig:
     # Run a bundle's step.onnx (encoder + head, one session run a step) and goal.onnx (the
     # head's goal-only work, once an episode) where it has them; false: encoder.onnx + head.onnx.
     step_graph: bool = True
+    # int8 bundles: onnxruntime's kernel for the convolutions (runtime/int8_kernels.py). gemm: its
+    # QGEMM (AMX tiles where the CPU has them), indirect: its symmetric indirect convolution, auto:
+    # gemm where the CPU has AMX-INT8. Same outputs either way.
+    int8_conv: str = "auto"
+    # ... for the convolutions with at least this many weights per output channel (C_in * kh * kw).
+    int8_gemm_min_depth: int = 1024
+    # Threads that resize the views (0 = one per core, at most one per view; 1 = the calling thread).
+    preprocess_threads: int = 0
 
     def __post_init__(self) -> None:
         if self.optimization not in ("disable", "basic", "extended", "all"):
             raise ValueError(f"inference.optimization must be disable, basic, extended or all, not {self.optimization!r}")
-        if self.threads < 0 or self.warmup_runs < 0:
-            raise ValueError("inference.threads and inference.warmup_runs must be >= 0")
+        if self.int8_conv not in ("auto", "gemm", "indirect"):
+            raise ValueError(f"inference.int8_conv must be auto, gemm or indirect, not {self.int8_conv!r}")
+        if self.threads < 0 or self.warmup_runs < 0 or self.int8_gemm_min_depth < 0 or self.preprocess_threads < 0:
+            raise ValueError("inference.threads, warmup_runs, int8_gemm_min_depth and preprocess_threads must be >= 0")
         if not self.providers:
             raise ValueError("inference.providers must name at least one execution provider")
 

@@ -70,9 +70,13 @@ def test_graphs_take_uint8_views_with_a_dynamic_batch_and_static_size(exported):
     props = {p.key: p.value for p in model.metadata_props}
     assert props["lastmeter.role"] == "encoder" and props["lastmeter.encoder"] == policy.config.encoder
     if policy.config.encoder == "resnet18":
-        # the ImageNet normalisation is folded into the first convolution: one subtraction per pixel
+        # the ImageNet normalisation is folded into the first convolution: one subtraction per pixel,
+        # of a full-shape mean (a (1, 3, 1, 1) one broadcasts slowly once onnxruntime makes it NHWC)
         ops = [node.op_type for node in model.graph.node]
         assert "Div" not in ops and ops.count("Sub") == 1
+        (sub,) = [node for node in model.graph.node if node.op_type == "Sub"]
+        constants = {i.name: list(i.dims) for i in model.graph.initializer}
+        assert [constants[name] for name in sub.input if name in constants] == [[1, 3, height, width]]
 
 
 def test_onnxruntime_gives_pytorchs_logits_and_actions(exported):

@@ -12,6 +12,7 @@ from export.settings import QuantizationConfig
 from policy import save_checkpoint
 from runtime.policy import Policy
 from runtime.recording import EpisodeRecorder
+from runtime.settings import InferenceConfig
 from tests.conftest import tiny_policy
 from tests.export.conftest import room_image
 from tests.export.test_export_cli import assert_one_line_error, run_cli
@@ -52,6 +53,17 @@ def test_int8_bundle_is_quantized_checked_and_runs_like_fp32(capsys, resnet_chec
     fp32.set_goal(goal)
     frames = {v: room_image(rng) for v in VIEWS}
     assert int8.step(frames).classes == fp32.step(frames).classes
+
+    # the same bundle with its convolutions on onnxruntime's QGEMM kernel steps to the same logits
+    for graphs in ({}, {"step_graph": False}):
+        indirect = Policy.load(tmp_path / "int8", InferenceConfig(int8_conv="indirect", **graphs))
+        gemm = Policy.load(tmp_path / "int8", InferenceConfig(int8_conv="gemm", int8_gemm_min_depth=0, **graphs))
+        assert indirect.int8_routing == {}
+        ((graph, routing),) = gemm.int8_routing.items()
+        assert graph == ("encoder" if graphs else "step") and routing.routed > 0
+        indirect.set_goal(goal)
+        gemm.set_goal(goal)
+        np.testing.assert_allclose(gemm.step(frames).logits, indirect.step(frames).logits, atol=1e-4)
 
 
 def test_int8_that_fails_its_checks_is_not_written(capsys, resnet_checkpoint, images_dir, tmp_path):

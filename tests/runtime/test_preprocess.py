@@ -46,3 +46,15 @@ def test_a_grey_frame_is_resized_before_it_becomes_rgb():
     out = prepare_view(grey, (224, 224))
     assert out.shape == (224, 224, 3)
     assert (out[..., 0] == out[..., 1]).all() and (out[..., 1] == out[..., 2]).all()
+
+
+def test_views_resized_on_a_thread_pool_are_the_same_pixels_and_errors_still_surface():
+    from concurrent.futures import ThreadPoolExecutor
+
+    rng = np.random.default_rng(3)
+    order = ("front", "left", "right", "back")
+    images = {v: rng.integers(0, 256, (480, 640, 3), dtype=np.uint8) for v in order}
+    with ThreadPoolExecutor(2) as pool:
+        assert np.array_equal(stack_views(images, order, (224, 224), pool), stack_views(images, order, (224, 224)))
+        with pytest.raises(ValueError, match="uint8"):
+            stack_views({**images, "left": images["left"].astype(np.float32)}, order, (224, 224), pool)

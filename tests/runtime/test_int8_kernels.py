@@ -1,0 +1,97 @@
+"""An int8 graph's convolutions moved to onnxruntime's QGEMM kernel compute what they did before."""
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+from onnx import TensorProto, helper, numpy_helper
+
+from runtime import int8_kernels
+from runtime.int8_kernels import resolve, route_to_qgemm, session_source
+
+AMX_CPUINFO = "processor\t: 0\nflags\t\t: fpu sse avx512f avx512_vnni amx_bf16 amx_tile amx_int8\n"
+VNNI_CPUINFO = "processor\t: 0\nflags\t\t: fpu sse avx512f avx512_vnni\n"
+
+
+def int8_convs(path, rng):
+    """A static-QDQ graph as lm-export writes them: a 3x3 convolution (K = 8*3*3 = 72) into a 1x1 (K = 16)."""
+    from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
+
+    w1 = numpy_helper.from_array(rng.normal(size=(16, 8, 3, 3)).astype(np.float32), "w1")
+    w2 = numpy_helper.from_array(rng.normal(size=(4, 16, 1, 1)).astype(np.float32), "w2")
+    graph = helper.make_graph(
+        [helper.make_node("Conv", ["x", "w1"], ["h"], pads=[1, 1, 1, 1]), helper.make_node("Relu", ["h"], ["r"]),
+         helper.make_node("Conv", ["r", "w2"], ["y"])],
+        "convs", [helper.make_tensor_value_info("x", TensorProto.FLOAT, [2, 8, 12, 12])],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [2, 4, 12, 12])], [w1, w2])
+    fp32 = path.with_suffix(".fp32.onnx")
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), str(fp32))
+    batches = iter([{"x": rng.normal(size=(2, 8, 12, 12)).astype(np.float32)} for _ in range(4)])
+
+    class Reader:
+        def get_next(self):
+            return next(batches, None)
+
+    quantize_static(str(fp32), str(path), Reader(), quant_format=QuantFormat.QDQ, per_channel=True,
+                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+                    calibrate_method=CalibrationMethod.MinMax)
+    return path
+
+
+def weight_zero_points(model):
+    initializers = {i.name: numpy_helper.to_array(i) for i in model.graph.initializer}
+    return {node.input[0]: initializers[node.input[2]] for node in model.graph.node
+            if node.op_type == "DequantizeLinear" and node.input[0] in initializers
+            and initializers[node.input[0]].ndim == 4}
+
+
+def run(source, x):
+    return ort.InferenceSession(source, providers=["CPUExecutionProvider"]).run(None, {"x": x})[0]
+
+
+def test_deep_enough_convolutions_move_to_qgemm_with_the_same_outputs(tmp_path):
+    rng = np.random.default_rng(0)
+    path = int8_convs(tmp_path / "convs.onnx", rng)
+    before = onnx.load(str(path))
+    assert all(not zp.any() for zp in weight_zero_points(before).values()), "lm-export's weights are symmetric"
+
+    model = onnx.load(str(path))
+    routing = route_to_qgemm(model, min_depth=64)
+    assert (routing.routed, routing.kept) == (1, 1)  # the 3x3 (K 72) moves, the 1x1 (K 16) stays
+    zero_points = weight_zero_points(model)
+    assert sorted(int(zp.min()) for zp in zero_points.values()) == [-1, 0]
+    x = rng.normal(size=(2, 8, 12, 12)).astype(np.float32)
+    np.testing.assert_allclose(run(model.SerializeToString(), x), run(str(path), x), atol=1e-5)
+
+    everything = onnx.load(str(path))
+    assert route_to_qgemm(everything, min_depth=0).routed == 2
+    np.testing.assert_allclose(run(everything.SerializeToString(), x), run(str(path), x), atol=1e-5)
+
+
+def test_weights_at_minus_128_stay_on_the_indirect_kernel(tmp_path):
+    """q - 1 would saturate there, so the shift would change the convolution."""
+    path = int8_convs(tmp_path / "convs.onnx", np.random.default_rng(1))
+    model = onnx.load(str(path))
+    for init in model.graph.initializer:
+        array = numpy_helper.to_array(init)
+        if init.data_type == TensorProto.INT8 and array.ndim == 4:
+            array = array.copy()
+            array.flat[0] = -128
+            init.CopyFrom(numpy_helper.from_array(array, init.name))
+    assert route_to_qgemm(model, min_depth=0) == int8_kernels.Routing(routed=0, kept=2)
+
+
+def test_auto_picks_qgemm_only_where_the_cpu_has_amx_int8():
+    assert resolve("auto", AMX_CPUINFO) == "gemm"
+    assert resolve("auto", VNNI_CPUINFO) == "indirect"
+    assert resolve("gemm", VNNI_CPUINFO) == "gemm" and resolve("indirect", AMX_CPUINFO) == "indirect"
+    with pytest.raises(ValueError, match="int8_conv must be one of"):
+        resolve("fast")
+
+
+def test_session_source_is_the_file_itself_unless_something_moves(tmp_path):
+    path = int8_convs(tmp_path / "convs.onnx", np.random.default_rng(2))
+    assert session_source(path, "indirect", 0) == (str(path), None)
+    assert session_source(path, "gemm", 10_000) == (str(path), int8_kernels.Routing(routed=0, kept=2))
+    source, routing = session_source(path, "gemm", 0)
+    assert isinstance(source, bytes) and routing.routed == 2
