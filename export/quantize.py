@@ -64,6 +64,13 @@ class _Images:
         pass
 
 
+def even_batch(count: int, batch: int) -> int:
+    """The largest batch size <= ``batch`` that splits ``count`` images evenly: onnxruntime's
+    histogram calibrators (entropy, percentile) stack every batch's activations into one array and
+    fail on a shorter last batch."""
+    return max(size for size in range(1, min(batch, count) + 1) if count % size == 0)
+
+
 def quantize_static_encoder(fp32: Path, out: Path, calibration: Frames, method: str, batch: int) -> int:
     """Static QDQ int8 with per-channel weights, activation ranges from ``calibration``'s images; returns their count."""
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
@@ -73,6 +80,8 @@ def quantize_static_encoder(fp32: Path, out: Path, calibration: Frames, method: 
                "percentile": CalibrationMethod.Percentile}
     prepared = out.with_name(out.stem + ".pre.onnx")
     images = calibration.images()
+    if method != "minmax":
+        batch = even_batch(len(images), batch)
     try:
         # Folds constants and fuses what can be fused first, so QDQ pairs land where kernels fuse them.
         quant_pre_process(str(fp32), str(prepared), skip_symbolic_shape=True)

@@ -169,3 +169,21 @@ def test_fp16_conversion_keeps_the_graphs_contract(tmp_path, images_dir):
     assert model.graph.output[0].type.tensor_type.elem_type == onnx.TensorProto.FLOAT
     assert any(t.data_type == onnx.TensorProto.FLOAT16 for t in model.graph.initializer)
     assert report.head_precision == "fp16" and report.min_feature_cosine > 0.99
+
+
+@pytest.mark.parametrize("method", ["percentile", "entropy"])
+def test_histogram_calibration_works_when_the_batches_do_not_divide_the_images(capsys, resnet_checkpoint,
+                                                                             images_dir, tmp_path, method):
+    """onnxruntime's histogram calibrators stack the batches: a short last batch used to crash them."""
+    code, out, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "b", "--precision", "int8",
+                             "--calibration", images_dir, "-q", "--set", f"quantization.method={method}",
+                             "--set", "quantization.batch=5", "--set", "quantization.min_action_agreement=0.01")
+    assert code == 0, err
+    report = json.loads((tmp_path / "b" / "manifest.json").read_text())["quantization"]
+    assert method in report["encoder_method"] and report["calibration_images"] % 5 != 0
+
+
+def test_even_batches_split_the_images_exactly():
+    from export.quantize import even_batch
+
+    assert even_batch(24, 8) == 8 and even_batch(26, 8) == 2 and even_batch(7, 8) == 7 and even_batch(13, 8) == 1
