@@ -210,7 +210,8 @@ def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: 
     # The bench measures an int8 bundle even where lm-export would refuse it, and says so: the
     # export's checks are recorded, not enforced, here.
     measured = dataclasses.replace(settings, quantization=QuantizationConfig(min_feature_cosine=1e-9,
-                                                                             min_action_agreement=1e-9))
+                                                                             min_action_agreement=1e-9,
+                                                                             method=args.calibration_method))
     int8_dir, int8_error = work / f"int8-{side}", ""
     calibration_frames = prepare(calibration, views, (side, side), "calibration half")
     try:
@@ -302,6 +303,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--samples", type=int, default=64,
                         help="frame sets: half calibrate int8, half are stepped (default 64); beyond the world's "
                              "test starts, poses on the way to the goal")
+    parser.add_argument("--calibration-method", choices=("minmax", "entropy", "percentile"), default="minmax",
+                        help="the int8 bundle's activation calibration (lm-export's quantization.method; default minmax)")
     parser.add_argument("--steps", type=int, default=20, help="timed steps per way, after the warm-up (default 20)")
     parser.add_argument("--warmup", type=int, default=3, help="untimed steps first (default 3)")
     parser.add_argument("--threads", type=int, default=0,

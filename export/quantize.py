@@ -51,10 +51,18 @@ def _session(path: Path, threads: int, providers: list[str] | None = None) -> or
 
 
 class _Images:
-    """onnxruntime's calibration reader: the encoder's input, ``batch`` images at a time."""
+    """onnxruntime's calibration reader: the encoder's input, ``batch`` images at a time, from the
+    batches of the range ``set_range`` last chose (onnxruntime calibrates one range at a time)."""
 
     def __init__(self, images: np.ndarray, batch: int) -> None:
-        self._batches = iter([images[i:i + batch] for i in range(0, len(images), batch)])
+        self._all = [images[i:i + batch] for i in range(0, len(images), batch)]
+        self.set_range(0, len(self._all))
+
+    def __len__(self) -> int:
+        return len(self._all)
+
+    def set_range(self, start_index: int, end_index: int) -> None:
+        self._batches = iter(self._all[start_index:end_index])
 
     def get_next(self) -> dict[str, np.ndarray] | None:
         batch = next(self._batches, None)
@@ -71,8 +79,16 @@ def even_batch(count: int, batch: int) -> int:
     return max(size for size in range(1, min(batch, count) + 1) if count % size == 0)
 
 
-def quantize_static_encoder(fp32: Path, out: Path, calibration: Frames, method: str, batch: int) -> int:
-    """Static QDQ int8 with per-channel weights, activation ranges from ``calibration``'s images; returns their count."""
+def quantize_static_encoder(fp32: Path, out: Path, calibration: Frames, method: str, batch: int,
+                            percentile: float = 99.999, chunk_images: int = 64) -> int:
+    """Static QDQ int8 with per-channel weights, activation ranges from ``calibration``'s images; returns their count.
+
+    onnxruntime keeps every intermediate activation of the images it calibrates on at once (about
+    33 MB an image for ResNet18 at 224x224: 13.5 GB for 404 images). For minmax they are fed in
+    ranges of about ``chunk_images`` images, whose ranges merge exactly (1.6 GB). entropy and
+    percentile get one pass: onnxruntime merges histograms by re-binning them, which cost
+    agreement when measured (all-three 96% instead of 98% for a ResNet18-uni head at 224x224).
+    """
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
@@ -82,12 +98,15 @@ def quantize_static_encoder(fp32: Path, out: Path, calibration: Frames, method: 
     images = calibration.images()
     if method != "minmax":
         batch = even_batch(len(images), batch)
+    batches = -(-len(images) // batch)
+    stride = even_batch(batches, max(1, chunk_images // batch)) if method == "minmax" else batches
     try:
         # Folds constants and fuses what can be fused first, so QDQ pairs land where kernels fuse them.
         quant_pre_process(str(fp32), str(prepared), skip_symbolic_shape=True)
         quantize_static(str(prepared), str(out), _Images(images, batch),
                         quant_format=QuantFormat.QDQ, per_channel=True, activation_type=QuantType.QUInt8,
-                        weight_type=QuantType.QInt8, calibrate_method=methods[method])
+                        weight_type=QuantType.QInt8, calibrate_method=methods[method],
+                        extra_options={"CalibPercentile": percentile, "CalibStridedMinMax": stride})
     finally:
         prepared.unlink(missing_ok=True)
         for stale in out.parent.glob("augmented_model*.onnx"):
@@ -251,7 +270,8 @@ def lower_precision(precision: str, encoder_name: str, graphs: dict[str, Path], 
         out["head"] = convert_fp16(head32, head32.with_name("head.fp16.onnx"))
     elif encoder_name in STATIC_ENCODERS:
         method = f"static QDQ per-channel ({settings.method} calibration)"
-        images = quantize_static_encoder(encoder32, out["encoder"], calibration, settings.method, settings.batch)
+        images = quantize_static_encoder(encoder32, out["encoder"], calibration, settings.method, settings.batch,
+                                         settings.percentile, settings.chunk_images)
     elif encoder_name in DYNAMIC_ENCODERS:
         method = "dynamic int8 (MatMul/Gemm)"
         quantize_dynamic_matmuls(encoder32, out["encoder"])

@@ -54,6 +54,11 @@ class QuantizationConfig:
     # Activation-range calibration of static QDQ: minmax, entropy or percentile; images per batch.
     method: str = "minmax"
     batch: int = 8
+    # percentile calibration: the percentile of |activation| that becomes the top of the int8 range.
+    percentile: float = 99.999
+    # minmax: images whose activations onnxruntime holds at once (~33 MB each at 224x224);
+    # entropy and percentile hold them all (13.5 GB for the default 200 samples at 224x224).
+    chunk_images: int = 64
     # Also try a dynamic-int8 head; it is kept only if the bundle still passes the checks.
     head: bool = False
     # Steps timed for the reported fp32 and low-precision latency (median).
@@ -66,8 +71,10 @@ class QuantizationConfig:
             raise ValueError("quantization.samples must be >= 2 and quantization.holdout in (0, 1)")
         if self.method not in ("minmax", "entropy", "percentile"):
             raise ValueError(f"quantization.method must be minmax, entropy or percentile, not {self.method!r}")
-        if self.batch < 1 or self.latency_runs < 1:
-            raise ValueError("quantization.batch and quantization.latency_runs must be >= 1")
+        if not 50 < self.percentile <= 100:
+            raise ValueError(f"quantization.percentile must be in (50, 100], not {self.percentile}")
+        if self.batch < 1 or self.latency_runs < 1 or self.chunk_images < 1:
+            raise ValueError("quantization.batch, latency_runs and chunk_images must be >= 1")
 
 
 @dataclass(frozen=True)

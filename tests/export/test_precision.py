@@ -187,3 +187,21 @@ def test_even_batches_split_the_images_exactly():
     from export.quantize import even_batch
 
     assert even_batch(24, 8) == 8 and even_batch(26, 8) == 2 and even_batch(7, 8) == 7 and even_batch(13, 8) == 1
+
+
+def test_calibrating_in_chunks_gives_the_ranges_of_one_pass(capsys, resnet_checkpoint, images_dir, tmp_path):
+    """The images are fed in ranges so onnxruntime never holds all their activations; minmax merges them exactly."""
+    from onnx import numpy_helper
+
+    def activation_scales(chunk):
+        out = tmp_path / f"chunk{chunk}"
+        code, _, err = run_cli(capsys, resnet_checkpoint, "-o", out, "--precision", "int8", "--calibration",
+                               images_dir, "-q", "--set", f"quantization.chunk_images={chunk}",
+                               "--set", "quantization.min_action_agreement=0.01")
+        assert code == 0, err
+        model = onnx.load(str(out / "encoder.onnx"))
+        initializers = {i.name: numpy_helper.to_array(i) for i in model.graph.initializer}
+        return {n.output[0]: float(initializers[n.input[1]]) for n in model.graph.node if n.op_type == "QuantizeLinear"}
+
+    chunked, whole = activation_scales(8), activation_scales(10_000)
+    assert len(chunked) > 5 and chunked == whole
