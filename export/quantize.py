@@ -42,11 +42,13 @@ def gpu_providers() -> list[str]:
     return [p for p in GPU_PROVIDERS if p in ort.get_available_providers()]
 
 
-def _session(path: Path, threads: int, providers: list[str] | None = None) -> ort.InferenceSession:
-    """A session tuned as the runtime's (spinning off, sequential, its int8 convolution kernel for
-    this CPU), so the checks time what the robot runs."""
+def _session(path: Path, threads: int, providers: list[str] | None = None, int8: bool = False) -> ort.InferenceSession:
+    """A session tuned as the runtime's (spinning off, sequential, and for a static-int8 graph the
+    convolution kernel the runtime picks for this CPU), so the checks time what the robot runs."""
     config = InferenceConfig(threads=threads)
-    source, _ = int8_kernels.session_source(path, config.int8_conv, config.int8_gemm_min_depth)
+    source: str | bytes = str(path)
+    if int8:
+        source, _ = int8_kernels.session_source(path, config.int8_conv, config.int8_gemm_min_depth)
     return ort.InferenceSession(source, session_options(config), providers=providers or ["CPUExecutionProvider"])
 
 
@@ -280,7 +282,8 @@ def lower_precision(precision: str, encoder_name: str, graphs: dict[str, Path], 
                         "is exported in fp32: drop --precision")
 
     reference = _Bundle(_session(encoder32, threads, providers), _session(head32, threads, providers), token_shape)
-    low_encoder = _session(out["encoder"], threads, providers)
+    static_int8 = precision == "int8" and encoder_name in STATIC_ENCODERS
+    low_encoder = _session(out["encoder"], threads, providers, int8=static_int8)
     provider = low_encoder.get_providers()[0]
     head_precision = "fp16" if precision == "fp16" else "fp32"
     low = _Bundle(low_encoder, _session(out["head"], threads, providers), token_shape)
