@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from drivers.zenoh_link import ZenohConfig
+from runtime import int8_kernels
 
 
 @dataclass(frozen=True)
@@ -41,8 +42,9 @@ class InferenceConfig:
     def __post_init__(self) -> None:
         if self.optimization not in ("disable", "basic", "extended", "all"):
             raise ValueError(f"inference.optimization must be disable, basic, extended or all, not {self.optimization!r}")
-        if self.int8_conv not in ("auto", "gemm", "indirect"):
-            raise ValueError(f"inference.int8_conv must be auto, gemm or indirect, not {self.int8_conv!r}")
+        if self.int8_conv not in int8_kernels.CHOICES:
+            raise ValueError(f"inference.int8_conv must be one of {', '.join(int8_kernels.CHOICES)}, "
+                             f"not {self.int8_conv!r}")
         if self.threads < 0 or self.warmup_runs < 0 or self.int8_gemm_min_depth < 0 or self.preprocess_threads < 0:
             raise ValueError("inference.threads, warmup_runs, int8_gemm_min_depth and preprocess_threads must be >= 0")
         if not self.providers:
