@@ -25,24 +25,25 @@ def panorama_tokens(tokens: torch.Tensor) -> torch.Tensor:
     return panorama.flatten(2).transpose(1, 2)
 
 
+def _view_major(tokens: torch.Tensor) -> torch.Tensor:
+    """(B, V, C, h, w) per-view feature maps -> (B, V, h * w, C) tokens, view by view."""
+    return tokens.flatten(3).transpose(2, 3)
+
+
+def _head_dim(attention: nn.MultiheadAttention) -> int:
+    return attention.embed_dim // attention.num_heads
+
+
+def _heads(tokens: torch.Tensor, heads: int) -> torch.Tensor:
+    """(B, L, C) -> (B, H, L, C / H): the channels of each attention head."""
+    return tokens.unflatten(-1, (heads, -1)).transpose(1, 2)
+
+
 def _project(attention: nn.MultiheadAttention, tokens: torch.Tensor, which: int) -> torch.Tensor:
     """``attention``'s query (0), key (1) or value (2) projection of ``tokens`` (B, L, C)."""
     channels = attention.embed_dim
     rows = slice(which * channels, (which + 1) * channels)
     return F.linear(tokens, attention.in_proj_weight[rows], attention.in_proj_bias[rows])
-
-
-def _attend(attention: nn.MultiheadAttention, queries: torch.Tensor, keys: torch.Tensor,
-            values: torch.Tensor) -> torch.Tensor:
-    """``attention``'s output for projected queries, keys and values (B, L, C): what it computes in eval mode."""
-    batch, length, channels = queries.shape
-    heads = attention.num_heads
-
-    def split(tokens: torch.Tensor) -> torch.Tensor:
-        return tokens.reshape(batch, -1, heads, channels // heads).transpose(1, 2)
-
-    mixed = F.scaled_dot_product_attention(split(queries), split(keys), split(values))
-    return attention.out_proj(mixed.transpose(1, 2).reshape(batch, length, channels))
 
 
 class CrossAttention(nn.Module):
@@ -137,36 +138,71 @@ class NavigationPolicy(nn.Module):
     def goal_state(self, goal_tokens: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """The head's work that depends on the goal alone, done once per episode instead of every step.
 
-        Goal tokens (B, V, C, h, w) -> (keys, values, decoder term[, goal queries]): the
-        current-to-goal attention's key and value projections of the goal tokens, the goal's share
-        of the first decoder layer (its pooled tokens through that layer's goal columns, plus the
-        bias), and with bi attention the goal-to-current queries. ``head_from_goal_state`` finishes
-        the step; together they equal ``head`` (the attention and pooling are linear where split).
+        Goal tokens (B, V, C, h, w) -> (keys, values, decoder term[, goal queries]), laid out for
+        ``head_from_goal_state``: the current-to-goal attention's keys per head, transposed and
+        scaled by 1/sqrt(head dim), (B, 1, H, d, L), and values (B, 1, H, L, d) (the 1 broadcasts
+        over the current views); the goal's share of the first decoder layer (its pooled tokens
+        through that layer's goal columns, plus the bias); with bi attention the goal-to-current
+        queries per view, scaled, (B, V, H, h * w, d). Together with ``head_from_goal_state`` they
+        equal ``head``: the attention and the pooling are linear where they are split.
         """
         if self.config.box_inputs:
             raise TypeError("a gsam2 head with object boxes keeps the two-input head")
-        goal = panorama_tokens(self._standardise(goal_tokens))
+        goal = self._standardise(goal_tokens)
+        tokens = _view_major(goal)  # (B, V, hw, C); the key order is the softmax's to ignore
         to_goal = self.attention.current_to_goal
+        scale = _head_dim(to_goal) ** -0.5
         first, half = self.decoder[0], self.decoder[0].in_features // 2
-        term = F.linear(self._pool(goal, goal_tokens.shape), first.weight[:, half:], first.bias)
-        state = (_project(to_goal, goal, 1), _project(to_goal, goal, 2), term)
-        if self.attention.goal_to_current is not None:
-            state += (_project(self.attention.goal_to_current, goal, 0),)
+        term = F.linear(self._pool(panorama_tokens(goal), goal_tokens.shape), first.weight[:, half:], first.bias)
+        keys = _heads(_project(to_goal, tokens.flatten(1, 2), 1), to_goal.num_heads)  # (B, H, L, d)
+        values = _heads(_project(to_goal, tokens.flatten(1, 2), 2), to_goal.num_heads)
+        state = ((keys.transpose(2, 3) * scale).unsqueeze(1), values.unsqueeze(1), term)
+        back = self.attention.goal_to_current
+        if back is not None:
+            queries = _project(back, tokens, 0)  # (B, V, hw, C)
+            state += (queries.unflatten(-1, (back.num_heads, -1)).transpose(2, 3) * scale,)
         return state
 
     def head_from_goal_state(self, current_tokens: torch.Tensor, *state: torch.Tensor) -> torch.Tensor:
-        """Current tokens (B, V, C, h, w) and ``goal_state`` -> logits (B, 3, 3), as ``head`` gives them."""
+        """Current tokens (B, V, C, h, w) and ``goal_state`` -> logits (B, 3, 3), as ``head`` gives them.
+
+        Pooling is a mean, so it is taken as early as it can be: the decoder reads the pooled
+        attention output, which is the output projection of the attention weights pooled over the
+        queries, times the values. Each step thus projects only the pooled rows (V or 1 of them,
+        not h * V * w), and the token standardisation is folded into the query projection.
+        """
         keys, values, term = state[:3]
-        current = panorama_tokens(self._standardise(current_tokens))
+        maps = current_tokens.flatten(3)  # (B, V, C, hw), not standardised
         to_goal = self.attention.current_to_goal
-        attended = current + _attend(to_goal, _project(to_goal, current, 0), keys, values)
+        heads = to_goal.num_heads
+        channels = to_goal.embed_dim
+        weight, bias = to_goal.in_proj_weight[:channels], to_goal.in_proj_bias[:channels]
+        folded = weight / self.token_std  # the query projection of standardised tokens
+        queries = (folded @ maps + (bias - folded @ self.token_mean).unsqueeze(-1))  # (B, V, C, hw)
+        queries = queries.unflatten(2, (heads, -1)).transpose(3, 4)  # (B, V, H, hw, d)
+        attended = self._pooled_attention(to_goal, queries @ keys, values)
+        pooled = (maps.mean(3) - self.token_mean) / self.token_std  # (B, V, C): each view's mean token
+        if self.config.pooling == "panorama":
+            pooled = pooled.mean(1, keepdim=True)
         first, half = self.decoder[0], self.decoder[0].in_features // 2
-        hidden = F.linear(self._pool(attended, current_tokens.shape), first.weight[:, :half]) + term
+        hidden = F.linear((pooled + attended).flatten(1), first.weight[:, :half]) + term
         back = self.attention.goal_to_current
         if back is not None:  # the goal's residual is in ``term``; its attended update depends on this step
-            update = _attend(back, state[3], _project(back, current, 1), _project(back, current, 2))
-            hidden = hidden + F.linear(self._pool(update, current_tokens.shape), first.weight[:, half:])
+            standardised = ((_view_major(current_tokens) - self.token_mean) / self.token_std).flatten(1, 2)
+            current_keys = _heads(_project(back, standardised, 1), heads).transpose(2, 3).unsqueeze(1)
+            current_values = _heads(_project(back, standardised, 2), heads).unsqueeze(1)
+            update = self._pooled_attention(back, state[3] @ current_keys, current_values)
+            hidden = hidden + F.linear(update.flatten(1), first.weight[:, half:])
         return self.decoder[1:](hidden).view(-1, len(HEADS), NUM_CLASSES)
+
+    def _pooled_attention(self, attention: nn.MultiheadAttention, scores: torch.Tensor,
+                          values: torch.Tensor) -> torch.Tensor:
+        """Scaled scores (B, V, H, hw, L) and values (B, 1, H, L, d) -> the attention output pooled
+        as ``_pool`` pools tokens: (B, V, C) per view, (B, 1, C) over the panorama."""
+        weights = scores.softmax(-1)
+        dims = (1, 3) if self.config.pooling == "panorama" else (3,)
+        mixed = weights.mean(dims, keepdim=True) @ values  # (B, V or 1, H, 1, d)
+        return attention.out_proj(mixed.flatten(2))
 
     def _standardise(self, tokens: torch.Tensor) -> torch.Tensor:
         return (tokens - self.token_mean.view(1, 1, -1, 1, 1)) / self.token_std.view(1, 1, -1, 1, 1)
