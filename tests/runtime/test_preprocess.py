@@ -41,6 +41,17 @@ def test_a_camera_frame_shrinks_like_one_area_resize():
     assert np.abs(out.astype(int) - reference).mean() < 3  # both average areas: no aliasing
 
 
+def test_fine_stripes_average_out_on_either_axis_instead_of_aliasing():
+    stripes = np.zeros((480, 1280), np.uint8)
+    stripes[:, ::3] = 255  # a third of the columns lit: a 3-pixel period no 224-wide image can hold
+    camera, wide = stripes[:, :640], stripes  # a camera frame, and one whose width shrinks 5.7x
+    # One bilinear resize keeps bands of 0 and 255 (std 84); averaging boxes of the smaller
+    # axis' ratio only (2 x 2 for the wide frame) leaves std 42 there.
+    for frame, most in ((camera, 50), (wide, 25)):
+        out = prepare_view(frame, (224, 224))[..., 0].astype(int)
+        assert abs(out.mean() - 85) < 3 and out.std() < most
+
+
 def test_a_grey_frame_is_resized_before_it_becomes_rgb():
     grey = np.tile(np.arange(640, dtype=np.uint8)[None, :], (480, 1))
     out = prepare_view(grey, (224, 224))
