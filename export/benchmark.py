@@ -109,16 +109,29 @@ def authors_views(images: dict[str, np.ndarray], views: tuple[str, ...], side: i
     return torch.cat(out).unsqueeze(0)  # (1, V, 3, side, side)
 
 
-def time_steps(step: Callable[[int], Any], count: int, warmup: int, steps: int) -> np.ndarray:
-    """Milliseconds of ``steps`` calls after ``warmup`` ones, cycling over ``count`` samples."""
-    for k in range(warmup):
-        step(k % count)
-    times = []
-    for k in range(steps):
-        start = time.perf_counter()
-        step(k % count)
-        times.append((time.perf_counter() - start) * 1e3)
-    return np.asarray(times)
+def time_interleaved(steps: dict[str, Callable[[int], Any]], count: int, warmup: int, timed: int,
+                     rounds: int) -> dict[str, np.ndarray]:
+    """Milliseconds of ``timed`` calls of every way in ``steps``, cycling over ``count`` samples.
+
+    The timed calls are taken in ``rounds`` rounds that visit the ways in turn, so a shared
+    machine that slows down or speeds up mid-run moves every way alike and the ratios hold. Each
+    way first gets ``warmup`` untimed calls, and one more at the start of every round (the others
+    have just had the caches).
+    """
+    for step in steps.values():
+        for k in range(warmup):
+            step(k % count)
+    times: dict[str, list[float]] = {key: [] for key in steps}
+    per_round = -(-timed // rounds)
+    for _ in range(rounds):
+        for key, step in steps.items():
+            done = len(times[key])
+            step(done % count)
+            for k in range(done, min(done + per_round, timed)):
+                start = time.perf_counter()
+                step(k % count)
+                times[key].append((time.perf_counter() - start) * 1e3)
+    return {key: np.asarray(values) for key, values in times.items()}
 
 
 def agreement(classes: list[tuple[int, ...]], reference: list[tuple[int, ...]]) -> dict[str, float]:
@@ -234,19 +247,19 @@ def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: 
 
     torch_steps = TorchSteps(policy, samples, side)
     count = len(samples)
-    rows: list[Row] = []
     reference = [torch_steps.cached(i) for i in range(count)]
+    rows: list[Row] = []
+    ways: dict[str, Callable[[int], tuple[int, ...]]] = {}  # the rows to time, by key
+    checked: set[str] = set()
 
-    def measure(key: str, name: str, provider: str, step: Callable[[int], tuple[int, ...]], check: bool) -> Row:
-        say(f"{side}x{side}: ({key}) {name} on {provider}")
-        times = time_steps(step, count, args.warmup, args.steps)
-        row = Row(side, key, name, provider, float(np.median(times)), float(np.percentile(times, 99)))
+    def add(row: Row, step: Callable[[int], tuple[int, ...]], check: bool) -> None:
+        rows.append(row)
+        ways[row.key] = step
         if check:
-            row.agreement_with_b = agreement([step(i) for i in range(count)], reference)
-        return row
+            checked.add(row.key)
 
-    rows.append(measure("a", "torch eager, goal re-encoded, authors' preprocessing", "torch CPU", torch_steps.authors, True))
-    rows.append(measure("b", "torch eager, goal cached", "torch CPU", torch_steps.cached, False))
+    add(Row(side, "a", "torch eager, goal re-encoded, authors' preprocessing", "torch CPU"), torch_steps.authors, True)
+    add(Row(side, "b", "torch eager, goal cached", "torch CPU"), torch_steps.cached, False)
     for provider in ["CPUExecutionProvider"] + gpus:
         suffix = "" if provider == "CPUExecutionProvider" else f" [{provider.replace('ExecutionProvider', '')}]"
         bundles = [("c", "bundle fp32", work / f"fp32-{side}", "")]
@@ -259,11 +272,18 @@ def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: 
                 continue
             steps = BundleSteps(bundle, samples, args.inference, provider)
             way = f"{name}, step + goal graphs" if steps.policy.step_graph else f"{name}, encoder + head"
-            rows.append(measure(key + suffix, way, steps.provider, steps.step, True))
-            rows[-1].note = int8_note if key == "d" else ""
+            add(Row(side, key + suffix, way, steps.provider, note=int8_note if key == "d" else ""), steps.step, True)
             if steps.policy.step_graph:  # the same bundle the two-graph way, for the difference
                 two = BundleSteps(bundle, samples, dataclasses.replace(args.inference, step_graph=False), provider)
-                rows.append(measure(f"{key}2{suffix}", f"{name}, encoder + head", two.provider, two.step, True))
+                add(Row(side, f"{key}2{suffix}", f"{name}, encoder + head", two.provider), two.step, True)
+    say(f"{side}x{side}: timing ({', '.join(ways)}) in {args.rounds} alternating rounds of "
+        f"{-(-args.steps // args.rounds)} steps each")
+    times = time_interleaved(ways, count, args.warmup, args.steps, args.rounds)
+    for row in rows:
+        if row.key in times:
+            row.median_ms, row.p99_ms = float(np.median(times[row.key])), float(np.percentile(times[row.key], 99))
+        if row.key in checked:
+            row.agreement_with_b = agreement([ways[row.key](i) for i in range(count)], reference)
     baseline = rows[0].median_ms
     for row in rows:
         if row.median_ms:
@@ -307,6 +327,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="the int8 bundle's activation calibration (lm-export's quantization.method; default minmax)")
     parser.add_argument("--steps", type=int, default=20, help="timed steps per way, after the warm-up (default 20)")
     parser.add_argument("--warmup", type=int, default=3, help="untimed steps first (default 3)")
+    parser.add_argument("--rounds", type=int, default=4,
+                        help="the timed steps of all ways are taken in this many alternating rounds (default 4)")
     parser.add_argument("--threads", type=int, default=0,
                         help="torch and onnxruntime threads (default: torch's, and inference.threads)")
     parser.add_argument("--config", metavar="FILE", help="runtime YAML over configs/runtime.yaml (its inference: section)")
@@ -329,6 +351,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--sizes {args.sizes!r}: every size must be at least 32")
     if args.steps < 20:
         raise UserError(f"--steps {args.steps}: a median and p99 need at least 20 timed steps")
+    if not 1 <= args.rounds <= args.steps:
+        raise UserError(f"--rounds {args.rounds}: between 1 and --steps ({args.steps})")
     if args.samples < 4:
         raise UserError(f"--samples {args.samples}: at least 4 (half calibrate, half are stepped)")
     say = (lambda text: None) if args.quiet else (lambda text: print(f"lm-bench: {text}", file=sys.stderr, flush=True))
@@ -368,6 +392,7 @@ def run(args: argparse.Namespace) -> int:
     result = {
         "checkpoint": args.checkpoint or "built-in default (random ResNet18-uni)",
         "frames": source, "stepped_samples": len(samples), "steps": args.steps, "warmup": args.warmup,
+        "rounds": args.rounds,
         "threads": args.threads or os.cpu_count(), "inference": dataclasses.asdict(inference), "machine": {"cpu": platform.processor() or platform.machine(),
                                                                 "cores": os.cpu_count(), "system": platform.platform()},
         "versions": {"torch": torch.__version__, "onnxruntime": onnxruntime.__version__},

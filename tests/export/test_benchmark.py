@@ -2,7 +2,7 @@
 
 import json
 
-from export.benchmark import agreement, authors_views, main
+from export.benchmark import agreement, authors_views, main, time_interleaved
 
 
 def test_lm_bench_times_and_compares_the_four_ways(capsys, resnet_checkpoint, images_dir, tmp_path):
@@ -24,7 +24,7 @@ def test_lm_bench_times_and_compares_the_four_ways(capsys, resnet_checkpoint, im
     assert rows["d"]["agreement_with_b"]["all_three"] >= 0.75 and rows["c"]["agreement_with_b"]["all_three"] == 1.0
     assert rows["d2"]["agreement_with_b"] == rows["d"]["agreement_with_b"]  # the same int8 encoder either way
     assert result["int8"]["64"]["int8_checks"]["passed"]
-    assert result["stepped_samples"] == 4 and result["steps"] == 20
+    assert result["stepped_samples"] == 4 and result["steps"] == 20 and result["rounds"] == 4
     assert "(d) bundle int8" in captured.out and "vs (a)" in captured.out
 
 
@@ -32,6 +32,23 @@ def test_too_few_steps_for_a_p99_are_refused(capsys):
     code = main(["--steps", "5"])
     err = capsys.readouterr().err
     assert code == 2 and "at least 20 timed steps" in err and "Traceback" not in err
+
+
+def test_the_ways_are_timed_in_alternating_rounds_so_a_slowdown_hits_them_alike():
+    calls = []
+
+    def way(name):
+        return lambda index: calls.append((name, index))
+
+    times = time_interleaved({"a": way("a"), "b": way("b")}, count=3, warmup=2, timed=6, rounds=3)
+    assert {key: len(t) for key, t in times.items()} == {"a": 6, "b": 6}
+    warm, rounds = calls[:4], calls[4:]
+    assert warm == [("a", 0), ("a", 1), ("b", 0), ("b", 1)]
+    # per round: one untimed call, then two timed ones, way after way; samples cycle on
+    assert [name for name, _ in rounds] == ["a"] * 3 + ["b"] * 3 + ["a"] * 3 + ["b"] * 3 + ["a"] * 3 + ["b"] * 3
+    assert [index for name, index in rounds if name == "a"] == [0, 0, 1, 2, 2, 0, 1, 1, 2]
+    code = main(["--steps", "20", "--rounds", "21"])
+    assert code == 2
 
 
 def test_the_authors_preprocessing_resizes_to_640x480_then_crops_the_centre():
