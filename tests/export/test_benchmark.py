@@ -34,7 +34,7 @@ def test_too_few_steps_for_a_p99_are_refused(capsys):
     assert code == 2 and "at least 20 timed steps" in err and "Traceback" not in err
 
 
-def test_the_ways_are_timed_in_alternating_rounds_so_a_slowdown_hits_them_alike():
+def test_the_ways_are_timed_in_alternating_rounds_so_a_slowdown_hits_them_alike(capsys):
     calls = []
 
     def way(name):
@@ -48,7 +48,8 @@ def test_the_ways_are_timed_in_alternating_rounds_so_a_slowdown_hits_them_alike(
     assert [name for name, _ in rounds] == ["a"] * 3 + ["b"] * 3 + ["a"] * 3 + ["b"] * 3 + ["a"] * 3 + ["b"] * 3
     assert [index for name, index in rounds if name == "a"] == [0, 0, 1, 2, 2, 0, 1, 1, 2]
     code = main(["--steps", "20", "--rounds", "21"])
-    assert code == 2
+    err = capsys.readouterr().err
+    assert code == 2 and "--rounds 21: between 1 and --steps (20)" in err and "Traceback" not in err
 
 
 def test_the_authors_preprocessing_resizes_to_640x480_then_crops_the_centre():
