@@ -4,7 +4,7 @@
 
 Renders camera-sized (480x640) frames of a mock world and shrinks every view to the bundle's
 size in one thread: OpenCV's area resize in one go (the reference), halved by a box average and
-then area-averaged, and halved and then bilinear (``runtime.preprocess.shrink``). Prints the
+then area-averaged, and the runtime's own ``prepare_view`` (halved, then bilinear). Prints the
 milliseconds a view and the mean / largest |grey-level| difference from the reference.
 """
 
@@ -17,10 +17,10 @@ import cv2
 import numpy as np
 
 
-def halve_then(interpolation: int, size: int):
+def halve_then_area(size: int):
     def resize(image: np.ndarray) -> np.ndarray:
         half = cv2.resize(image, (image.shape[1] // 2, image.shape[0] // 2), interpolation=cv2.INTER_AREA)
-        return cv2.resize(half, (size, size), interpolation=interpolation)
+        return cv2.resize(half, (size, size), interpolation=cv2.INTER_AREA)
     return resize
 
 
@@ -40,8 +40,7 @@ def main() -> None:
     size = args.size
     ways = {
         "area in one go (reference)": lambda image: cv2.resize(image, (size, size), interpolation=cv2.INTER_AREA),
-        "halve, then area": halve_then(cv2.INTER_AREA, size),
-        "halve, then bilinear": halve_then(cv2.INTER_LINEAR, size),
+        "halve, then area": halve_then_area(size),
         "prepare_view (runtime)": lambda image: prepare_view(image, (size, size)),
     }
     reference = [ways["area in one go (reference)"](image).astype(np.int16) for image in images]

@@ -30,6 +30,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from export.settings import CALIBRATION_METHODS
 from runtime.errors import UserError, run_reporting_errors
 
 AUTHORS_FRAME = (480, 640)  # height, width: the authors resize every camera frame to 640x480
@@ -323,7 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--samples", type=int, default=64,
                         help="frame sets: half calibrate int8, half are stepped (default 64); beyond the world's "
                              "test starts, poses on the way to the goal")
-    parser.add_argument("--calibration-method", choices=("minmax", "entropy", "percentile"), default="minmax",
+    parser.add_argument("--calibration-method", choices=CALIBRATION_METHODS, default="minmax",
                         help="the int8 bundle's activation calibration (lm-export's quantization.method; default minmax)")
     parser.add_argument("--steps", type=int, default=20, help="timed steps per way, after the warm-up (default 20)")
     parser.add_argument("--warmup", type=int, default=3, help="untimed steps first (default 3)")

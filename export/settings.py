@@ -43,6 +43,10 @@ class GroundingExportConfig:
             raise ValueError("grounding.detector_tolerance must be positive and detector_min_query_agreement in (0, 1]")
 
 
+#: Static QDQ activation calibrations (quantization.method, lm-bench --calibration-method).
+CALIBRATION_METHODS = ("minmax", "entropy", "percentile")
+
+
 @dataclass(frozen=True)
 class QuantizationConfig:
     # --precision int8 / fp16: checks on held-out calibration samples that the bundle must pass.
@@ -69,8 +73,9 @@ class QuantizationConfig:
             raise ValueError("quantization.min_feature_cosine and min_action_agreement must be in (0, 1]")
         if self.samples < 2 or not 0 < self.holdout < 1:
             raise ValueError("quantization.samples must be >= 2 and quantization.holdout in (0, 1)")
-        if self.method not in ("minmax", "entropy", "percentile"):
-            raise ValueError(f"quantization.method must be minmax, entropy or percentile, not {self.method!r}")
+        if self.method not in CALIBRATION_METHODS:
+            raise ValueError(f"quantization.method must be {', '.join(CALIBRATION_METHODS[:-1])} or "
+                             f"{CALIBRATION_METHODS[-1]}, not {self.method!r}")
         if not 50 < self.percentile <= 100:
             raise ValueError(f"quantization.percentile must be in (50, 100], not {self.percentile}")
         if self.batch < 1 or self.latency_runs < 1 or self.chunk_images < 1:
