@@ -3,7 +3,8 @@
 
 inference:
   # Execution providers in order of preference; missing ones are skipped with a warning.
-  providers: [TensorrtExecutionProvider, CUDAExecutionProvider, CPUExecutionProvider]
+  # OpenVINOExecutionProvider is in the onnxruntime-openvino build (Intel CPUs; README, "OpenVINO").
+  providers: [TensorrtExecutionProvider, CUDAExecutionProvider, OpenVINOExecutionProvider, CPUExecutionProvider]
   # onnxruntime intra-op threads per session (0 = one per core).
   threads: 0
   # Graph optimisation: disable, basic, extended, all.
@@ -14,6 +15,8 @@ inference:
   warmup_runs: 3
   # TensorRT engine cache directory (empty = none).
   trt_cache_dir: ""
+  # The device the OpenVINO provider runs on: CPU, GPU or NPU.
+  openvino_device: CPU
   # Use the bundle's step.onnx + goal.onnx where it has them (one session run a step, the goal's
   # share of the head once an episode); false: encoder.onnx + head.onnx.
   step_graph: true

@@ -9,7 +9,8 @@
     checked on the other half), with onnxruntime, as ``lm-run`` steps it (preprocessing included):
     its step graph with the goal state, and as (c2) and (d2) its encoder and head graphs in turn.
 Each at every input size. Where onnxruntime has the CUDA or TensorRT provider, (c) and (d) run on
-each of them too, with (e) an fp16 bundle.
+each of them too, with (e) an fp16 bundle; where it has OpenVINO (the onnxruntime-openvino build),
+(c) and (d) run on it too.
 Without a checkpoint it measures the built-in default model (random ResNet18-uni).
 """
 
@@ -209,10 +210,13 @@ def load_policy(checkpoint: str | None, side: int, resnet_weights: str | None, d
 
 def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: list, work: Path,
                say: Callable[[str], None]) -> tuple[list[Row], dict[str, Any]]:
+    import onnxruntime
+
     from export.bundle import export_bundle
     from export.calibration import prepare
     from export.quantize import gpu_providers
     from export.settings import ExportConfig, ParityConfig, QuantizationConfig
+    from runtime.policy import OPENVINO
 
     policy, _ = load_policy(args.checkpoint, side, args.resnet_weights, args.dinov2_dir)
     if policy.encoder is None:
@@ -261,11 +265,12 @@ def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: 
 
     add(Row(side, "a", "torch eager, goal re-encoded, authors' preprocessing", "torch CPU"), torch_steps.authors, True)
     add(Row(side, "b", "torch eager, goal cached", "torch CPU"), torch_steps.cached, False)
-    for provider in ["CPUExecutionProvider"] + gpus:
+    openvino = [OPENVINO] if OPENVINO in onnxruntime.get_available_providers() else []
+    for provider in ["CPUExecutionProvider"] + gpus + openvino:
         suffix = "" if provider == "CPUExecutionProvider" else f" [{provider.replace('ExecutionProvider', '')}]"
         bundles = [("c", "bundle fp32", work / f"fp32-{side}", "")]
         bundles.append(("d", "bundle int8", int8_dir, "" if int8_report is not None else int8_error))
-        if provider != "CPUExecutionProvider":
+        if provider in gpus:
             bundles.append(("e", "bundle fp16", fp16_dir, fp16_error))
         for key, name, bundle, error in bundles:
             if error:
@@ -302,14 +307,15 @@ def export_verdict(report: dict[str, Any], required) -> dict[str, Any]:
 
 
 def format_table(rows: list[Row]) -> str:
-    lines = [f"{'size':>5} {'':4} {'way':<55} {'provider':<26} {'median ms':>9} {'p99 ms':>8} {'vs (a)':>7} "
+    keys = max([4] + [len(row.key) + 2 for row in rows])  # "(d [OpenVINO])" is wider than "(a)"
+    lines = [f"{'size':>5} {'':{keys}} {'way':<55} {'provider':<26} {'median ms':>9} {'p99 ms':>8} {'vs (a)':>7} "
              f"{'agree x/y/yaw/all with (b)':>26}"]
     for row in rows:
         agree = "/".join(f"{row.agreement_with_b[k] * 100:.0f}" for k in ("x", "y", "yaw", "all_three")) \
             if row.agreement_with_b else "-"
         timing = (f"{row.median_ms:9.1f} {row.p99_ms:8.1f} {row.speedup_vs_a:6.1f}x" if row.median_ms is not None
                   else f"{'-':>9} {'-':>8} {'-':>7}")
-        lines.append(f"{row.size:>5} ({row.key}) {row.name:<55} {row.provider:<26} {timing} {agree:>26}"
+        lines.append(f"{row.size:>5} {'(' + row.key + ')':<{keys}} {row.name:<55} {row.provider:<26} {timing} {agree:>26}"
                      + (f"  {row.note}" if row.note else ""))
     return "\n".join(lines)
 

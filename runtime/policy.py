@@ -3,7 +3,9 @@
 ``Policy.load`` verifies the manifest (format, sha256 of each graph, input names and shapes),
 opens the sessions with the configured providers, reports which provider each session really
 got (onnxruntime falls back to CPU silently when CUDA/TensorRT libraries are missing), and warms
-up. ``set_goal`` encodes the goal views once per episode; ``step`` reuses those tokens.
+up. On an Intel CPU, the ``onnxruntime-openvino`` build's OpenVINO provider runs a static-int8
+bundle's step about 1.4x faster than onnxruntime's own CPU kernels (README, "OpenVINO").
+``set_goal`` encodes the goal views once per episode; ``step`` reuses those tokens.
 """
 
 from __future__ import annotations
@@ -69,6 +71,21 @@ def session_options(config: InferenceConfig) -> ort.SessionOptions:
 
 
 GPU_PROVIDERS = ("TensorrtExecutionProvider", "CUDAExecutionProvider")
+OPENVINO = "OpenVINOExecutionProvider"
+CPU = "CPUExecutionProvider"
+
+
+def _name(provider: str | tuple[str, dict]) -> str:
+    return provider if isinstance(provider, str) else provider[0]
+
+
+def openvino_options(config: InferenceConfig) -> dict[str, str]:
+    """OpenVINO in fp32 arithmetic around the bundle's own int8 parts: left alone, its CPU plugin
+    computes in bf16 on CPUs with AMX, which the bundle's checks against fp32 never saw."""
+    options = {"device_type": config.openvino_device, "precision": "FP32"}
+    if config.threads:
+        options["num_of_threads"] = str(config.threads)
+    return options
 
 
 def provider_list(config: InferenceConfig, precision: str = "fp32") -> list:
@@ -88,6 +105,8 @@ def provider_list(config: InferenceConfig, precision: str = "fp32") -> list:
             if config.trt_cache_dir:
                 options.update(trt_engine_cache_enable=True, trt_engine_cache_path=config.trt_cache_dir)
             chosen.append((name, options))
+        elif name == OPENVINO:
+            chosen.append((name, openvino_options(config)))
         else:
             chosen.append(name)
     if not chosen:
@@ -95,7 +114,7 @@ def provider_list(config: InferenceConfig, precision: str = "fp32") -> list:
             f"none of the execution providers {', '.join(config.providers)} is available "
             f"(this onnxruntime has {', '.join(sorted(available))}): fix inference.providers"
         )
-    names = [p if isinstance(p, str) else p[0] for p in chosen]
+    names = [_name(p) for p in chosen]
     if precision == "fp16" and not set(names) & set(GPU_PROVIDERS):
         raise UserError(f"this bundle is fp16, for TensorRT or CUDA, and only {', '.join(names)} is available here "
                         "(fp16 runs slower than fp32 on CPU): export it with --precision int8 or fp32 for this machine")
@@ -125,27 +144,39 @@ def open_sessions(bundle: Path, manifest: Manifest, names: tuple[str, ...], conf
                   routing: dict[str, int8_kernels.Routing] | None = None) -> dict[str, ort.InferenceSession]:
     """One onnxruntime session per named graph, its IO checked against the manifest.
 
-    A provider that silently fell back (CUDA or TensorRT libraries missing) is logged. An int8
-    graph's convolutions get the kernel ``inference.int8_conv`` picks for this CPU
-    (runtime/int8_kernels.py); ``routing``, where given, gets what was done to each graph.
+    A provider that silently fell back (CUDA or TensorRT libraries missing) is logged; one that
+    refuses a graph outright (OpenVINO without a kernel for one of its operators) is dropped for
+    that graph with a warning, and the rest of the list opens it. An int8 graph opened on
+    onnxruntime's CPU provider gets the convolution kernel ``inference.int8_conv`` picks for this
+    CPU (runtime/int8_kernels.py); ``routing``, where given, gets what was done to each graph.
     """
     providers = provider_list(config, manifest.precision)
     options = session_options(config)
     sessions = {}
     for name in names:
         spec = manifest.graphs[name]
-        source: str | bytes = str(bundle / spec.file)
-        if manifest.precision == "int8" and name in ("encoder", "step"):
-            source, routed = int8_kernels.session_source(bundle / spec.file, config.int8_conv,
-                                                         config.int8_gemm_min_depth)
-            if routed is not None and routing is not None:
-                routing[name] = routed
-        try:
-            session = ort.InferenceSession(source, options, providers=providers)
-        except Exception as exc:  # onnxruntime raises its own types for broken graphs
-            raise UserError(f"onnxruntime cannot load {bundle / spec.file}: {str(exc).splitlines()[0]}") from None
+        session = None
+        for start in range(len(providers)):
+            tried = providers[start:]
+            source: str | bytes = str(bundle / spec.file)
+            if manifest.precision == "int8" and name in ("encoder", "step") and _name(tried[0]) == CPU:
+                # The zero-point trick is for onnxruntime's own kernels: TensorRT wants zero points of 0.
+                source, routed = int8_kernels.session_source(bundle / spec.file, config.int8_conv,
+                                                             config.int8_gemm_min_depth)
+                if routed is not None and routing is not None:
+                    routing[name] = routed
+            try:
+                session = ort.InferenceSession(source, options, providers=tried)
+                break
+            except Exception as exc:  # onnxruntime raises its own types for broken graphs
+                reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                if len(tried) == 1:
+                    raise UserError(f"onnxruntime cannot load {bundle / spec.file}: {reason}") from None
+                log.warning("%s cannot be opened on %s (%s): trying %s", name, _name(tried[0]), reason,
+                            _name(tried[1]))
+        assert session is not None
         _check_io(session, spec, name, bundle)
-        wanted = providers[0] if isinstance(providers[0], str) else providers[0][0]
+        wanted = _name(tried[0])
         got = session.get_providers()
         if got[0] != wanted:
             log.warning("%s runs on %s, not %s: onnxruntime fell back (missing libraries?)", name, got[0], wanted)

@@ -15,7 +15,8 @@ from runtime import int8_kernels
 @dataclass(frozen=True)
 class InferenceConfig:
     # Execution providers in order of preference; unavailable ones are skipped with a warning.
-    providers: tuple[str, ...] = ("TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider")
+    providers: tuple[str, ...] = ("TensorrtExecutionProvider", "CUDAExecutionProvider", "OpenVINOExecutionProvider",
+                                  "CPUExecutionProvider")
     # onnxruntime intra-op threads per session (0 = one per core).
     threads: int = 0
     # Graph optimisation level: disable, basic, extended or all.
@@ -27,6 +28,8 @@ class InferenceConfig:
     warmup_runs: int = 3
     # TensorRT engine cache directory (empty = no cache).
     trt_cache_dir: str = ""
+    # OpenVINO provider (the onnxruntime-openvino build): the device it runs on (CPU, GPU, NPU).
+    openvino_device: str = "CPU"
     # Run a bundle's step.onnx (encoder + head, one session run a step) and goal.onnx (the
     # head's goal-only work, once an episode) where it has them; false: encoder.onnx + head.onnx.
     step_graph: bool = True

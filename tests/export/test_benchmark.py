@@ -1,6 +1,7 @@
 """``lm-bench``: the four ways of stepping a policy, timed and compared on the same frames."""
 
 import json
+import re
 
 from export.benchmark import agreement, authors_views, main, time_interleaved
 
@@ -25,7 +26,7 @@ def test_lm_bench_times_and_compares_the_four_ways(capsys, resnet_checkpoint, im
     assert rows["d2"]["agreement_with_b"] == rows["d"]["agreement_with_b"]  # the same int8 encoder either way
     assert result["int8"]["64"]["int8_checks"]["passed"]
     assert result["stepped_samples"] == 4 and result["steps"] == 20 and result["rounds"] == 4
-    assert "(d) bundle int8" in captured.out and "vs (a)" in captured.out
+    assert re.search(r"^   64 \(d\) +bundle int8", captured.out, re.M) and "vs (a)" in captured.out
 
 
 def test_too_few_steps_for_a_p99_are_refused(capsys):

@@ -55,15 +55,46 @@ def test_int8_bundle_is_quantized_checked_and_runs_like_fp32(capsys, resnet_chec
     assert int8.step(frames).classes == fp32.step(frames).classes
 
     # the same bundle with its convolutions on onnxruntime's QGEMM kernel steps to the same logits
-    for graphs in ({}, {"step_graph": False}):
+    for graphs in ({"providers": ("CPUExecutionProvider",)}, {"providers": ("CPUExecutionProvider",), "step_graph": False}):
         indirect = Policy.load(tmp_path / "int8", InferenceConfig(int8_conv="indirect", **graphs))
         gemm = Policy.load(tmp_path / "int8", InferenceConfig(int8_conv="gemm", int8_gemm_min_depth=0, **graphs))
         assert indirect.int8_routing == {}
         ((graph, routing),) = gemm.int8_routing.items()
-        assert graph == ("encoder" if graphs else "step") and routing.routed > 0
+        assert graph == ("step" if graphs.get("step_graph", True) else "encoder") and routing.routed > 0
         indirect.set_goal(goal)
         gemm.set_goal(goal)
         np.testing.assert_allclose(gemm.step(frames).logits, indirect.step(frames).logits, atol=1e-4)
+
+    # the zero-point trick is for onnxruntime's own kernels: a provider before it gets the graph as written
+    import onnxruntime as ort
+
+    from tests.runtime.test_policy import OpenVinoRefuses
+
+    with pytest.MonkeyPatch.context() as patch:
+        refusing = OpenVinoRefuses(patch)
+        gemm = Policy.load(tmp_path / "int8", InferenceConfig(int8_conv="gemm", int8_gemm_min_depth=0, warmup_runs=0))
+    (on_openvino, _), (on_cpu, _) = refusing.calls[:2]  # the step graph's two tries
+    assert on_openvino == str(tmp_path / "int8" / "step.onnx") and isinstance(on_cpu, bytes)
+    assert gemm.int8_routing["step"].routed > 0 and gemm.providers["step"] == "CPUExecutionProvider"
+    assert ort.InferenceSession is refusing.real
+
+
+@pytest.mark.skipif("OpenVINOExecutionProvider" not in __import__("onnxruntime").get_available_providers(),
+                    reason="this onnxruntime is not the onnxruntime-openvino build")
+def test_an_int8_bundle_on_openvino_acts_like_on_the_cpu_provider(capsys, resnet_checkpoint, images_dir, tmp_path):
+    code, _, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "int8", "--precision", "int8",
+                           "--calibration", images_dir, "-q")
+    assert code == 0, err
+    rng = np.random.default_rng(7)
+    goal, frames = {v: room_image(rng) for v in VIEWS}, {v: room_image(rng) for v in VIEWS}
+    decisions = []
+    for providers in (("OpenVINOExecutionProvider", "CPUExecutionProvider"), ("CPUExecutionProvider",)):
+        policy = Policy.load(tmp_path / "int8", InferenceConfig(providers=providers))
+        assert set(policy.providers.values()) == {providers[0]}
+        policy.set_goal(goal)
+        decisions.append(policy.step(frames))
+    assert decisions[0].classes == decisions[1].classes
+    np.testing.assert_allclose(decisions[0].logits, decisions[1].logits, atol=0.05)
 
 
 def test_int8_that_fails_its_checks_is_not_written(capsys, resnet_checkpoint, images_dir, tmp_path):

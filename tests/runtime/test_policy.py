@@ -22,11 +22,14 @@ def frames(seed=0, size=(64, 64)):
 
 
 def test_a_bundle_loads_and_reports_the_provider_each_session_got(tiny_bundle):
-    policy = Policy.load(tiny_bundle, InferenceConfig(warmup_runs=1))
-    assert policy.step_graph and policy.providers == {"step": "CPUExecutionProvider", "goal": "CPUExecutionProvider"}
+    import onnxruntime as ort
+
+    first = next(p for p in InferenceConfig().providers if p in ort.get_available_providers())  # CPU, but for
+    policy = Policy.load(tiny_bundle, InferenceConfig(warmup_runs=1))  # onnxruntime-gpu or -openvino builds
+    assert policy.step_graph and policy.providers == {"step": first, "goal": first}
     assert policy.views == ("front", "left", "right", "back") and policy.image_size == (64, 64)
     two = Policy.load(tiny_bundle, InferenceConfig(warmup_runs=1, step_graph=False))
-    assert not two.step_graph and two.providers == {"encoder": "CPUExecutionProvider", "head": "CPUExecutionProvider"}
+    assert not two.step_graph and two.providers == {"encoder": first, "head": first}
 
 
 class Counting:
@@ -148,3 +151,53 @@ def test_an_fp16_bundle_is_refused_where_only_the_cpu_provider_is_left():
     assert provider_list(config, "int8") == ["CPUExecutionProvider"]
     with pytest.raises(UserError, match="this bundle is fp16, for TensorRT or CUDA"):
         provider_list(config, "fp16")
+
+
+class OpenVinoRefuses:
+    """onnxruntime as built with OpenVINO, whose provider refuses every graph: the sessions it is
+    asked for, with their providers, and real CPU sessions for the rest."""
+
+    def __init__(self, monkeypatch):
+        import onnxruntime as ort
+
+        self.real, self.calls = ort.InferenceSession, []
+        monkeypatch.setattr(ort, "get_available_providers", lambda: ["OpenVINOExecutionProvider", "CPUExecutionProvider"])
+        monkeypatch.setattr(ort, "InferenceSession", self)
+
+    def __call__(self, source, options, providers):
+        self.calls.append((source, providers))
+        first = providers[0] if isinstance(providers[0], str) else providers[0][0]
+        if first == "OpenVINOExecutionProvider":
+            raise RuntimeError("OpenVINO-EP: unsupported operator Foo\nwith more lines")
+        return self.real(source, options, providers=providers)
+
+
+def test_openvino_runs_in_fp32_arithmetic_with_the_configured_threads_and_device(monkeypatch):
+    import onnxruntime as ort
+
+    from runtime.policy import provider_list
+
+    monkeypatch.setattr(ort, "get_available_providers", lambda: ["OpenVINOExecutionProvider", "CPUExecutionProvider"])
+    assert provider_list(InferenceConfig(threads=2)) == [
+        ("OpenVINOExecutionProvider", {"device_type": "CPU", "precision": "FP32", "num_of_threads": "2"}),
+        "CPUExecutionProvider"]
+    (openvino, _) = provider_list(InferenceConfig(openvino_device="GPU"))
+    assert openvino == ("OpenVINOExecutionProvider", {"device_type": "GPU", "precision": "FP32"})
+
+
+def test_a_graph_the_first_provider_refuses_opens_on_the_next_one(monkeypatch, tiny_bundle, caplog):
+    refusing = OpenVinoRefuses(monkeypatch)
+    policy = Policy.load(tiny_bundle, InferenceConfig(warmup_runs=0))
+    assert policy.providers == {"step": "CPUExecutionProvider", "goal": "CPUExecutionProvider"}
+    assert [p[0] if isinstance(p, tuple) else p for _, providers in refusing.calls for p in providers[:1]] == [
+        "OpenVINOExecutionProvider", "CPUExecutionProvider"] * 2
+    assert "step cannot be opened on OpenVINOExecutionProvider (OpenVINO-EP: unsupported operator Foo): trying " \
+           "CPUExecutionProvider" in caplog.text
+    policy.set_goal(frames(1))
+    assert policy.step(frames(2)).logits.shape == (3, 3)
+
+
+def test_a_graph_no_provider_can_open_is_a_one_line_error(monkeypatch, tiny_bundle):
+    OpenVinoRefuses(monkeypatch)
+    with pytest.raises(UserError, match=r"onnxruntime cannot load .*step.onnx: OpenVINO-EP: unsupported operator Foo$"):
+        Policy.load(tiny_bundle, InferenceConfig(providers=("OpenVINOExecutionProvider",)))
