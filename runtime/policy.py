@@ -75,7 +75,8 @@ OPENVINO = "OpenVINOExecutionProvider"
 CPU = "CPUExecutionProvider"
 
 
-def _name(provider: str | tuple[str, dict]) -> str:
+def provider_name(provider: str | tuple[str, dict]) -> str:
+    """A provider list entry's name: the entry itself, or the name of a (name, options) pair."""
     return provider if isinstance(provider, str) else provider[0]
 
 
@@ -114,7 +115,7 @@ def provider_list(config: InferenceConfig, precision: str = "fp32") -> list:
             f"none of the execution providers {', '.join(config.providers)} is available "
             f"(this onnxruntime has {', '.join(sorted(available))}): fix inference.providers"
         )
-    names = [_name(p) for p in chosen]
+    names = [provider_name(p) for p in chosen]
     if precision == "fp16" and not set(names) & set(GPU_PROVIDERS):
         raise UserError(f"this bundle is fp16, for TensorRT or CUDA, and only {', '.join(names)} is available here "
                         "(fp16 runs slower than fp32 on CPU): export it with --precision int8 or fp32 for this machine")
@@ -159,7 +160,7 @@ def open_sessions(bundle: Path, manifest: Manifest, names: tuple[str, ...], conf
         for start in range(len(providers)):
             tried = providers[start:]
             source: str | bytes = str(bundle / spec.file)
-            if manifest.precision == "int8" and name in ("encoder", "step") and _name(tried[0]) == CPU:
+            if manifest.precision == "int8" and name in ("encoder", "step") and provider_name(tried[0]) == CPU:
                 # The zero-point trick is for onnxruntime's own kernels: TensorRT wants zero points of 0.
                 source, routed = int8_kernels.session_source(bundle / spec.file, config.int8_conv,
                                                              config.int8_gemm_min_depth)
@@ -172,11 +173,11 @@ def open_sessions(bundle: Path, manifest: Manifest, names: tuple[str, ...], conf
                 reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
                 if len(tried) == 1:
                     raise UserError(f"onnxruntime cannot load {bundle / spec.file}: {reason}") from None
-                log.warning("%s cannot be opened on %s (%s): trying %s", name, _name(tried[0]), reason,
-                            _name(tried[1]))
+                log.warning("%s cannot be opened on %s (%s): trying %s", name, provider_name(tried[0]), reason,
+                            provider_name(tried[1]))
         assert session is not None
         _check_io(session, spec, name, bundle)
-        wanted = _name(tried[0])
+        wanted = provider_name(tried[0])
         got = session.get_providers()
         if got[0] != wanted:
             log.warning("%s runs on %s, not %s: onnxruntime fell back (missing libraries?)", name, got[0], wanted)

@@ -55,7 +55,8 @@ def test_int8_bundle_is_quantized_checked_and_runs_like_fp32(capsys, resnet_chec
     assert int8.step(frames).classes == fp32.step(frames).classes
 
     # the same bundle with its convolutions on onnxruntime's QGEMM kernel steps to the same logits
-    for graphs in ({"providers": ("CPUExecutionProvider",)}, {"providers": ("CPUExecutionProvider",), "step_graph": False}):
+    cpu = {"providers": ("CPUExecutionProvider",)}
+    for graphs in (cpu, {**cpu, "step_graph": False}):
         indirect = Policy.load(tmp_path / "int8", InferenceConfig(int8_conv="indirect", **graphs))
         gemm = Policy.load(tmp_path / "int8", InferenceConfig(int8_conv="gemm", int8_gemm_min_depth=0, **graphs))
         assert indirect.int8_routing == {}

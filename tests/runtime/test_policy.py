@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from runtime.errors import UserError
-from runtime.policy import Decision, Policy
+from runtime.policy import Decision, Policy, provider_name
 from runtime.settings import InferenceConfig
 
 
@@ -166,8 +166,7 @@ class OpenVinoRefuses:
 
     def __call__(self, source, options, providers):
         self.calls.append((source, providers))
-        first = providers[0] if isinstance(providers[0], str) else providers[0][0]
-        if first == "OpenVINOExecutionProvider":
+        if provider_name(providers[0]) == "OpenVINOExecutionProvider":
             raise RuntimeError("OpenVINO-EP: unsupported operator Foo\nwith more lines")
         return self.real(source, options, providers=providers)
 
@@ -189,7 +188,7 @@ def test_a_graph_the_first_provider_refuses_opens_on_the_next_one(monkeypatch, t
     refusing = OpenVinoRefuses(monkeypatch)
     policy = Policy.load(tiny_bundle, InferenceConfig(warmup_runs=0))
     assert policy.providers == {"step": "CPUExecutionProvider", "goal": "CPUExecutionProvider"}
-    assert [p[0] if isinstance(p, tuple) else p for _, providers in refusing.calls for p in providers[:1]] == [
+    assert [provider_name(providers[0]) for _, providers in refusing.calls] == [
         "OpenVINOExecutionProvider", "CPUExecutionProvider"] * 2
     assert "step cannot be opened on OpenVINOExecutionProvider (OpenVINO-EP: unsupported operator Foo): trying " \
            "CPUExecutionProvider" in caplog.text
