@@ -42,5 +42,15 @@ quantization:
   chunk_images: 64
   # Also try a dynamic-int8 head (kept only when the bundle with it still passes the checks).
   head: false
+  # Static int8 (ResNet18): quantization-aware fine-tuning of the int8 weights on the calibration
+  # samples, so that the head decides on the int8 tokens as on the fp32 ones (activation ranges
+  # stay as calibrated, so the speed does not change). Epochs (0 = weights as rounded, no torch
+  # training), Adam's learning rate (weights move by about that much a step), samples per step,
+  # weight of the token error beside the logit error, seed of the sample order.
+  finetune_epochs: 2
+  finetune_lr: 3.0e-7
+  finetune_batch: 2
+  finetune_token_weight: 0.1
+  finetune_seed: 0
   # Steps timed for the fp32 / low-precision latency in the report (median).
   latency_runs: 20

@@ -186,15 +186,18 @@ def check_precision(precision: str, config: PolicyConfig, calibrated: bool) -> N
                         "with recorded episodes (lm-run --record, lm-collect) or a folder of images")
 
 
-def _lower_precision(precision: str, config: PolicyConfig, graphs: dict[str, Path], calibration: Frames,
+def _lower_precision(precision: str, policy: NavigationPolicy, graphs: dict[str, Path], calibration: Frames,
                      settings: ExportConfig, progress: Progress) -> tuple[dict[str, Path], Any]:
     """Swap the checked int8 / fp16 graphs in for the fp32 ones, or refuse with the failed checks."""
     from export.quantize import gpu_providers, lower_precision
 
+    config = policy.config
     providers = gpu_providers()[:1] + ["CPUExecutionProvider"] if precision == "fp16" else None
     with progress.step(f"{precision}: {config.encoder} encoder, checked against fp32 on {calibration.source}"):
         lowered, report = lower_precision(precision, config.encoder, graphs, config.token_shape, calibration,
-                                          settings.quantization, settings.parity.threads, providers)
+                                          settings.quantization, settings.parity.threads, providers, policy)
+    if report.finetune:
+        progress.note(report.finetune)
     progress.note(report.summary())
     if report.note:
         progress.note(report.note)
@@ -269,7 +272,7 @@ def export_bundle(
             raise UserError(f"onnxruntime disagrees with PyTorch, bundle not written: {parity.failure()}")
         precision_report = None
         if precision != "fp32":
-            graphs, precision_report = _lower_precision(precision, config, graphs, calibration, settings, progress)
+            graphs, precision_report = _lower_precision(precision, policy, graphs, calibration, settings, progress)
         step_check = None
         if has_step_graphs(config, precision_report.head_precision if precision_report else "fp32"):
             with progress.step(f"composing {STEP_FILE} (encoder + head, one run a step) and {GOAL_FILE} (once an episode)"):

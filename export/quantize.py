@@ -1,8 +1,9 @@
 """int8 and fp16 encoders (and optionally heads), and the checks that decide whether they ship.
 
 - CNN encoders (ResNet18): static QDQ, per-channel int8 weights, activations calibrated on real
-  frames. Dynamic int8 would turn every convolution into ConvInteger, which is 4-12x slower than
-  fp32 on x86 CPUs.
+  frames, then the int8 weights fine-tuned on the calibration frames (``export.finetune``).
+  Dynamic int8 would turn every convolution into ConvInteger, which is 4-12x slower than fp32 on
+  x86 CPUs.
 - Transformer encoders (DINOv2): dynamic int8 of the MatMul/Gemm weights (activations quantized
   per call); the patch-embedding convolution stays fp32 for the same reason.
 - The head: fp32, unless ``quantization.head`` asks for dynamic int8 and it passes the checks.
@@ -154,6 +155,7 @@ class PrecisionReport:
     latency_ms: dict[str, float]
     provider: str
     note: str = ""
+    finetune: str = ""
 
     @property
     def passed(self) -> bool:
@@ -184,7 +186,7 @@ class PrecisionReport:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "PrecisionReport":
         """A report back from a manifest's ``quantization`` entry."""
-        return cls(**{f.name: data[f.name] for f in fields(cls)})
+        return cls(**{f.name: data[f.name] for f in fields(cls) if f.name in data})
 
 
 def _cosines(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -241,7 +243,7 @@ def compare(fp32: _Bundle, low: _Bundle, holdout: Frames) -> Comparison:
 
 def make_report(precision: str, method: str, head_precision: str, calibration_images: int, holdout: Frames,
                 result: Comparison, latency: dict[str, float], provider: str, settings: Any,
-                note: str = "") -> PrecisionReport:
+                note: str = "", finetune: str = "") -> PrecisionReport:
     cosines, agree = result.cosines, result.agree
     return PrecisionReport(
         precision=precision, encoder_method=method, head_precision=head_precision, samples=len(holdout),
@@ -250,22 +252,25 @@ def make_report(precision: str, method: str, head_precision: str, calibration_im
         head_agreement={name: float(agree[:, i].mean()) for i, name in enumerate(("x", "y", "yaw"))},
         all_three_agreement=float(agree.all(axis=1).mean()), median_abs_logit_diff=float(np.median(result.logit_diff)),
         min_feature_cosine_required=settings.min_feature_cosine, min_agreement_required=settings.min_action_agreement,
-        latency_ms=latency, provider=provider, note=note)
+        latency_ms=latency, provider=provider, note=note, finetune=finetune)
 
 
 def lower_precision(precision: str, encoder_name: str, graphs: dict[str, Path], token_shape: tuple[int, ...],
-                    frames: Frames, settings: Any, threads: int = 0,
-                    providers: list[str] | None = None) -> tuple[dict[str, Path], PrecisionReport]:
+                    frames: Frames, settings: Any, threads: int = 0, providers: list[str] | None = None,
+                    policy: Any = None) -> tuple[dict[str, Path], PrecisionReport]:
     """Write the int8 or fp16 graphs beside the fp32 ones and check them; return the graphs to ship.
 
     ``settings`` is the export config's ``quantization`` section. The fp32 graphs are left in place;
-    the caller swaps the returned ones in only when the report passed.
+    the caller swaps the returned ones in only when the report passed. ``policy`` (the PyTorch
+    policy the graphs were exported from) is what a static-int8 encoder's fine-tuning trains
+    through; without it the weights stay as rounded.
     """
     encoder32, head32 = graphs["encoder"], graphs["head"]
     calibration, holdout = frames.split(settings.holdout)
     providers = providers or ["CPUExecutionProvider"]
     out = {"encoder": encoder32.with_name(f"encoder.{precision}.onnx"), "head": head32}
     images = 0  # calibration images: static QDQ only
+    finetune = ""
     if precision == "fp16":
         method = "fp16"
         convert_fp16(encoder32, out["encoder"])
@@ -274,6 +279,11 @@ def lower_precision(precision: str, encoder_name: str, graphs: dict[str, Path], 
         method = f"static QDQ per-channel ({settings.method} calibration)"
         images = quantize_static_encoder(encoder32, out["encoder"], calibration, settings.method, settings.batch,
                                          settings.percentile, settings.chunk_images)
+        if settings.finetune_epochs and policy is not None:
+            from export.finetune import finetune_int8_encoder
+
+            finetune = finetune_int8_encoder(out["encoder"], encoder32, policy, calibration, settings).summary()
+            method += ", weights fine-tuned"
     elif encoder_name in DYNAMIC_ENCODERS:
         method = "dynamic int8 (MatMul/Gemm)"
         quantize_dynamic_matmuls(encoder32, out["encoder"])
@@ -302,5 +312,6 @@ def lower_precision(precision: str, encoder_name: str, graphs: dict[str, Path], 
             int8_head.unlink()
     runs = settings.latency_runs
     latency = {"fp32": reference.step_ms(holdout, runs), precision: low.step_ms(holdout, runs)}
-    report = make_report(precision, method, head_precision, images, holdout, result, latency, provider, settings, note)
+    report = make_report(precision, method, head_precision, images, holdout, result, latency, provider, settings, note,
+                         finetune)
     return out, report

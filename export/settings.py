@@ -65,6 +65,14 @@ class QuantizationConfig:
     chunk_images: int = 64
     # Also try a dynamic-int8 head; it is kept only if the bundle still passes the checks.
     head: bool = False
+    # Static int8 (ResNet18): epochs of quantization-aware fine-tuning of the int8 weights on the
+    # calibration samples (0 = the weights as rounded); Adam's learning rate; samples per step;
+    # weight of the token error beside the head's logit error; seed of the sample order.
+    finetune_epochs: int = 2
+    finetune_lr: float = 3e-7
+    finetune_batch: int = 2
+    finetune_token_weight: float = 0.1
+    finetune_seed: int = 0
     # Steps timed for the reported fp32 and low-precision latency (median).
     latency_runs: int = 20
 
@@ -80,6 +88,11 @@ class QuantizationConfig:
             raise ValueError(f"quantization.percentile must be in (50, 100], not {self.percentile}")
         if self.batch < 1 or self.latency_runs < 1 or self.chunk_images < 1:
             raise ValueError("quantization.batch, latency_runs and chunk_images must be >= 1")
+        if self.finetune_epochs < 0 or self.finetune_batch < 1:
+            raise ValueError("quantization.finetune_epochs must be >= 0 and finetune_batch >= 1")
+        if not 0 < self.finetune_lr < 1e-3 or self.finetune_token_weight < 0:
+            raise ValueError(f"quantization.finetune_lr must be in (0, 1e-3) (it moves weights by about that much a "
+                             f"step; int8 steps are ~1e-3), not {self.finetune_lr}; finetune_token_weight >= 0")
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,8 @@ def test_int8_bundle_is_quantized_checked_and_runs_like_fp32(capsys, resnet_chec
     report = manifest["quantization"]
     assert report["passed"] and report["min_feature_cosine"] >= 0.99 and report["all_three_agreement"] >= 0.99
     assert report["head_precision"] == "fp32" and report["samples"] == 6
+    assert "weights fine-tuned" in report["encoder_method"]
+    assert report["finetune"].startswith("int8 weights fine-tuned on 6 calibration samples")
     assert set(report["latency_ms"]) == {"fp32", "int8"}
     ops = {node.op_type for node in onnx.load(str(tmp_path / "int8" / "encoder.onnx")).graph.node}
     assert {"QuantizeLinear", "DequantizeLinear"} <= ops
@@ -209,10 +211,12 @@ def test_histogram_calibration_works_when_the_batches_do_not_divide_the_images(c
     """onnxruntime's histogram calibrators stack the batches: a short last batch used to crash them."""
     code, out, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "b", "--precision", "int8",
                              "--calibration", images_dir, "-q", "--set", f"quantization.method={method}",
-                             "--set", "quantization.batch=5", "--set", "quantization.min_action_agreement=0.01")
+                             "--set", "quantization.batch=5", "--set", "quantization.min_action_agreement=0.01",
+                             "--set", "quantization.finetune_epochs=0")
     assert code == 0, err
     report = json.loads((tmp_path / "b" / "manifest.json").read_text())["quantization"]
     assert method in report["encoder_method"] and report["calibration_images"] % 5 != 0
+    assert "fine-tuned" not in report["encoder_method"] and report["finetune"] == "", "finetune_epochs=0: as rounded"
 
 
 def test_even_batches_split_the_images_exactly():
@@ -229,7 +233,7 @@ def test_calibrating_in_chunks_gives_the_ranges_of_one_pass(capsys, resnet_check
         out = tmp_path / f"chunk{chunk}"
         code, _, err = run_cli(capsys, resnet_checkpoint, "-o", out, "--precision", "int8", "--calibration",
                                images_dir, "-q", "--set", f"quantization.chunk_images={chunk}",
-                               "--set", "quantization.min_action_agreement=0.01")
+                               "--set", "quantization.min_action_agreement=0.01", "--set", "quantization.finetune_epochs=0")
         assert code == 0, err
         model = onnx.load(str(out / "encoder.onnx"))
         initializers = {i.name: numpy_helper.to_array(i) for i in model.graph.initializer}
