@@ -251,7 +251,8 @@ def _finetune(qdq: Path, fp32_encoder: Path, policy: NavigationPolicy, frames: F
             for i in range(0, count, batch):
                 logits, token_error = logits_of(np.arange(i, min(i + batch, count)))
                 parts.append((F.mse_loss(logits, target[i:i + batch]).item(), token_error.item() / 2))
-        return tuple(np.mean(parts, axis=0))
+        logit, token = np.mean(parts, axis=0)
+        return float(logit), float(token)
 
     before = errors()
     optimizer = torch.optim.Adam(mirror.parameters(), lr=settings.finetune_lr)
