@@ -90,15 +90,15 @@ class QDQMirror(nn.Module):
                 self.biases[node.name] = nn.Parameter(torch.from_numpy(fp32_weights[source.input[2]].copy()))
         self._float = {k: torch.from_numpy(v.astype(np.float32)) for k, v in self.constants.items()
                        if v.dtype.kind == "f"}
+        self._plan = [(node, _attributes(node)) for node in self.model.graph.node]  # read once, run every step
 
     def _qparams(self, node: onnx.NodeProto) -> tuple[float, int]:
         return float(self.constants[node.input[1]]), int(self.constants[node.input[2]])
 
     def forward(self, views: torch.Tensor, quantize: bool = True) -> torch.Tensor:
         values: dict[str, torch.Tensor] = {self.model.graph.input[0].name: views}
-        for node in self.model.graph.node:
+        for node, attrs in self._plan:
             ins = [values[name] if name in values else self._float.get(name) for name in node.input]
-            attrs = _attributes(node)
             op = node.op_type
             if op == "Transpose":
                 out = ins[0].permute(*attrs["perm"])
@@ -186,9 +186,9 @@ class FinetuneResult:
 
 
 def _fp32_tokens(fp32_encoder: Path, frames: Frames) -> tuple[torch.Tensor, torch.Tensor]:
-    import onnxruntime as ort
+    from export.quantize import _session
 
-    session = ort.InferenceSession(str(fp32_encoder), providers=["CPUExecutionProvider"])
+    session = _session(fp32_encoder, threads=0)
     encode = lambda views: session.run(None, {ENCODER_INPUT: views})[0]  # noqa: E731
     return (torch.from_numpy(np.stack([encode(v) for v in frames.views])),
             torch.from_numpy(np.stack([encode(g) for g in frames.goals])))
