@@ -31,7 +31,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from export.settings import CALIBRATION_METHODS
+from export.settings import CALIBRATION_METHODS, QuantizationConfig
 from runtime.errors import UserError, run_reporting_errors
 
 AUTHORS_FRAME = (480, 640)  # height, width: the authors resize every camera frame to 640x480
@@ -215,7 +215,7 @@ def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: 
     from export.bundle import export_bundle
     from export.calibration import prepare
     from export.quantize import gpu_providers
-    from export.settings import ExportConfig, ParityConfig, QuantizationConfig
+    from export.settings import ExportConfig, ParityConfig
     from runtime.policy import OPENVINO
 
     policy, _ = load_policy(args.checkpoint, side, args.resnet_weights, args.dinov2_dir)
@@ -229,7 +229,8 @@ def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: 
     # export's checks are recorded, not enforced, here.
     measured = dataclasses.replace(settings, quantization=QuantizationConfig(min_feature_cosine=1e-9,
                                                                              min_action_agreement=1e-9,
-                                                                             method=args.calibration_method))
+                                                                             method=args.calibration_method,
+                                                                             finetune_epochs=args.finetune_epochs))
     int8_dir, int8_error = work / f"int8-{side}", ""
     calibration_frames = prepare(calibration, views, (side, side), "calibration half")
     try:
@@ -332,6 +333,10 @@ def build_parser() -> argparse.ArgumentParser:
                              "test starts, poses on the way to the goal")
     parser.add_argument("--calibration-method", choices=CALIBRATION_METHODS, default="minmax",
                         help="the int8 bundle's activation calibration (lm-export's quantization.method; default minmax)")
+    parser.add_argument("--finetune-epochs", type=int, default=QuantizationConfig().finetune_epochs, metavar="N",
+                        help="the int8 weights' fine-tuning (lm-export's quantization.finetune_epochs; 0 = as "
+                             f"rounded, for a head trained with lm-train --int8-noise; default "
+                             f"{QuantizationConfig().finetune_epochs})")
     parser.add_argument("--steps", type=int, default=20, help="timed steps per way, after the warm-up (default 20)")
     parser.add_argument("--warmup", type=int, default=3, help="untimed steps first (default 3)")
     parser.add_argument("--rounds", type=int, default=4,
@@ -362,6 +367,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--rounds {args.rounds}: between 1 and --steps ({args.steps})")
     if args.samples < 4:
         raise UserError(f"--samples {args.samples}: at least 4 (half calibrate, half are stepped)")
+    if args.finetune_epochs < 0:
+        raise UserError(f"--finetune-epochs {args.finetune_epochs}: 0 (weights as rounded) or more")
     say = (lambda text: None) if args.quiet else (lambda text: print(f"lm-bench: {text}", file=sys.stderr, flush=True))
     import onnxruntime
     import torch

@@ -12,6 +12,7 @@ GPU.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import random
 import sys
@@ -23,6 +24,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from export.settings import CALIBRATION_METHODS
 from policy.checkpoint import save_checkpoint
 from policy.config import PolicyConfig
 from policy.model import NavigationPolicy, build_policy
@@ -187,23 +189,37 @@ def accuracy(logits: torch.Tensor, labels: torch.Tensor) -> tuple[list[float], f
     return per_head, float((predicted == labels).all(-1).float().mean())
 
 
-def check_token_noise(sigma: float) -> None:
+def check_token_noise(sigma: float, what: str = "token noise") -> None:
     if sigma < 0:
-        raise UserError(f"token noise {sigma} is negative: pass 0 (off) or a fraction of a token std such as 0.2")
+        raise UserError(f"{what} {sigma} is negative: pass 0 (off) or a positive scale such as 0.2")
+
+
+def export_quantization(method: str | None):
+    """lm-export's ``quantization`` settings (configs/export.yaml), with ``method`` over its calibration."""
+    from configs import default_config_path
+    from export.settings import ExportConfig
+    from runtime.config import load_config
+
+    settings = load_config(ExportConfig, default_config_path("export")).quantization
+    return dataclasses.replace(settings, method=method) if method else settings
 
 
 def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr: float, holdout: float, seed: int,
           train_encoder: bool, out: Path, resnet_weights=None, dinov2_dir=None, log=print,
           cache: Path | None = None, normalise_tokens: bool = True, sam2_dir: str | Path | None = None,
-          token_noise: float = 0.0) -> dict:
+          token_noise: float = 0.0, int8_noise: float = 0.0, int8_settings=None) -> dict:
     """Behaviour cloning of ``config``'s head on ``data``; the best held-out epoch is saved to ``out``.
 
     ``token_noise`` adds Gaussian noise of that many token standard deviations (per channel) to
     the current and goal tokens of every training batch, never to the held-out check: a head
     trained so keeps its decisions when an int8 encoder perturbs the tokens slightly, where a head
     trained without it flips near-tie decisions (lm-export --precision int8 checks agreement).
+    ``int8_noise`` adds that many times a real int8 token error (``export.int8_noise``: the frozen
+    encoder quantized as lm-export does with ``int8_settings``, its export config's ``quantization``
+    section) to each training view's tokens, after the Gaussian noise.
     """
     check_token_noise(token_noise)
+    check_token_noise(int8_noise, "int8 noise")
     random.seed(seed)
     torch.manual_seed(seed)
     np.random.seed(seed)
@@ -218,7 +234,7 @@ def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr:
     labels = torch.from_numpy(data.labels)
     log(f"{len(data.labels)} samples from {len(episodes)} episodes: {len(train_idx)} train, {len(held_idx)} held out")
 
-    boxes = goal_boxes = None
+    boxes = goal_boxes = bank = None
     if config.encoder == "gsam2-head":
         features, boxes, goal_tokens, goal_boxes = grounded_training_features(data, config, sam2_dir, cache, log)
         if normalise_tokens:
@@ -246,11 +262,25 @@ def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr:
             model.set_token_statistics(features[np.sort(sample)])
         for param in model.encoder.parameters() if model.encoder is not None else []:
             param.requires_grad_(False)
+        if int8_noise:
+            from export.int8_noise import int8_error_bank
+            from export.settings import QuantizationConfig
+
+            began = time.monotonic()
+            bank = int8_error_bank(model, data.views, data.goals, data.goal_index, train_idx,
+                                   int8_settings or QuantizationConfig())
+            log(f"int8 token errors of {bank.error_samples} training samples ({bank.method} calibration on "
+                f"{bank.calibration_samples}): rms {bank.rms(model.token_std):.3f} token stds, added x{int8_noise} "
+                f"to the training tokens ({time.monotonic() - began:.0f} s)")
 
         def tokens_for(index):
             return features[index]
 
         parameters = [p for n, p in model.named_parameters() if not n.startswith("encoder.")]
+
+    if int8_noise and bank is None:
+        raise UserError("--int8-noise models the int8 error of a frozen encoder's cached features: drop it with "
+                        "--train-encoder or a gsam2-head")
 
     def goals_for(index):
         if goal_tokens is not None:
@@ -258,14 +288,15 @@ def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr:
         return model.encode(to_float(data.goals[data.goal_index[index]]))
 
     def noisy(tokens: torch.Tensor) -> torch.Tensor:
-        scale = token_noise * model.token_std.view(1, 1, -1, 1, 1)
-        return tokens + scale * torch.randn_like(tokens)
+        if token_noise:
+            tokens = tokens + token_noise * model.token_std.view(1, 1, -1, 1, 1) * torch.randn_like(tokens)
+        return tokens + int8_noise * bank.draw(tokens) if bank is not None else tokens
 
     def head_for(index, training: bool = False):
         """Logits of samples ``index``: tokens of current and goal, and the object boxes of a gsam2 head."""
         extra = (boxes[index], goal_boxes[data.goal_index[index]]) if config.box_inputs else ()
         current, goal = tokens_for(index), goals_for(index)
-        if training and token_noise:
+        if training and (token_noise or bank is not None):
             current, goal = noisy(current), noisy(goal)
         return model.head(current, goal, *extra)
 
@@ -308,6 +339,7 @@ def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr:
             best = (score, epoch)
             save_checkpoint(model, out)
     return {"history": history, "best_epoch": best[1], "samples": int(len(data.labels)), "token_noise": token_noise,
+            "int8_noise": int8_noise,
             "train_samples": int(len(train_idx)), "held_out_samples": int(len(held_idx)), "checkpoint": str(out)}
 
 
@@ -373,12 +405,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--token-noise", type=float, default=0.0, metavar="SIGMA",
                         help="train on tokens with Gaussian noise of SIGMA token stds added (e.g. 0.2), so the head "
                              "keeps its decisions under an int8 encoder; default 0 (the thesis)")
+    parser.add_argument("--int8-noise", type=float, default=0.0, metavar="K",
+                        help="frozen ResNet18: add K times the static-int8 encoder's own token error of another "
+                             "training frame to each view's tokens (e.g. 2), so the head keeps its decisions under "
+                             "lm-export --precision int8; default 0")
+    parser.add_argument("--int8-method", choices=CALIBRATION_METHODS, metavar="METHOD",
+                        help="--int8-noise: the activation calibration of that int8 encoder, as lm-export's "
+                             "quantization.method (default: configs/export.yaml's)")
     args = parser.parse_args(argv)
 
     def action() -> int:
         config = PolicyConfig(encoder=args.encoder, attention=args.attention, pooling=args.pooling,
                               image_size=parse_image_size(args.image_size), object_box=not args.no_object_box)
         check_token_noise(args.token_noise)  # before minutes of decoding episodes
+        check_token_noise(args.int8_noise, "int8 noise")
+        if args.int8_noise and (args.train_encoder or args.encoder != "resnet18"):
+            raise UserError("--int8-noise models lm-export's static int8 encoder, a frozen ResNet18's: drop it with "
+                            "--train-encoder or another encoder")
+        int8_settings = export_quantization(args.int8_method) if args.int8_noise else None
         began = time.monotonic()
         data = load_episodes([Path(p) for p in args.data], config.views, config.image_size, args.stride,
                              target_masks=config.encoder == "gsam2-head")
@@ -386,7 +430,8 @@ def main(argv: list[str] | None = None) -> int:
         result = train(data, config, args.epochs, args.batch_size, args.lr, args.holdout, args.seed, args.train_encoder,
                        out, args.resnet_weights, args.dinov2_dir, log=lambda text: print(f"lm-train: {text}", file=sys.stderr),
                        cache=Path(args.cache) if args.cache else None, normalise_tokens=not args.no_token_norm,
-                       sam2_dir=args.sam2_dir, token_noise=args.token_noise)
+                       sam2_dir=args.sam2_dir, token_noise=args.token_noise, int8_noise=args.int8_noise,
+                       int8_settings=int8_settings)
         result["wall_time_s"] = time.monotonic() - began
         result["config"] = config.to_dict()
         out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")

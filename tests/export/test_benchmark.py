@@ -35,6 +35,12 @@ def test_too_few_steps_for_a_p99_are_refused(capsys):
     assert code == 2 and "at least 20 timed steps" in err and "Traceback" not in err
 
 
+def test_a_negative_fine_tuning_is_refused_before_any_work(capsys):
+    code = main(["--finetune-epochs", "-1"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--finetune-epochs -1: 0 (weights as rounded) or more" in err and "Traceback" not in err
+
+
 def test_the_ways_are_timed_in_alternating_rounds_so_a_slowdown_hits_them_alike(capsys):
     calls = []
 

@@ -73,6 +73,26 @@ def test_token_noise_changes_training_and_is_recorded(demonstrations, tmp_path, 
     assert "token noise -1.0 is negative" in err and "Traceback" not in err
 
 
+def test_int8_noise_trains_on_the_int8_encoders_own_errors_and_is_recorded(demonstrations, tmp_path, capsys):
+    common = [str(demonstrations), "--image-size", "64x64", "--epochs", "1", "--seed", "3",
+              "--cache", str(tmp_path / "features.pt")]
+    assert train_main(common + ["-o", str(tmp_path / "plain.pt")]) == 0
+    capsys.readouterr()
+    assert train_main(common + ["-o", str(tmp_path / "int8.pt"), "--int8-noise", "2"]) == 0
+    err = capsys.readouterr().err
+    assert "int8 token errors of" in err and "minmax calibration" in err and "added x2.0" in err
+    plain, _ = load_checkpoint(tmp_path / "plain.pt")
+    noisy, _ = load_checkpoint(tmp_path / "int8.pt")
+    assert torch.equal(plain.token_std, noisy.token_std)
+    assert not torch.equal(plain.decoder[0].weight, noisy.decoder[0].weight)
+    assert json.loads((tmp_path / "int8.json").read_text())["int8_noise"] == 2.0
+    for bad, message in ((["--int8-noise", "-1"], "int8 noise -1.0 is negative"),
+                         (["--int8-noise", "1", "--train-encoder"], "drop it with --train-encoder")):
+        assert train_main(common + ["-o", str(tmp_path / "bad.pt"), *bad]) == 2
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err
+
+
 def test_the_feature_cache_is_reused_and_refused_for_other_data(demonstrations, tmp_path, capsys):
     cache = tmp_path / "features.pt"
     args = [str(demonstrations), "-o", str(tmp_path / "a.pt"), "--image-size", "64x64", "--epochs", "1", "--cache", str(cache)]
