@@ -204,6 +204,12 @@ def export_quantization(method: str | None):
     return dataclasses.replace(settings, method=method) if method else settings
 
 
+def static_int8_encoders() -> tuple[str, ...]:
+    from export.quantize import STATIC_ENCODERS  # onnxruntime: only imported where --int8-noise asks for it
+
+    return STATIC_ENCODERS
+
+
 def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr: float, holdout: float, seed: int,
           train_encoder: bool, out: Path, resnet_weights=None, dinov2_dir=None, log=print,
           cache: Path | None = None, normalise_tokens: bool = True, sam2_dir: str | Path | None = None,
@@ -216,7 +222,7 @@ def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr:
     trained without it flips near-tie decisions (lm-export --precision int8 checks agreement).
     ``int8_noise`` adds that many times a real int8 token error (``export.int8_noise``: the frozen
     encoder quantized as lm-export does with ``int8_settings``, its export config's ``quantization``
-    section) to each training view's tokens, after the Gaussian noise.
+    section, by default configs/export.yaml's) to each training view's tokens, after the Gaussian noise.
     """
     check_token_noise(token_noise)
     check_token_noise(int8_noise, "int8 noise")
@@ -264,11 +270,10 @@ def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr:
             param.requires_grad_(False)
         if int8_noise:
             from export.int8_noise import int8_error_bank
-            from export.settings import QuantizationConfig
 
             began = time.monotonic()
             bank = int8_error_bank(model, data.views, data.goals, data.goal_index, train_idx,
-                                   int8_settings or QuantizationConfig())
+                                   int8_settings or export_quantization(None))
             log(f"int8 token errors of {bank.error_samples} training samples ({bank.method} calibration on "
                 f"{bank.calibration_samples}): rms {bank.rms(model.token_std):.3f} token stds, added x{int8_noise} "
                 f"to the training tokens ({time.monotonic() - began:.0f} s)")
@@ -419,7 +424,7 @@ def main(argv: list[str] | None = None) -> int:
                               image_size=parse_image_size(args.image_size), object_box=not args.no_object_box)
         check_token_noise(args.token_noise)  # before minutes of decoding episodes
         check_token_noise(args.int8_noise, "int8 noise")
-        if args.int8_noise and (args.train_encoder or args.encoder != "resnet18"):
+        if args.int8_noise and (args.train_encoder or args.encoder not in static_int8_encoders()):
             raise UserError("--int8-noise models lm-export's static int8 encoder, a frozen ResNet18's: drop it with "
                             "--train-encoder or another encoder")
         int8_settings = export_quantization(args.int8_method) if args.int8_noise else None

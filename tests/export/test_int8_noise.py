@@ -38,8 +38,9 @@ def test_the_bank_holds_the_centred_int8_error_of_training_views_only(samples, t
     int8 = tmp_path / "encoder.int8.onnx"
     quantize_static_encoder(fp32, int8, Frames(views[[0, 3]], goals[goal_index[[0, 3]]], "test"), "minmax", 8)
     measured = [1, 4, 5]  # spread over the samples that were not calibrated on
-    error = np.concatenate([_session(int8, 0, int8=True).run(None, {"views": views[i]})[0]
-                            - _session(fp32, 0).run(None, {"views": views[i]})[0] for i in measured])
+    quantized, reference = _session(int8, 0, int8=True), _session(fp32, 0)
+    error = np.concatenate([quantized.run(None, {"views": views[i]})[0] - reference.run(None, {"views": views[i]})[0]
+                            for i in measured])
     np.testing.assert_allclose(bank.errors.numpy(), error - error.mean(0), atol=1e-5)
 
 
