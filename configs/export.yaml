@@ -52,5 +52,11 @@ quantization:
   finetune_batch: 2
   finetune_token_weight: 0.1
   finetune_seed: 0
+  # int8: the bundle also carries the fp32 encoder and steps it instead where the int8 step's
+  # decision is a near tie: a head's two best logits closer than this margin. A near tie is where
+  # int8's token error flips decisions (ResNet18-uni at 224: 94.5% all-three agreement alone on
+  # 400 MAP 2 renders, 99.5% with a margin of 0.3, 16% of those steps falling back). The checks
+  # judge the bundle as it steps and report the fallback rate; 0 = int8 alone, no fp32 graphs.
+  fallback_margin: 0.3
   # Steps timed for the fp32 / low-precision latency in the report (median).
   latency_runs: 20

@@ -28,6 +28,10 @@ inference:
   int8_gemm_min_depth: 1024
   # Threads that resize the camera images to the bundle's size (0 = one per core, at most one per view).
   preprocess_threads: 0
+  # int8 bundles with an fp32 fallback (lm-export's quantization.fallback_margin): step the fp32
+  # encoder instead where the int8 decision is a near tie, as the export's agreement check did.
+  # false: int8 alone (faster on those steps, about 5 points less agreement with fp32 at 224).
+  int8_fallback: true
 
 action:
   # velocity (hold for ttl_s, re-sent every period) or displacement (one relative move per decision).

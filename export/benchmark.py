@@ -7,7 +7,8 @@
 (b) torch eager with the goal encoded once (the reference the bundles must act like);
 (c) the bundle in fp32 and (d) in int8 (static QDQ calibrated on half the frames, timed and
     checked on the other half), with onnxruntime, as ``lm-run`` steps it (preprocessing included):
-    its step graph with the goal state, and as (c2) and (d2) its encoder and head graphs in turn.
+    its step graph with the goal state, and as (c2) and (d2) its encoder and head graphs in turn;
+    (d3) the int8 bundle without its fp32 fallback for near ties (the share of samples it took is noted).
 Each at every input size. Where onnxruntime has the CUDA or TensorRT provider, (c) and (d) run on
 each of them too, with (e) an fp16 bundle; where it has OpenVINO (the onnxruntime-openvino build),
 (c) and (d) run on it too.
@@ -49,6 +50,8 @@ class Row:
     p99_ms: float | None = None
     speedup_vs_a: float | None = None
     agreement_with_b: dict[str, float] = field(default_factory=dict)
+    # An int8 bundle with an fp32 fallback: the share of the checked samples it stepped in fp32.
+    fallback_rate: float | None = None
     note: str = ""
 
 
@@ -257,6 +260,7 @@ def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: 
     rows: list[Row] = []
     ways: dict[str, Callable[[int], tuple[int, ...]]] = {}  # the rows to time, by key
     checked: set[str] = set()
+    fallbacks: dict[str, Any] = {}  # int8 rows whose bundle steps its fp32 fallback on near ties
 
     def add(row: Row, step: Callable[[int], tuple[int, ...]], check: bool) -> None:
         rows.append(row)
@@ -280,9 +284,18 @@ def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: 
             steps = BundleSteps(bundle, samples, args.inference, provider)
             way = f"{name}, step + goal graphs" if steps.policy.step_graph else f"{name}, encoder + head"
             add(Row(side, key + suffix, way, steps.provider, note=int8_note if key == "d" else ""), steps.step, True)
+            variants = []
             if steps.policy.step_graph:  # the same bundle the two-graph way, for the difference
-                two = BundleSteps(bundle, samples, dataclasses.replace(args.inference, step_graph=False), provider)
-                add(Row(side, f"{key}2{suffix}", f"{name}, encoder + head", two.provider), two.step, True)
+                variants.append(("2", "encoder + head", dataclasses.replace(args.inference, step_graph=False)))
+            if steps.policy.fallback_margin:  # and int8 alone, without its fp32 fallback
+                fallbacks[key + suffix] = steps.policy
+                variants.append(("3", f"{'step + goal graphs' if steps.policy.step_graph else 'encoder + head'}, "
+                                      "no fp32 fallback", dataclasses.replace(args.inference, int8_fallback=False)))
+            for tag, what, inference in variants:
+                other = BundleSteps(bundle, samples, inference, provider)
+                add(Row(side, f"{key}{tag}{suffix}", f"{name}, {what}", other.provider), other.step, True)
+                if other.policy.fallback_margin:
+                    fallbacks[f"{key}{tag}{suffix}"] = other.policy
     say(f"{side}x{side}: timing ({', '.join(ways)}) in {args.rounds} alternating rounds of "
         f"{-(-args.steps // args.rounds)} steps each")
     times = time_interleaved(ways, count, args.warmup, args.steps, args.rounds)
@@ -290,7 +303,14 @@ def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: 
         if row.key in times:
             row.median_ms, row.p99_ms = float(np.median(times[row.key])), float(np.percentile(times[row.key], 99))
         if row.key in checked:
+            policy = fallbacks.get(row.key)
+            if policy is not None:
+                policy.reset_counts()
             row.agreement_with_b = agreement([ways[row.key](i) for i in range(count)], reference)
+            if policy is not None:
+                row.fallback_rate = policy.fallback_steps / max(1, policy.steps)
+                row.note = "; ".join(filter(None, [row.note, f"fp32 fallback on {policy.fallback_steps} of "
+                                                   f"{policy.steps} samples (margin {policy.fallback_margin:g})"]))
     baseline = rows[0].median_ms
     for row in rows:
         if row.median_ms:

@@ -207,8 +207,8 @@ def _lower_precision(precision: str, policy: NavigationPolicy, graphs: dict[str,
                         "disagreement knowingly with --set quantization.min_action_agreement=X (checked in closed loop)")
     final = {}
     for role, path in lowered.items():
-        target = graphs[role]
-        if path != target:
+        target = graphs.get(role, path)  # a new role (the int8 bundle's fp32 fallback) keeps its file
+        if path != target or role not in graphs:
             path.replace(target)
             _stamp_metadata(target, role, config)
         final[role] = target
@@ -276,12 +276,16 @@ def export_bundle(
         step_check = None
         if has_step_graphs(config, precision_report.head_precision if precision_report else "fp32"):
             with progress.step(f"composing {STEP_FILE} (encoder + head, one run a step) and {GOAL_FILE} (once an episode)"):
-                step_graphs = write_step_graphs(policy, graphs["encoder"], staging, settings.opset)
+                step_graphs = write_step_graphs(policy, graphs["encoder"], staging, settings.opset,
+                                                graphs.get("fallback_encoder"))
                 for role, path in step_graphs.items():
                     _stamp_metadata(path, role, config)
                     check_onnx(path)
                 graphs.update(step_graphs)
                 step_check = check_step_graphs(config, graphs, settings.parity)
+                if "fallback_step" in graphs:
+                    fallback = {**graphs, "encoder": graphs["fallback_encoder"], "step": graphs["fallback_step"]}
+                    step_check = max(step_check, check_step_graphs(config, fallback, settings.parity))
             progress.note(f"step + goal against encoder + head: max |logit diff| {step_check:.2e}")
         grounding = None
         if sam2 is not None:

@@ -139,9 +139,13 @@ def run(args: argparse.Namespace) -> int:
     parity = manifest["parity"]
     quantization = manifest.get("quantization")
     if quantization:
+        from export.quantize import PrecisionReport
+
+        fallback = PrecisionReport.from_dict(quantization).fallback_clause()
         print(f"{args.precision}: feature cosine {quantization['min_feature_cosine']:.4f}, all-three agreement "
-              f"{quantization['all_three_agreement']:.1%} on {quantization['samples']} held-out samples, step "
-              f"{quantization['latency_ms'][args.precision]:.1f} ms vs fp32 {quantization['latency_ms']['fp32']:.1f} ms")
+              f"{quantization['all_three_agreement']:.1%} on {quantization['samples']} held-out samples{fallback}, "
+              f"median step {quantization['latency_ms'][args.precision]:.1f} ms vs fp32 "
+              f"{quantization['latency_ms']['fp32']:.1f} ms")
     print(
         f"wrote {out_dir} ({args.precision}): {config.encoder}-{config.attention} ({config.pooling} pooling) at {config.image_size[0]}x{config.image_size[1]}, "
         f"graphs {', '.join(spec['file'] for spec in manifest['graphs'].values())}, "

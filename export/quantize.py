@@ -7,16 +7,20 @@
 - Transformer encoders (DINOv2): dynamic int8 of the MatMul/Gemm weights (activations quantized
   per call); the patch-embedding convolution stays fp32 for the same reason.
 - The head: fp32, unless ``quantization.head`` asks for dynamic int8 and it passes the checks.
+- The fp32 fallback (int8, ``quantization.fallback_margin``): the bundle keeps the fp32 encoder and
+  steps it instead where the int8 step's decision is a near tie, the decisions int8 flips.
 - fp16: weights converted with the I/O kept as they are; only the GPU providers have fast fp16
   kernels, so it is for TensorRT and CUDA.
 
 The checks compare the quantized bundle with fp32 onnxruntime on held-out real frames: the
-encoder's feature cosine similarity, and per-head and all-three action agreement.
+encoder's feature cosine similarity, and per-head and all-three action agreement of the bundle as
+it steps (its fallback included; the agreement of int8 alone and the fallback rate are reported).
 """
 
 from __future__ import annotations
 
 import logging
+import shutil
 import time
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -29,7 +33,8 @@ from export.calibration import Frames
 from export.graphs import ENCODER_INPUT, HEAD_INPUTS
 from runtime import int8_kernels
 from runtime.errors import UserError
-from runtime.policy import GPU_PROVIDERS, session_options
+from runtime.manifest import FALLBACK_ENCODER_FILE
+from runtime.policy import GPU_PROVIDERS, decision_margin, session_options
 from runtime.settings import InferenceConfig
 
 log = logging.getLogger(__name__)
@@ -156,6 +161,11 @@ class PrecisionReport:
     provider: str
     note: str = ""
     finetune: str = ""
+    # With quantization.fallback_margin: the agreement of the low-precision graphs alone, the
+    # margin, and the share of held-out samples that stepped the fp32 encoder instead.
+    alone_agreement: float | None = None
+    fallback_margin: float = 0.0
+    fallback_rate: float = 0.0
 
     @property
     def passed(self) -> bool:
@@ -177,8 +187,15 @@ class PrecisionReport:
         fp32, low = self.latency_ms["fp32"], self.latency_ms[self.precision]
         return (f"{self.precision} ({self.encoder_method} encoder, {self.head_precision} head) on {self.samples} held-out "
                 f"samples: feature cosine min {self.min_feature_cosine:.4f}, agreement {heads}, all three "
-                f"{self.all_three_agreement:.1%}; step {low:.1f} ms vs fp32 {fp32:.1f} ms ({fp32 / low:.2f}x, "
-                f"{self.provider})")
+                f"{self.all_three_agreement:.1%}{self.fallback_clause()}; median step {low:.1f} ms vs fp32 {fp32:.1f} ms "
+                f"({fp32 / low:.2f}x, {self.provider})")
+
+    def fallback_clause(self) -> str:
+        """What the fp32 fallback did to the held-out samples (empty without one)."""
+        if not self.fallback_margin:
+            return ""
+        return (f" (fp32 fallback below a margin of {self.fallback_margin:g} on {self.fallback_rate:.1%} of them; "
+                f"{self.precision} alone {self.alone_agreement:.1%})")
 
     def to_dict(self) -> dict[str, Any]:
         return {**asdict(self), "passed": self.passed}
@@ -197,8 +214,10 @@ def _cosines(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 class _Bundle:
     """An encoder and a head session stepping like the runtime: goal encoded once, tokens reshaped."""
 
-    def __init__(self, encoder: ort.InferenceSession, head: ort.InferenceSession, token_shape: tuple[int, ...]) -> None:
+    def __init__(self, encoder: ort.InferenceSession, head: ort.InferenceSession, token_shape: tuple[int, ...],
+                 fallback: ort.InferenceSession | None = None, margin: float = 0.0) -> None:
         self.encoder, self.head, self.token_shape = encoder, head, token_shape
+        self.fallback, self.margin = fallback, margin  # the fp32 encoder stepped on near ties
 
     def encode(self, views: np.ndarray) -> np.ndarray:
         return self.encoder.run(None, {ENCODER_INPUT: views})[0]
@@ -207,30 +226,49 @@ class _Bundle:
         shape = (1, *self.token_shape)
         return self.head.run(None, {HEAD_INPUTS[0]: current.reshape(shape), HEAD_INPUTS[1]: goal.reshape(shape)})[0][0]
 
+    def step(self, views: np.ndarray, goal: np.ndarray, goal32: np.ndarray | None = None) -> np.ndarray:
+        """One step's logits; with a fallback, the fp32 encoder's where this encoder's are a near tie."""
+        logits = self.logits(self.encode(views), goal)
+        if self.fallback is not None and decision_margin(logits) < self.margin:
+            logits = self.logits(self.fallback.run(None, {ENCODER_INPUT: views})[0], goal32)
+        return logits
+
     def step_ms(self, frames: Frames, runs: int) -> float:
         goal = self.encode(frames.goals[0])
+        goal32 = None if self.fallback is None else self.fallback.run(None, {ENCODER_INPUT: frames.goals[0]})[0]
         for k in range(min(3, runs)):
-            self.logits(self.encode(frames.views[k % len(frames)]), goal)
+            self.step(frames.views[k % len(frames)], goal, goal32)
         times = []
         for k in range(runs):
             start = time.perf_counter()
-            self.logits(self.encode(frames.views[k % len(frames)]), goal)
+            self.step(frames.views[k % len(frames)], goal, goal32)
             times.append(time.perf_counter() - start)
         return float(np.median(times) * 1e3)
 
 
 @dataclass
 class Comparison:
-    """Per-image feature cosines, per-sample per-head agreement (N, 3) and largest |logit diff| (N,)."""
+    """Per-image feature cosines, per-sample per-head agreement (N, 3) and largest |logit diff| (N,)
+    of the low-precision graphs alone; with a fallback, also the agreement of the fp32 encoder through
+    the low-precision bundle's head (N, 3) and which samples fell back to it (N,)."""
 
     cosines: np.ndarray
     agree: np.ndarray
     logit_diff: np.ndarray
+    fallback_agree: np.ndarray | None = None
+    fell_back: np.ndarray | None = None
+
+    @property
+    def stepped_agree(self) -> np.ndarray:
+        """Per-head agreement (N, 3) of the bundle as it steps: its fallback's where it fell back."""
+        if self.fell_back is None:
+            return self.agree
+        return np.where(self.fell_back[:, None], self.fallback_agree, self.agree)
 
 
 def compare(fp32: _Bundle, low: _Bundle, holdout: Frames) -> Comparison:
     """The low-precision bundle against fp32 on each held-out sample (its current and goal views)."""
-    cosines, agree, diffs = [], [], []
+    cosines, agree, diffs, fallback_agree, fell_back = [], [], [], [], []
     for views, goal in zip(holdout.views, holdout.goals):
         current32, goal32 = fp32.encode(views), fp32.encode(goal)
         current_low, goal_low = low.encode(views), low.encode(goal)
@@ -238,13 +276,22 @@ def compare(fp32: _Bundle, low: _Bundle, holdout: Frames) -> Comparison:
         logits32, logits_low = fp32.logits(current32, goal32), low.logits(current_low, goal_low)
         agree.append(logits32.argmax(-1) == logits_low.argmax(-1))
         diffs.append(float(np.abs(logits32 - logits_low).max()))
-    return Comparison(np.asarray(cosines), np.asarray(agree), np.asarray(diffs))
+        if low.fallback is not None:
+            fell_back.append(bool(decision_margin(logits_low) < low.margin))
+            fallback_agree.append(logits32.argmax(-1) == low.logits(current32, goal32).argmax(-1))
+    if low.fallback is None:
+        return Comparison(np.asarray(cosines), np.asarray(agree), np.asarray(diffs))
+    return Comparison(np.asarray(cosines), np.asarray(agree), np.asarray(diffs), np.asarray(fallback_agree),
+                      np.asarray(fell_back))
 
 
 def make_report(precision: str, method: str, head_precision: str, calibration_images: int, holdout: Frames,
                 result: Comparison, latency: dict[str, float], provider: str, settings: Any,
                 note: str = "", finetune: str = "") -> PrecisionReport:
-    cosines, agree = result.cosines, result.agree
+    cosines, agree = result.cosines, result.stepped_agree
+    fallback = {} if result.fell_back is None else {
+        "alone_agreement": float(result.agree.all(axis=1).mean()), "fallback_margin": settings.fallback_margin,
+        "fallback_rate": float(result.fell_back.mean())}
     return PrecisionReport(
         precision=precision, encoder_method=method, head_precision=head_precision, samples=len(holdout),
         calibration_images=calibration_images, frames=holdout.source,
@@ -252,7 +299,7 @@ def make_report(precision: str, method: str, head_precision: str, calibration_im
         head_agreement={name: float(agree[:, i].mean()) for i, name in enumerate(("x", "y", "yaw"))},
         all_three_agreement=float(agree.all(axis=1).mean()), median_abs_logit_diff=float(np.median(result.logit_diff)),
         min_feature_cosine_required=settings.min_feature_cosine, min_agreement_required=settings.min_action_agreement,
-        latency_ms=latency, provider=provider, note=note, finetune=finetune)
+        latency_ms=latency, provider=provider, note=note, finetune=finetune, **fallback)
 
 
 def lower_precision(precision: str, encoder_name: str, graphs: dict[str, Path], token_shape: tuple[int, ...],
@@ -296,13 +343,18 @@ def lower_precision(precision: str, encoder_name: str, graphs: dict[str, Path], 
     low_encoder = _session(out["encoder"], threads, providers, int8=static_int8)
     provider = low_encoder.get_providers()[0]
     head_precision = "fp16" if precision == "fp16" else "fp32"
-    low = _Bundle(low_encoder, _session(out["head"], threads, providers), token_shape)
+    fallback, margin = None, 0.0
+    if precision == "int8" and settings.fallback_margin:
+        # The bundle keeps the fp32 encoder for the steps whose int8 decision is a near tie.
+        out["fallback_encoder"] = Path(shutil.copyfile(encoder32, encoder32.with_name(FALLBACK_ENCODER_FILE)))
+        fallback, margin = reference.encoder, settings.fallback_margin
+    low = _Bundle(low_encoder, _session(out["head"], threads, providers), token_shape, fallback, margin)
     result = compare(reference, low, holdout)
     note = ""
     if precision == "int8" and settings.head:
         # The int8 head is kept only if the bundle with it passes the same checks.
         int8_head = quantize_dynamic_matmuls(head32, head32.with_name("head.int8.onnx"))
-        trial = _Bundle(low_encoder, _session(int8_head, threads, providers), token_shape)
+        trial = _Bundle(low_encoder, _session(int8_head, threads, providers), token_shape, fallback, margin)
         trial_result = compare(reference, trial, holdout)
         trial_report = make_report(precision, method, "int8", images, holdout, trial_result, {}, provider, settings)
         if trial_report.passed:

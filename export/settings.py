@@ -73,6 +73,10 @@ class QuantizationConfig:
     finetune_batch: int = 2
     finetune_token_weight: float = 0.1
     finetune_seed: int = 0
+    # int8: also ship the fp32 encoder, and step it instead wherever the int8 step's decision is a
+    # near tie: one of its heads' two best logits are closer than this (0 = int8 alone, no fp32
+    # graphs). The checks judge the bundle as it steps, and report how often it fell back.
+    fallback_margin: float = 0.3
     # Steps timed for the reported fp32 and low-precision latency (median).
     latency_runs: int = 20
 
@@ -88,6 +92,8 @@ class QuantizationConfig:
             raise ValueError(f"quantization.percentile must be in (50, 100], not {self.percentile}")
         if self.batch < 1 or self.latency_runs < 1 or self.chunk_images < 1:
             raise ValueError("quantization.batch, latency_runs and chunk_images must be >= 1")
+        if self.fallback_margin < 0:
+            raise ValueError(f"quantization.fallback_margin must be >= 0 (0 = no fp32 fallback), not {self.fallback_margin}")
         if self.finetune_epochs < 0 or self.finetune_batch < 1:
             raise ValueError("quantization.finetune_epochs must be >= 0 and finetune_batch >= 1")
         if not 0 < self.finetune_lr < 1e-3 or self.finetune_token_weight < 0:

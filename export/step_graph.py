@@ -5,7 +5,8 @@ work that depends on the goal alone (the attention's key and value projections o
 tokens, the goal's share of the first decoder layer), and runs two sessions whose thread pools
 take turns on the same cores. ``goal.onnx`` does the goal's share once per episode; ``step.onnx``
 is the shipped encoder (fp32 or int8) composed with the rest of the head. Both are checked against
-the two graphs they replace before the bundle is written.
+the two graphs they replace before the bundle is written, and so is an int8 bundle's
+``step.fp32.onnx`` (its fp32 fallback encoder with the same rest of the head).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from export.settings import ParityConfig
 from policy.config import PolicyConfig
 from policy.model import NavigationPolicy
 from runtime.errors import UserError
-from runtime.manifest import GOAL_FILE, STEP_FILE
+from runtime.manifest import FALLBACK_STEP_FILE, GOAL_FILE, STEP_FILE
 
 
 def has_step_graphs(config: PolicyConfig, head_precision: str) -> bool:
@@ -29,15 +30,20 @@ def has_step_graphs(config: PolicyConfig, head_precision: str) -> bool:
     return config.encoder != "gsam2-head" and head_precision == "fp32"
 
 
-def write_step_graphs(policy: NavigationPolicy, encoder: Path, staging: Path, opset: int) -> dict[str, Path]:
-    """Export ``goal.onnx`` and compose ``step.onnx`` from ``encoder`` (the graph the bundle ships)."""
+def write_step_graphs(policy: NavigationPolicy, encoder: Path, staging: Path, opset: int,
+                      fallback_encoder: Path | None = None) -> dict[str, Path]:
+    """Export ``goal.onnx`` and compose ``step.onnx`` from ``encoder`` (the graph the bundle ships), and
+    an int8 bundle's ``step.fp32.onnx`` from its ``fallback_encoder``."""
     step_head = staging / "step_head.onnx"
     try:
         goal, _ = export_goal_graphs(policy, staging / GOAL_FILE, step_head, opset)
-        step = compose_step(encoder, step_head, staging / STEP_FILE, policy.config.token_shape)
+        graphs = {"goal": goal, "step": compose_step(encoder, step_head, staging / STEP_FILE, policy.config.token_shape)}
+        if fallback_encoder is not None:
+            graphs["fallback_step"] = compose_step(fallback_encoder, step_head, staging / FALLBACK_STEP_FILE,
+                                                   policy.config.token_shape)
     finally:
         step_head.unlink(missing_ok=True)
-    return {"goal": goal, "step": step}
+    return graphs
 
 
 def step_io_names(config: PolicyConfig) -> dict[str, dict]:

@@ -197,7 +197,7 @@ def startup_check(policy, driver, config, say):
 def run(args: argparse.Namespace, config) -> int:
     from runtime.goal import load_goal_dir
     from runtime.loop import ControlLoop
-    from runtime.report import build_report, format_report, write_report
+    from runtime.report import build_report, fallback_counts, format_report, write_report
 
     say = _say(args)
     model, policy = load_policy(args, config, say)
@@ -254,6 +254,7 @@ def run(args: argparse.Namespace, config) -> int:
             goal = {view: frame.image for view, frame in frames.frames.items()}
         policy.set_goal(goal, args.prompt)
         rate_check = startup_check(policy, driver, config, say)
+        policy.reset_counts()
         if args.record:
             from runtime.recording import EpisodeRecorder
 
@@ -276,7 +277,8 @@ def run(args: argparse.Namespace, config) -> int:
             mock.stop()
     report = build_report(result, str(model), policy.providers, {
         "robot": "mock" if args.mock else "spot", "rate_hz": config.loop.rate_hz, "budget_ms": config.loop.budget_s * 1e3,
-        "startup_check": rate_check.to_dict() if rate_check else None})
+        "startup_check": rate_check.to_dict() if rate_check else None,
+        "fallback": fallback_counts(policy)})
     print(format_report(report))
     if args.report:
         write_report(report, args.report)

@@ -67,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
     from runtime.evaluate import SimLink, evaluation_report, format_table, run_episode
     from runtime.expert import ExpertPolicy
     from runtime.cli import load_policy, startup_check
+    from runtime.report import fallback_counts
     from runtime.settings import RuntimeConfig
 
     say = (lambda text: None) if args.quiet else (lambda text: print(f"lm-eval: {text}", file=sys.stderr))
@@ -101,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
             policy.set_goal({v: f.image for v, f in goal_frames.frames.items()}, world.prompt)
             if not args.expert:  # a bundle too slow for the rate would only collect too_many_misses
                 rate_check = startup_check(policy, driver, config, say)
+                policy.reset_counts()
             starts = spread(world.starts(goal, args.grid), args.episodes)
             say(f"{world.name}: {len(starts)} starts, goal {tuple(round(v, 2) for v in goal)}, model {model_name}")
             for index, start in enumerate(starts, 1):
@@ -117,7 +119,10 @@ def run(args: argparse.Namespace) -> int:
     report = evaluation_report(world.name, model_name, records, goal, {
         "target_pose": info["target_pose"], "world_file": str(world.path), "rate_hz": config.loop.rate_hz,
         "wall_time_s": time.monotonic() - started, "precision": None if args.expert else policy.manifest.precision,
-        "startup_check": rate_check.to_dict() if rate_check else None})
+        "startup_check": rate_check.to_dict() if rate_check else None,
+        "fallback": None if args.expert else fallback_counts(policy)})
+    if report.get("fallback"):
+        say(f"int8 near ties stepped in fp32: {report['fallback']['fallback_steps']} of {report['fallback']['steps']} steps")
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     plots = plot_report(report, out_dir)

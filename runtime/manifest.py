@@ -22,6 +22,9 @@ HEAD_FILE = "head.onnx"
 # The same policy split for one session run a step (image-encoder bundles; see export/step_graph.py).
 GOAL_FILE = "goal.onnx"
 STEP_FILE = "step.onnx"
+# An int8 bundle's fp32 encoder (and step graph), stepped where the int8 decision is a near tie.
+FALLBACK_ENCODER_FILE = "encoder.fp32.onnx"
+FALLBACK_STEP_FILE = "step.fp32.onnx"
 
 #: What the three heads' classes mean: class k moves by ACTION_SIGNS[k] along its axis.
 ACTION_HEADS = ("x", "y", "yaw")
@@ -76,6 +79,13 @@ class Manifest:
     def precision(self) -> str:
         """fp32, int8 (quantized encoder) or fp16 (for TensorRT / CUDA); bundles before precisions are fp32."""
         return str(self.raw.get("precision", "fp32"))
+
+    @property
+    def fallback_margin(self) -> float:
+        """An int8 bundle's near-tie margin below which its fp32 fallback steps instead (0 = none)."""
+        if "fallback_encoder" not in self.graphs:
+            return 0.0
+        return float((self.raw.get("quantization") or {}).get("fallback_margin", 0.0))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "manifest") -> "Manifest":

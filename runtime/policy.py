@@ -36,6 +36,14 @@ _OPT_LEVELS = {
 }
 
 
+def decision_margin(logits: np.ndarray) -> np.ndarray:
+    """Logits (..., 3 heads, 3 classes) -> how far each decision is from a tie (...): the smallest,
+    over the heads, of the gap between a head's two best logits. An int8 encoder's token error moves
+    logits by about 0.1; decisions closer than that are the ones it flips."""
+    best = np.sort(np.asarray(logits), axis=-1)
+    return (best[..., -1] - best[..., -2]).min(axis=-1)
+
+
 @dataclass(frozen=True)
 class Decision:
     """One step's output: raw logits (3, 3), per-head probabilities, and the chosen classes."""
@@ -192,6 +200,14 @@ class BundleRunner:
     _sessions: dict[str, ort.InferenceSession]
     # Per int8 graph: its convolutions moved to onnxruntime's QGEMM kernel (runtime/int8_kernels.py).
     int8_routing: dict[str, int8_kernels.Routing] = {}
+    # An int8 bundle's fp32 fallback (0 = none): its margin, and the steps since ``reset_counts``.
+    fallback_margin: float = 0.0
+    steps: int = 0
+    fallback_steps: int = 0
+
+    def reset_counts(self) -> None:
+        """Count steps (and fallback steps) from here, e.g. after the start-up check."""
+        self.steps = self.fallback_steps = 0
 
     @property
     def providers(self) -> dict[str, str]:
@@ -240,6 +256,11 @@ class Policy(BundleRunner):
         self._encoder_input = io.get("encoder", {}).get("input", "views")
         self._head_inputs = tuple(io.get("head", {}).get("inputs", ("current_tokens", "goal_tokens")))
         self.step_graph = "step" in sessions
+        # An int8 bundle's fp32 fallback, where it was opened: stepped where int8's decision is a near tie.
+        self._fallback = next((sessions[name] for name in ("fallback_step", "fallback_encoder") if name in sessions), None)
+        self.fallback_margin = manifest.fallback_margin if self._fallback is not None else 0.0
+        self._goal32: dict[str, np.ndarray] | None = None
+        self.steps = self.fallback_steps = 0
         if self.step_graph:
             self._goal_input = io["goal"]["input"]
             self._goal_names = tuple(io["goal"]["outputs"])
@@ -264,8 +285,14 @@ class Policy(BundleRunner):
         if "encoder" not in manifest.graphs or "head" not in manifest.graphs:
             raise UserError(f"{bundle} lacks an encoder or head graph: re-export the bundle")
         fused = config.step_graph and {"step", "goal"} <= set(manifest.graphs)
+        names: tuple[str, ...] = ("step", "goal") if fused else ("encoder", "head")
+        if config.int8_fallback and manifest.fallback_margin:
+            fallback = "fallback_step" if fused else "fallback_encoder"
+            if fallback not in manifest.graphs:
+                raise UserError(f"{bundle}'s manifest has a fallback margin but no {fallback} graph: re-export the bundle")
+            names += (fallback,)
         routing: dict[str, int8_kernels.Routing] = {}
-        sessions = open_sessions(bundle, manifest, ("step", "goal") if fused else ("encoder", "head"), config, routing)
+        sessions = open_sessions(bundle, manifest, names, config, routing)
         policy = cls(bundle, manifest, sessions)
         policy.int8_routing = routing
         threads = config.preprocess_threads or min(len(manifest.views), os.cpu_count() or 1)
@@ -281,26 +308,37 @@ class Policy(BundleRunner):
     def warm_up(self, runs: int) -> None:
         height, width = self.image_size
         views = np.zeros((len(self.views), height, width, 3), np.uint8)
-        goal = self._goal
+        goal, goal32, counts = self._goal, self._goal32, (self.steps, self.fallback_steps)
         for _ in range(runs):
             self._set_goal_views(views)
             self.infer(views)
-        self._goal = goal
+            if self._fallback is not None:
+                self._logits(views, fallback=True)
+        self._goal, self._goal32 = goal, goal32
+        self.steps, self.fallback_steps = counts
 
-    def encode(self, views: np.ndarray) -> np.ndarray:
-        """(V, H, W, 3) uint8 views in the manifest's order -> tokens (1, V, C, h, w)."""
+    def _views_session(self, fallback: bool = False) -> ort.InferenceSession:
+        """The session that takes the views: step (or encoder), or the int8 bundle's fp32 fallback of it."""
+        return self._fallback if fallback else self._sessions["step" if self.step_graph else "encoder"]
+
+    def encode(self, views: np.ndarray, fallback: bool = False) -> np.ndarray:
+        """(V, H, W, 3) uint8 views in the manifest's order -> tokens (1, V, C, h, w) (the fp32 fallback's)."""
         if self.step_graph:
-            return self._sessions["step"].run([self._step_outputs[1]], {self._step_input: views, **self._zero_state})[0]
-        tokens = self._sessions["encoder"].run(None, {self._encoder_input: views})[0]
+            session = self._views_session(fallback)
+            return session.run([self._step_outputs[1]], {self._step_input: views, **self._zero_state})[0]
+        tokens = self._views_session(fallback).run(None, {self._encoder_input: views})[0]
         return tokens.reshape(1, *self.manifest.token_shape)
 
-    def _set_goal_views(self, views: np.ndarray) -> None:
-        tokens = self.encode(views)
+    def _goal_of(self, tokens: np.ndarray) -> dict[str, np.ndarray]:
         if self.step_graph:
-            state = self._sessions["goal"].run(list(self._goal_names), {self._goal_input: tokens})
-            self._goal = dict(zip(self._goal_names, state))
-        else:
-            self._goal = {self._head_inputs[1]: tokens}
+            return dict(zip(self._goal_names, self._sessions["goal"].run(list(self._goal_names),
+                                                                          {self._goal_input: tokens})))
+        return {self._head_inputs[1]: tokens}
+
+    def _set_goal_views(self, views: np.ndarray) -> None:
+        self._goal = self._goal_of(self.encode(views))
+        # The fallback steps with the fp32 goal, so that its decisions are the fp32 bundle's.
+        self._goal32 = self._goal_of(self.encode(views, fallback=True)) if self._fallback is not None else None
 
     def prepare(self, images: Mapping[str, np.ndarray]) -> np.ndarray:
         """Camera images by view name -> the encoder's input."""
@@ -315,13 +353,23 @@ class Policy(BundleRunner):
     def has_goal(self) -> bool:
         return self._goal is not None
 
+    def _logits(self, views: np.ndarray, fallback: bool = False) -> np.ndarray:
+        goal = self._goal32 if fallback else self._goal
+        if self.step_graph:
+            return self._views_session(fallback).run([self._step_outputs[0]], {self._step_input: views, **goal})[0]
+        return self._sessions["head"].run(None, {self._head_inputs[0]: self.encode(views, fallback=fallback), **goal})[0]
+
     def infer(self, views: np.ndarray) -> np.ndarray:
-        """Prepared current views -> raw logits, as the graph returns them."""
+        """Prepared current views -> raw logits, as the graph returns them (an int8 bundle's fp32
+        fallback's where the int8 decision is closer to a tie than the bundle's margin)."""
         if self._goal is None:
             raise RuntimeError("set_goal() must be called before step()")
-        if self.step_graph:
-            return self._sessions["step"].run([self._step_outputs[0]], {self._step_input: views, **self._goal})[0]
-        return self._sessions["head"].run(None, {self._head_inputs[0]: self.encode(views), **self._goal})[0]
+        logits = self._logits(views)
+        self.steps += 1
+        if self._fallback is not None and decision_margin(logits[0]) < self.fallback_margin:
+            logits = self._logits(views, fallback=True)
+            self.fallback_steps += 1
+        return logits
 
     def step(self, images: Mapping[str, np.ndarray]) -> Decision:
         """Camera images -> the decision, with the goal state of ``set_goal``."""

@@ -70,6 +70,13 @@ def build_report(result: EpisodeResult, model: str, providers: dict[str, str], e
     return report
 
 
+def fallback_counts(policy: Any) -> dict[str, Any] | None:
+    """How often an int8 bundle stepped its fp32 fallback (None where it has none open)."""
+    if not policy.fallback_margin:
+        return None
+    return {"margin": policy.fallback_margin, "steps": policy.steps, "fallback_steps": policy.fallback_steps}
+
+
 def format_report(report: dict[str, Any]) -> str:
     def cell(value: float | None) -> str:
         return "      -" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:7.1f}"
@@ -87,6 +94,10 @@ def format_report(report: dict[str, Any]) -> str:
     lines.append(f"{'total-infer':<12}{cell(row['p50'])}{cell(row['p95'])}{cell(row['p99'])}{cell(row['max'])}")
     if report.get("holdable_hz"):
         lines.append(f"holdable rate: {report['holdable_hz']:.1f} Hz (p95 step)")
+    if report.get("fallback"):
+        fallback = report["fallback"]
+        lines.append(f"int8 near ties (margin < {fallback['margin']:g}) stepped in fp32: {fallback['fallback_steps']} "
+                     f"of {fallback['steps']} steps")
     if report.get("max_rss_mb"):
         lines.append(f"peak memory: {report['max_rss_mb']:.0f} MB RSS (this process: runtime, driver, bundle)")
     stops = ", ".join(f"{k} x{v}" for k, v in report["safety_stops"].items()) or "none"

@@ -41,6 +41,9 @@ class InferenceConfig:
     int8_gemm_min_depth: int = 1024
     # Threads that resize the views (0 = one per core, at most one per view; 1 = the calling thread).
     preprocess_threads: int = 0
+    # int8 bundles exported with a fallback margin: step their fp32 encoder instead where the int8
+    # decision is a near tie (what the export's agreement check measured); false: int8 alone.
+    int8_fallback: bool = True
 
     def __post_init__(self) -> None:
         if self.optimization not in ("disable", "basic", "extended", "all"):

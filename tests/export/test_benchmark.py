@@ -14,12 +14,16 @@ def test_lm_bench_times_and_compares_the_four_ways(capsys, resnet_checkpoint, im
     assert code == 0, captured.err
     result = json.loads(out_json.read_text())
     rows = {row["key"]: row for row in result["rows"]}
-    assert {"a", "b", "c", "d", "c2", "d2"} <= set(rows)  # the step graph, and encoder + head (2)
+    assert {"a", "b", "c", "d", "c2", "d2", "d3"} <= set(rows)  # the step graph, encoder + head (2), no fallback (3)
     assert "step + goal graphs" in rows["d"]["name"] and rows["d2"]["name"].endswith("encoder + head")
+    assert rows["d3"]["name"].endswith("no fp32 fallback") and rows["d3"]["fallback_rate"] is None
+    assert 0 <= rows["d"]["fallback_rate"] <= 1 and "fp32 fallback on" in rows["d"]["note"]
+    if rows["d"]["fallback_rate"] == 0:  # no near tie among the samples: int8 alone is the same bundle
+        assert rows["d3"]["agreement_with_b"] == rows["d"]["agreement_with_b"]
     assert rows["a"]["speedup_vs_a"] == 1.0
     for key in "abcd":
         assert 0 < rows[key]["median_ms"] <= rows[key]["p99_ms"]
-    for key in ("c", "d", "c2", "d2"):
+    for key in ("c", "d", "c2", "d2", "d3"):
         assert set(rows[key]["agreement_with_b"]) == {"x", "y", "yaw", "all_three"}
         assert rows[key]["provider"] == "CPUExecutionProvider"
     assert rows["d"]["agreement_with_b"]["all_three"] >= 0.75 and rows["c"]["agreement_with_b"]["all_three"] == 1.0

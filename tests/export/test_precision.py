@@ -44,6 +44,12 @@ def test_int8_bundle_is_quantized_checked_and_runs_like_fp32(capsys, resnet_chec
     ops = {node.op_type for node in onnx.load(str(tmp_path / "int8" / "encoder.onnx")).graph.node}
     assert {"QuantizeLinear", "DequantizeLinear"} <= ops
     assert not list((tmp_path / "int8").glob("*.int8.onnx")), "only the bundle's own graphs are shipped"
+    # by default it also ships the fp32 encoder for its near ties, and says how often they came
+    assert report["fallback_margin"] == 0.3 and 0 <= report["fallback_rate"] <= 1
+    assert report["alone_agreement"] <= report["all_three_agreement"]
+    assert {"fallback_encoder", "fallback_step"} <= set(manifest["graphs"])
+    fp32_ops = {node.op_type for node in onnx.load(str(tmp_path / "int8" / "encoder.fp32.onnx")).graph.node}
+    assert "QuantizeLinear" not in fp32_ops
 
     code, _, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "fp32", "-q")
     assert code == 0, err
@@ -217,6 +223,59 @@ def test_histogram_calibration_works_when_the_batches_do_not_divide_the_images(c
     report = json.loads((tmp_path / "b" / "manifest.json").read_text())["quantization"]
     assert method in report["encoder_method"] and report["calibration_images"] % 5 != 0
     assert "fine-tuned" not in report["encoder_method"] and report["finetune"] == "", "finetune_epochs=0: as rounded"
+    if method == "entropy":  # and without a fallback margin, int8 alone: no fp32 graphs
+        code, _, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "alone", "--precision", "int8",
+                               "--calibration", images_dir, "-q", "--set", "quantization.min_action_agreement=0.01",
+                               "--set", "quantization.finetune_epochs=0", "--set", "quantization.fallback_margin=0")
+        assert code == 0, err
+        manifest = json.loads((tmp_path / "alone" / "manifest.json").read_text())
+        assert not {"fallback_encoder", "fallback_step"} & set(manifest["graphs"])
+        assert manifest["quantization"]["fallback_margin"] == 0 and manifest["quantization"]["alone_agreement"] is None
+        assert Policy.load(tmp_path / "alone", InferenceConfig(warmup_runs=0)).fallback_margin == 0
+
+
+def test_an_int8_near_tie_is_stepped_by_the_fp32_encoder(capsys, resnet_checkpoint, images_dir, tmp_path):
+    """Below the bundle's margin a step is the fp32 bundle's, goal included; a margin no decision
+    clears sends every step there, so the checks see fp32's actions."""
+    from runtime.policy import decision_margin
+    from runtime.report import fallback_counts
+
+    code, out, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "int8", "--precision", "int8",
+                             "--calibration", images_dir, "-q", "--set", "quantization.fallback_margin=1000",
+                             "--set", "quantization.finetune_epochs=0")
+    assert code == 0, err
+    assert "fp32 fallback below a margin of 1000 on 100.0% of them" in out
+    report = json.loads((tmp_path / "int8" / "manifest.json").read_text())["quantization"]
+    assert report["fallback_rate"] == 1.0 and report["all_three_agreement"] == 1.0
+    code, _, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "fp32", "-q")
+    assert code == 0, err
+    rng = np.random.default_rng(11)
+    goal = {v: room_image(rng) for v in VIEWS}
+    frames = [{v: room_image(rng) for v in VIEWS} for _ in range(2)]
+    fp32 = Policy.load(tmp_path / "fp32", InferenceConfig(warmup_runs=0))
+    fp32.set_goal(goal)
+    expected = [fp32.step(f).logits for f in frames]
+    for step_graph in (True, False):
+        int8 = Policy.load(tmp_path / "int8", InferenceConfig(step_graph=step_graph))
+        assert int8.fallback_margin == 1000 and int8.steps == 0, "warm-up is not counted"
+        int8.set_goal(goal)
+        for f, logits in zip(frames, expected):
+            np.testing.assert_allclose(int8.step(f).logits, logits, atol=1e-5)
+        assert fallback_counts(int8) == {"margin": 1000, "steps": 2, "fallback_steps": 2}
+        int8.reset_counts()
+        assert (int8.steps, int8.fallback_steps) == (0, 0)
+
+    alone = Policy.load(tmp_path / "int8", InferenceConfig(int8_fallback=False, warmup_runs=0))
+    alone.set_goal(goal)
+    logits = alone.step(frames[0]).logits
+    assert alone.fallback_margin == 0 and "fallback_step" not in alone.providers and fallback_counts(alone) is None
+    assert np.abs(logits - expected[0]).max() > 1e-4, "int8 alone: its own logits, not fp32's"
+    assert decision_margin(np.array([[0.0, 0.5, 0.1], [2.0, 0.0, 0.0], [0.0, 0.0, 0.3]])) == pytest.approx(0.3)
+
+
+def test_the_fallback_margin_is_checked():
+    with pytest.raises(ValueError, match="fallback_margin must be >= 0"):
+        QuantizationConfig(fallback_margin=-0.1)
 
 
 def test_even_batches_split_the_images_exactly():

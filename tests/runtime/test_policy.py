@@ -73,7 +73,7 @@ def test_without_the_step_graph_a_step_encodes_only_the_current_views(tiny_bundl
     policy.set_goal(frames(1))
     calls = []
     original = policy.encode
-    monkeypatch.setattr(policy, "encode", lambda views: calls.append(len(views)) or original(views))
+    monkeypatch.setattr(policy, "encode", lambda views, **kw: calls.append(len(views)) or original(views, **kw))
     policy.step(frames(2))
     policy.step(frames(3))
     assert calls == [4, 4]  # only the current views, once per step

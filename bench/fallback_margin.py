@@ -1,0 +1,93 @@
+"""int8 agreement with fp32 and the share of steps that fall back to fp32, for several fallback margins.
+
+    python bench/fallback_margin.py CKPT [--frames DATA] [--world map2] [--samples 500]
+        [--calibrate-every 5] [--method percentile] [--margins 0.1,0.2,0.3,0.5]
+
+Reads ``--samples`` frame sets (recorded episodes or images, as lm-export does; by default renders
+of ``--world`` at its test starts and on the way to the goal, as lm-bench does), calibrates a
+static-int8 encoder on every ``--calibrate-every``-th one (weights as rounded) and steps the others
+through the fp32 and int8 encoders with the fp32 head. For each margin it prints the all-three
+agreement of the bundle as it would step with ``quantization.fallback_margin`` at that margin
+(fp32 where the int8 decision's margin is below it) and the share of steps that fell back, so a
+lab can pick its margin on frames of its own robot. Also the fp32 margins' low percentiles: the
+near ties that no int8 encoder keeps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+
+def main() -> None:
+    from export import quantize
+    from export.benchmark import render_samples
+    from export.calibration import Frames, load_frames, prepare
+    from export.graphs import export_encoder, export_head
+    from export.settings import ExportConfig
+    from policy.checkpoint import load_checkpoint
+    from runtime.policy import decision_margin
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoint")
+    parser.add_argument("--frames", metavar="DATA")
+    parser.add_argument("--world", default="map2")
+    parser.add_argument("--samples", type=int, default=500)
+    parser.add_argument("--calibrate-every", type=int, default=5)
+    parser.add_argument("--method", default="percentile")
+    parser.add_argument("--margins", default="0.1,0.2,0.3,0.5")
+    args = parser.parse_args()
+
+    began = time.monotonic()
+    policy, config = load_checkpoint(args.checkpoint)
+    views = tuple(config.views)
+    if args.frames:
+        frames = load_frames(args.frames, views, tuple(config.image_size), args.samples)
+    else:
+        samples, source = render_samples(args.world, args.samples, views)
+        frames = prepare(samples, views, tuple(config.image_size), source)
+    calibrating = np.zeros(len(frames), bool)
+    calibrating[::args.calibrate_every] = True
+    pick = lambda mask: Frames(frames.views[mask], frames.goals[mask], frames.source)  # noqa: E731
+    calibration, stepped = pick(calibrating), pick(~calibrating)
+    settings = ExportConfig().quantization
+    with tempfile.TemporaryDirectory(prefix="lm-bench-margin-") as tmp:
+        work = Path(tmp)
+        fp32, head = export_encoder(policy, work / "encoder.onnx", 18), export_head(policy, work / "head.onnx", 18)
+        int8 = work / "encoder.int8.onnx"
+        quantize.quantize_static_encoder(fp32, int8, calibration, args.method, settings.batch, settings.percentile,
+                                         settings.chunk_images)
+        reference = quantize._Bundle(quantize._session(fp32, 0), quantize._session(head, 0), config.token_shape)
+        low = quantize._Bundle(quantize._session(int8, 0, int8=True), reference.head, config.token_shape)
+        agree, margins32, margins8 = [], [], []
+        goals: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}  # a goal is encoded once
+        for current, goal in zip(stepped.views, stepped.goals):
+            key = goal.tobytes()
+            if key not in goals:
+                goals[key] = (reference.encode(goal), low.encode(goal))
+            goal32, goal8 = goals[key]
+            logits32 = reference.logits(reference.encode(current), goal32)
+            logits8 = low.logits(low.encode(current), goal8)
+            agree.append(bool((logits32.argmax(-1) == logits8.argmax(-1)).all()))
+            margins32.append(float(decision_margin(logits32)))
+            margins8.append(float(decision_margin(logits8)))
+    agree, margins32, margins8 = np.asarray(agree), np.asarray(margins32), np.asarray(margins8)
+    print(f"{len(stepped)} stepped samples of {frames.source}, int8 ({args.method}, weights as rounded) calibrated on "
+          f"{len(calibration)} others; {time.monotonic() - began:.0f} s")
+    print(f"int8 alone: all-three agreement {agree.mean():.1%}; fp32 decision margin percentiles 1/2/5%: "
+          + " / ".join(f"{np.percentile(margins32, q):.3f}" for q in (1, 2, 5)))
+    for margin in (float(m) for m in args.margins.split(",")):
+        fell_back = margins8 < margin
+        print(f"fallback_margin {margin:g}: all-three agreement {(agree | fell_back).mean():.1%}, "
+              f"fp32 steps {fell_back.mean():.1%}")
+
+
+if __name__ == "__main__":
+    main()
