@@ -268,6 +268,14 @@ def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: 
         if check:
             checked.add(row.key)
 
+    def add_bundle(row: Row, steps: BundleSteps) -> None:
+        add(row, steps.step, True)
+        if steps.policy.fallback_margin:
+            fallbacks[row.key] = steps.policy
+
+    def layout(steps: BundleSteps) -> str:
+        return "step + goal graphs" if steps.policy.step_graph else "encoder + head"
+
     add(Row(side, "a", "torch eager, goal re-encoded, authors' preprocessing", "torch CPU"), torch_steps.authors, True)
     add(Row(side, "b", "torch eager, goal cached", "torch CPU"), torch_steps.cached, False)
     openvino = [OPENVINO] if OPENVINO in onnxruntime.get_available_providers() else []
@@ -282,20 +290,16 @@ def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: 
                 rows.append(Row(side, key + suffix, name, provider, note=f"not built: {error}"))
                 continue
             steps = BundleSteps(bundle, samples, args.inference, provider)
-            way = f"{name}, step + goal graphs" if steps.policy.step_graph else f"{name}, encoder + head"
-            add(Row(side, key + suffix, way, steps.provider, note=int8_note if key == "d" else ""), steps.step, True)
+            add_bundle(Row(side, key + suffix, f"{name}, {layout(steps)}", steps.provider,
+                           note=int8_note if key == "d" else ""), steps)
             variants = []
             if steps.policy.step_graph:  # the same bundle the two-graph way, for the difference
-                variants.append(("2", "encoder + head", dataclasses.replace(args.inference, step_graph=False)))
+                variants.append(("2", "", dataclasses.replace(args.inference, step_graph=False)))
             if steps.policy.fallback_margin:  # and int8 alone, without its fp32 fallback
-                fallbacks[key + suffix] = steps.policy
-                variants.append(("3", f"{'step + goal graphs' if steps.policy.step_graph else 'encoder + head'}, "
-                                      "no fp32 fallback", dataclasses.replace(args.inference, int8_fallback=False)))
+                variants.append(("3", ", no fp32 fallback", dataclasses.replace(args.inference, int8_fallback=False)))
             for tag, what, inference in variants:
                 other = BundleSteps(bundle, samples, inference, provider)
-                add(Row(side, f"{key}{tag}{suffix}", f"{name}, {what}", other.provider), other.step, True)
-                if other.policy.fallback_margin:
-                    fallbacks[f"{key}{tag}{suffix}"] = other.policy
+                add_bundle(Row(side, f"{key}{tag}{suffix}", f"{name}, {layout(other)}{what}", other.provider), other)
     say(f"{side}x{side}: timing ({', '.join(ways)}) in {args.rounds} alternating rounds of "
         f"{-(-args.steps // args.rounds)} steps each")
     times = time_interleaved(ways, count, args.warmup, args.steps, args.rounds)

@@ -34,7 +34,7 @@ from export.graphs import ENCODER_INPUT, HEAD_INPUTS
 from runtime import int8_kernels
 from runtime.errors import UserError
 from runtime.manifest import FALLBACK_ENCODER_FILE
-from runtime.policy import GPU_PROVIDERS, decision_margin, session_options
+from runtime.policy import GPU_PROVIDERS, falls_back, session_options
 from runtime.settings import InferenceConfig
 
 log = logging.getLogger(__name__)
@@ -229,7 +229,7 @@ class _Bundle:
     def step(self, views: np.ndarray, goal: np.ndarray, goal32: np.ndarray | None = None) -> np.ndarray:
         """One step's logits; with a fallback, the fp32 encoder's where this encoder's are a near tie."""
         logits = self.logits(self.encode(views), goal)
-        if self.fallback is not None and decision_margin(logits) < self.margin:
+        if self.fallback is not None and falls_back(logits, self.margin):
             logits = self.logits(self.fallback.run(None, {ENCODER_INPUT: views})[0], goal32)
         return logits
 
@@ -277,7 +277,7 @@ def compare(fp32: _Bundle, low: _Bundle, holdout: Frames) -> Comparison:
         agree.append(logits32.argmax(-1) == logits_low.argmax(-1))
         diffs.append(float(np.abs(logits32 - logits_low).max()))
         if low.fallback is not None:
-            fell_back.append(bool(decision_margin(logits_low) < low.margin))
+            fell_back.append(falls_back(logits_low, low.margin))
             fallback_agree.append(logits32.argmax(-1) == low.logits(current32, goal32).argmax(-1))
     if low.fallback is None:
         return Comparison(np.asarray(cosines), np.asarray(agree), np.asarray(diffs))

@@ -44,6 +44,12 @@ def decision_margin(logits: np.ndarray) -> np.ndarray:
     return (best[..., -1] - best[..., -2]).min(axis=-1)
 
 
+def falls_back(logits: np.ndarray, margin: float) -> bool:
+    """Whether an int8 bundle with this fallback margin steps fp32 for a step with these (3, 3) logits:
+    the one rule that the runtime steps by and lm-export's checks judge."""
+    return bool(decision_margin(logits) < margin)
+
+
 @dataclass(frozen=True)
 class Decision:
     """One step's output: raw logits (3, 3), per-head probabilities, and the chosen classes."""
@@ -366,7 +372,7 @@ class Policy(BundleRunner):
             raise RuntimeError("set_goal() must be called before step()")
         logits = self._logits(views)
         self.steps += 1
-        if self._fallback is not None and decision_margin(logits[0]) < self.fallback_margin:
+        if self._fallback is not None and falls_back(logits[0], self.fallback_margin):
             logits = self._logits(views, fallback=True)
             self.fallback_steps += 1
         return logits
