@@ -1,6 +1,6 @@
 """Policy step latency: torch eager (goal re-encoded / cached) against the ONNX bundle, one run.
 
-    python bench/export_parity.py [--runs 10] [--sizes 224x224 480x640] [--json out.json]
+    python -m bench.export_parity [--runs 10] [--sizes 224x224 480x640] [--json out.json]
 
 For ResNet18-uni with random weights, each step sees 4 current views. "torch, goal re-encoded"
 is how the thesis authors' runtime works (goal views through the encoder every step); "torch,
@@ -19,12 +19,10 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import multiprocessing
 
-import multiprocessing  # noqa: E402
-
-import numpy as np  # noqa: E402
-import onnxruntime as ort  # noqa: E402
+import numpy as np
+import onnxruntime as ort
 
 
 def timed(fn, runs: int, warmup: int = 2) -> tuple[float, float]:
@@ -111,7 +109,7 @@ def main() -> int:
     parser.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="onnxruntime intra-op threads")
     parser.add_argument("--json", type=Path, help="also write the figures as JSON")
     args = parser.parse_args()
-    from export.cli import parse_image_size
+    from configs.loader import parse_image_size
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -1,6 +1,6 @@
 """int8 agreement with fp32 and the share of steps that fall back to fp32, for several fallback margins.
 
-    python bench/fallback_margin.py CKPT [--frames DATA] [--world map2] [--samples 500]
+    python -m bench.fallback_margin CKPT [--frames DATA] [--world map2] [--samples 500]
         [--calibrate-every 5] [--method percentile] [--margins 0.1,0.2,0.3,0.5]
 
 Reads ``--samples`` frame sets (recorded episodes or images, as lm-export does; by default renders
@@ -16,21 +16,19 @@ near ties that no int8 encoder keeps.
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import numpy as np  # noqa: E402
+import numpy as np
 
 
 def main() -> None:
     from export import quantize
-    from export.benchmark import render_samples
+    from bench.lm_bench import render_samples
     from export.calibration import Frames, load_frames, prepare
     from export.graphs import export_encoder, export_head
+    from export.sessions import check_session
     from export.settings import ExportConfig
     from policy.checkpoint import load_checkpoint
     from runtime.policy import decision_margin
@@ -64,8 +62,8 @@ def main() -> None:
         int8 = work / "encoder.int8.onnx"
         quantize.quantize_static_encoder(fp32, int8, calibration, args.method, settings.batch, settings.percentile,
                                          settings.chunk_images)
-        reference = quantize._Bundle(quantize._session(fp32, 0), quantize._session(head, 0), config.token_shape)
-        low = quantize._Bundle(quantize._session(int8, 0, int8=True), reference.head, config.token_shape)
+        reference = quantize.SessionBundle(check_session(fp32, 0), check_session(head, 0), config.token_shape)
+        low = quantize.SessionBundle(check_session(int8, 0, int8=True), reference.head, config.token_shape)
         agree, margins32, margins8 = [], [], []
         goals: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}  # a goal is encoded once
         for current, goal in zip(stepped.views, stepped.goals):

@@ -1,6 +1,6 @@
 """Grounded SAM2 per stage: the bundle on onnxruntime against the same pipeline in torch eager, one run.
 
-    python bench/grounded_stages.py [--runs 5] [--views 1] [--detector owlv2] [--json out.json]
+    python -m bench.grounded_stages [--runs 5] [--views 1] [--detector owlv2] [--json out.json]
 
 Builds the released architectures with random weights (Grounding DINO tiny: Swin-T + BERT-base,
 or OWLv2 base patch16 at 960x960 with ``--detector owlv2``; SAM2 hiera-tiny; the gsam2-head
@@ -21,10 +21,8 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
+import numpy as np
+import torch
 
 
 def timed(fn, runs: int) -> dict[str, float]:
@@ -64,8 +62,8 @@ def main() -> int:
     from policy import PolicyConfig, build_policy
     from policy.grounding_dino import GroundingDinoGraph, exportable_grounding_dino, load_grounding_dino
     from policy.sam2 import Sam2DecoderGraph, Sam2EncoderGraph, load_sam2
-    from runtime.detector import load_tokenizer, tokenize_prompt
-    from runtime.grounding import object_features
+    from runtime.grounded.detector import load_tokenizer, tokenize_prompt
+    from runtime.grounded.features import object_features
 
     torch.manual_seed(0)
     owl = args.detector == "owlv2"
@@ -74,7 +72,7 @@ def main() -> int:
 
         from policy.owlv2 import Owlv2ImageGraph, Owlv2TextGraph, load_owlv2
         from policy.small_models import write_clip_tokenizer
-        from runtime.owlv2 import letterbox, load_json_tokenizer, tokenize_query
+        from runtime.grounded.owlv2 import letterbox, load_json_tokenizer, tokenize_query
 
         detector = load_owlv2(config=Owlv2Config())
     else:

@@ -1,6 +1,6 @@
 """How fast the head learns on frozen-encoder features: pooling and token statistics, side by side.
 
-    python bench/head_training.py DATA --cache FILE [--image-size 128x128] [--stride 4] [--epochs 3]
+    python -m bench.head_training DATA --cache FILE [--image-size 128x128] [--stride 4] [--epochs 3]
 
 DATA is a directory of MCAP episodes from ``lm-collect``; the frozen features are computed once
 into FILE (or read from it) and shared by every variant, so the variants differ only in the
@@ -17,13 +17,11 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import torch
 
-import torch  # noqa: E402
-
-from export.cli import parse_image_size  # noqa: E402
-from policy.config import PolicyConfig  # noqa: E402
-from policy.train import load_episodes, train  # noqa: E402
+from configs.loader import parse_image_size
+from policy.config import PolicyConfig
+from policy.train import load_episodes, train
 
 VARIANTS = (
     ("panorama pooling, raw tokens (thesis)", "panorama", False),

@@ -1,7 +1,7 @@
 """int8 agreement with fp32, weights as rounded against weights fine-tuned (export.finetune), on
 more held-out samples than lm-export's check has.
 
-    python bench/int8_finetune.py CKPT DATA [--samples 1200] [--train 300] [--calibrate 40]
+    python -m bench.int8_finetune CKPT DATA [--samples 1200] [--train 300] [--calibrate 40]
         [--method percentile] [--epochs 2] [--lr 3e-7]
 
 Reads ``--samples`` samples of DATA (recorded episodes or images, as lm-export does), takes the
@@ -14,14 +14,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import numpy as np  # noqa: E402
+import numpy as np
 
 
 def main() -> None:
@@ -29,6 +26,7 @@ def main() -> None:
     from export.calibration import Frames, load_frames
     from export.finetune import finetune_int8_encoder
     from export.graphs import export_encoder, export_head
+    from export.sessions import check_session
     from export.settings import ExportConfig
     from policy.checkpoint import load_checkpoint
 
@@ -58,9 +56,9 @@ def main() -> None:
         began = time.monotonic()
         result = finetune_int8_encoder(tuned, fp32, policy, first(even, args.train), settings, print)
         print(f"{result.summary()} ({time.monotonic() - began:.0f} s)")
-        reference = quantize._Bundle(quantize._session(fp32, 0), quantize._session(head, 0), config.token_shape)
+        reference = quantize.SessionBundle(check_session(fp32, 0), check_session(head, 0), config.token_shape)
         for name, graph in (("as rounded", rounded), ("fine-tuned", tuned)):
-            low = quantize._Bundle(quantize._session(graph, 0, int8=True), reference.head, config.token_shape)
+            low = quantize.SessionBundle(check_session(graph, 0, int8=True), reference.head, config.token_shape)
             compared = quantize.compare(reference, low, odd)
             heads = " ".join(f"{h} {a:.1%}" for h, a in zip(("x", "y", "yaw"), compared.agree.mean(0)))
             print(f"int8 {name}: all three {compared.agree.all(1).mean():.1%} ({heads}) on {len(odd)} held-out samples, "

@@ -1,6 +1,6 @@
 """Closed-loop latency of ``lm-run --mock`` with the built-in default model (ResNet18-uni, 224x224).
 
-    python bench/loop_latency.py [--steps 300] [--rate 5] [--json out.json] [-- extra lm-run args]
+    python -m bench.loop_latency [--steps 300] [--rate 5] [--json out.json] [-- extra lm-run args]
 
 Runs the runtime and ``lm-mock-robot`` (two processes, real Zenoh on loopback, on the same
 machine, so the mock's rendering competes for the same cores) and prints the figures the runtime

@@ -1,6 +1,6 @@
 """Peak memory (RSS) of the robot-side runtime against torch stepping the same ResNet18 policy.
 
-    python bench/memory.py [--model BUNDLE] [--checkpoint CKPT] [--steps 50]
+    python -m bench.memory [--model BUNDLE] [--checkpoint CKPT] [--steps 50]
 
 Three processes, each measured by its own peak RSS (``getrusage``):
 1. ``lm-run --mock`` with the bundle (runtime + Zenoh driver + onnxruntime sessions; the mock

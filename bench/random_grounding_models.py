@@ -1,7 +1,7 @@
 """Small random-weight SAM2, Grounding DINO and OWLv2 directories, for running the Grounded SAM2
 pipeline end to end where the released weights are not on disk.
 
-    python bench/random_grounding_models.py --out models/random --sam2-side 256
+    python -m bench.random_grounding_models --out models/random --sam2-side 256
 
 writes ``sam2/`` (the hiera structure, 16-d stem, at SAM2 input ``--sam2-side``),
 ``grounding-dino/`` (Swin + BERT, under 1 M parameters, with a BERT ``vocab.txt``) and

@@ -1,6 +1,6 @@
 """Camera frame to bundle input: time and pixel difference of the ways to shrink one view.
 
-    python bench/resize.py [--world map2] [--frames 4] [--size 224]
+    python -m bench.resize [--world map2] [--frames 4] [--size 224]
 
 Renders camera-sized (480x640) frames of a mock world and shrinks every view to the bundle's
 size in one thread: OpenCV's area resize in one go (the reference), halved by a box average and
@@ -25,7 +25,8 @@ def halve_then_area(size: int):
 
 
 def main() -> None:
-    from export.benchmark import render_samples
+    from bench.lm_bench import render_samples
+    from drivers.base import VIEWS
     from runtime.preprocess import prepare_view
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -35,7 +36,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=50)
     args = parser.parse_args()
     cv2.setNumThreads(1)
-    samples, where = render_samples(args.world, args.frames, ("front", "left", "right", "back"))
+    samples, where = render_samples(args.world, args.frames, VIEWS)
     images = [image for current, _ in samples for image in current.values()]
     size = args.size
     ways = {

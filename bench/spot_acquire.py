@@ -1,6 +1,6 @@
 """Acquire cost of the Spot driver against the local fake Spot (five images over TLS).
 
-    python bench/spot_acquire.py [--runs 100] [--steps 150]
+    python -m bench.spot_acquire [--runs 100] [--steps 150]
 
 Prints the poll thread's ``get_image`` round (five raw images over TLS, decode, upright
 rotation, front stitching), the stitching alone, and the control loop's ``acquire`` stage
@@ -18,9 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import numpy as np  # noqa: E402
+import numpy as np
 
 
 def pct(values, q):
@@ -37,7 +35,7 @@ def main() -> int:
 
     from drivers.spot import SpotRobot
     from drivers.spot_images import FRONT_LEFT, FRONT_RIGHT
-    from runtime.settings import SpotConfig
+    from drivers.spot import SpotConfig
     from tests.fake_spot.certs import make_certs
     from tests.fake_spot.server import FakeSpot
 

@@ -3,7 +3,7 @@
 
 inference:
   # Execution providers in order of preference; missing ones are skipped with a warning.
-  # OpenVINOExecutionProvider is in the onnxruntime-openvino build (Intel CPUs; README, "OpenVINO").
+  # OpenVINOExecutionProvider is in the onnxruntime-openvino build (Intel CPUs; docs/int8.md, "OpenVINO").
   providers: [TensorrtExecutionProvider, CUDAExecutionProvider, OpenVINOExecutionProvider, CPUExecutionProvider]
   # onnxruntime intra-op threads per session (0 = one per core).
   threads: 0
@@ -90,6 +90,10 @@ zenoh:
   # Frames on the wire: raw or jpeg.
   encoding: raw
   jpeg_quality: 80
+  # Lifetime (s) of the zero-velocity command a stop sends.
+  stop_ttl_s: 1.0
+  # Seconds to wait for a simulated robot's goal views.
+  goal_timeout_s: 10.0
 
 mock:
   # Frames per second per camera.
@@ -120,12 +124,19 @@ spot:
   sit_and_power_off: true
   time_sync_timeout_s: 5.0
   power_timeout_s: 20.0
+  # Seconds to wait for authentication, and for the robot to stand up or sit down.
+  auth_timeout_s: 5.0
+  stand_timeout_s: 10.0
   # Stitched front view: size [height, width], horizontal field of view (deg), plane distance (m).
   front_size: [240, 480]
   front_fov_deg: 120.0
   front_plane_m: 2.0
   # Timeout of one RPC (s).
   rpc_timeout_s: 1.0
+  # How often the background thread asks for the five body-camera images (Hz; they run at ~15).
+  image_poll_hz: 15.0
+  # The control loop must have asked for frames within this long (s) for the lease keep-alive to go on.
+  heartbeat_timeout_s: 2.0
 
 grounding:
   # Grounded SAM2 bundles. A box is kept when its best prompt-token score exceeds box_threshold
@@ -144,20 +155,6 @@ grounding:
   goal_check: false
   goal_iou: 0.6
   goal_centre_dx_px: 25.0
-
-expert:
-  # The demonstration expert moves along an axis while the goal is further than this (m) ...
-  deadband_m: 0.05
-  # ... and turns while the heading error exceeds this (deg); both inside the strict tolerance.
-  deadband_deg: 4.0
-
-eval:
-  # SR / OSR distance threshold (m): the relaxed translation tolerance.
-  success_radius_m: 0.30
-  # Wait after an episode before reading the final pose (s): the last command's TTL.
-  settle_s: 0.7
-  # Seconds to wait for the mock to report the reset pose and fresh frames.
-  reset_timeout_s: 5.0
 
 # Seconds to wait for the robot's link at start.
 connect_timeout_s: 10.0

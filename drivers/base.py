@@ -15,6 +15,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+#: The four views every driver delivers and every bundle names, in the order they are stacked into
+#: the policy's panorama: the front view (Spot's two front cameras stitched), left, right, back.
+VIEWS = ("front", "left", "right", "back")
+
+
 class DriverError(Exception):
     """Base of the two kinds of failure at the driver boundary."""
 

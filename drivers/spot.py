@@ -15,19 +15,62 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.base import Command, CommandMode, Frame, FrameSet, PersistentDriverError, RobotDriver
+from drivers.base import VIEWS, Command, CommandMode, Frame, FrameSet, PersistentDriverError, RobotDriver
 from drivers.spot_images import (FRONT_LEFT, FRONT_RIGHT, SOURCES, UPRIGHT_DEG, FrontStitcher, PinholeCamera,
                                  decode_raw, rotate_upright, side_by_side)
-from runtime.settings import SpotConfig
 
 log = logging.getLogger(__name__)
 
 CAMERA_SOURCES = tuple(SOURCES)
-#: The loop must have stepped within this long for the lease keep-alive to go on retaining.
-HEARTBEAT_TIMEOUT_S = 2.0
+
+
+@dataclass(frozen=True)
+class SpotConfig:
+    """``spot:`` in configs/runtime.yaml: how to reach the robot and how start-up and shutdown go."""
+
+    # Robot hostname or IP (also --hostname).
+    hostname: str = ""
+    # Secure-channel port, for a robot behind a forwarded port (0 = the default 443).
+    port: int = 0
+    # Robot CA certificate file (empty = the one shipped with bosdyn-client).
+    cert: str = ""
+    # Timeout of our own e-stop endpoint (s): a dead or hung runtime cuts motor power after it.
+    estop_timeout_s: float = 2.0
+    # Register our own e-stop endpoint; false only when another endpoint is known to hold it.
+    use_estop: bool = True
+    # Take the lease by force instead of acquiring it (only when you mean to).
+    take_lease: bool = False
+    # Power on and stand at start; sit and power off gently at the end.
+    power_on_and_stand: bool = True
+    sit_and_power_off: bool = True
+    # Seconds to wait for time sync, power-on and stand.
+    time_sync_timeout_s: float = 5.0
+    power_timeout_s: float = 20.0
+    # Seconds to wait for authentication, and for the robot to stand up or sit down.
+    auth_timeout_s: float = 5.0
+    stand_timeout_s: float = 10.0
+    # Stitched front view: size (height, width), horizontal field of view (deg), plane distance (m).
+    front_size: tuple[int, int] = (240, 480)
+    front_fov_deg: float = 120.0
+    front_plane_m: float = 2.0
+    # Timeout of one RPC (s).
+    rpc_timeout_s: float = 1.0
+    # How often the background thread asks for the five body-camera images (Hz; the cameras run at ~15).
+    image_poll_hz: float = 15.0
+    # The control loop must have asked for frames within this long (s) for the lease keep-alive to go on.
+    heartbeat_timeout_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.estop_timeout_s <= 30:
+            raise ValueError("spot.estop_timeout_s must be in (0, 30]")
+        if not 0 <= self.port <= 65535:
+            raise ValueError("spot.port must be a TCP port")
+        if not 0 < self.image_poll_hz <= 100:
+            raise ValueError("spot.image_poll_hz must be in (0, 100]")
 
 
 def credentials_from_env() -> tuple[str, str] | None:
@@ -40,10 +83,10 @@ def credentials_from_env() -> tuple[str, str] | None:
 class SpotRobot(RobotDriver):
     """The driver interface on a real Spot (or anything that speaks its API, like the fake)."""
 
-    cameras = ("front", "left", "right", "back")
+    cameras = VIEWS
 
     def __init__(self, config: SpotConfig, credentials: Callable[[], tuple[str, str]] | None = None,
-                 say: Callable[[str], None] = lambda text: None, poll_period_s: float = 1 / 15,
+                 say: Callable[[str], None] = lambda text: None, poll_period_s: float | None = None,
                  cameras_only: bool = False) -> None:
         if not config.hostname:
             raise PersistentDriverError("no robot hostname: pass --hostname HOST (or set spot.hostname)")
@@ -53,7 +96,7 @@ class SpotRobot(RobotDriver):
         self.cameras_only = cameras_only
         self._credentials = credentials
         self.say = say
-        self.poll_period_s = poll_period_s
+        self.poll_period_s = 1.0 / config.image_poll_hz if poll_period_s is None else poll_period_s
         self.robot = None
         self._estop_keepalive = None
         self._estop_endpoint = None
@@ -94,7 +137,7 @@ class SpotRobot(RobotDriver):
                 self.robot.update_secure_channel_port(config.port)
             user, password = self._get_credentials()
             try:
-                self.robot.authenticate(user, password, timeout=config.rpc_timeout_s * 5)
+                self.robot.authenticate(user, password, timeout=config.auth_timeout_s)
             except InvalidLoginError:
                 raise PersistentDriverError(
                     f"authentication failed for user {user!r}: check BOSDYN_CLIENT_USERNAME / BOSDYN_CLIENT_PASSWORD"
@@ -172,7 +215,7 @@ class SpotRobot(RobotDriver):
         self.robot.power_on(timeout_sec=self.config.power_timeout_s)
         self.powered_by_us = True
         self.say("standing")
-        blocking_stand(self._command_client, timeout_sec=10)
+        blocking_stand(self._command_client, timeout_sec=self.config.stand_timeout_s)
         self.say("standing: ready")
 
     def _detect_pixel_format(self) -> None:
@@ -189,7 +232,7 @@ class SpotRobot(RobotDriver):
         self.say("cameras: " + ("RGB" if self._rgb else "greyscale only (turned into three channels)"))
 
     def _loop_alive(self) -> bool:
-        return time.monotonic() - self._heartbeat < HEARTBEAT_TIMEOUT_S
+        return time.monotonic() - self._heartbeat < self.config.heartbeat_timeout_s
 
     # -- images -----------------------------------------------------------------------------
     def _request(self, rgb: bool):
@@ -350,7 +393,7 @@ class SpotRobot(RobotDriver):
                 from bosdyn.client.robot_command import blocking_sit
 
                 self.say("sitting and powering off")
-                blocking_sit(self._command_client, timeout_sec=10)
+                blocking_sit(self._command_client, timeout_sec=self.config.stand_timeout_s)
                 self.robot.power_off(cut_immediately=False, timeout_sec=self.config.power_timeout_s)
             except Exception as exc:  # noqa: BLE001 - shutdown goes on
                 log.warning("sit / power off failed: %s", _first_line(exc))

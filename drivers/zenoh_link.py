@@ -15,7 +15,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from runtime.errors import UserError
+from configs.errors import UserError
+from drivers.base import Command, CommandMode
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,10 @@ class ZenohConfig:
     encoding: str = "raw"
     # JPEG quality when encoding is jpeg.
     jpeg_quality: int = 80
+    # Lifetime (s) of the zero-velocity command that ``stop()`` sends.
+    stop_ttl_s: float = 1.0
+    # Seconds to wait for a simulated robot's goal views (``goal_frames``).
+    goal_timeout_s: float = 10.0
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client"):
@@ -164,6 +169,15 @@ class CommandMessage:
     seq: int
     stamp_s: float
     extra: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, command: Command, seq: int, stamp_s: float) -> "CommandMessage":
+        """The wire message of a driver command, numbered ``seq`` and stamped ``stamp_s`` (wall clock)."""
+        return cls(command.mode.value, command.x, command.y, command.yaw, command.ttl_s, seq, stamp_s)
+
+    def to_command(self) -> Command:
+        """The driver command this message carries; ``ValueError`` for a mode no driver knows."""
+        return Command(CommandMode(self.mode), self.x, self.y, self.yaw, self.ttl_s)
 
     def encode(self) -> bytes:
         return json.dumps({

@@ -114,8 +114,7 @@ class ZenohRobot(RobotDriver):
             raise PersistentDriverError("not connected")
         with self._lock:
             self._seq += 1
-            message = CommandMessage(command.mode.value, command.x, command.y, command.yaw,
-                                     command.ttl_s, self._seq, time.time())
+            message = CommandMessage.of(command, self._seq, time.time())
             try:
                 self._publisher.put(message.encode())
             except Exception as exc:  # zenoh.ZError on a closed session
@@ -126,11 +125,11 @@ class ZenohRobot(RobotDriver):
 
     def stop(self) -> None:
         try:
-            self._put(Command.zero(ttl_s=1.0))
+            self._put(Command.zero(ttl_s=self.config.stop_ttl_s))
         except Exception as exc:  # noqa: BLE001 - stop never raises
             log.warning("stop command not sent: %s", exc)
 
-    def goal_frames(self, timeout_s: float = 10.0) -> FrameSet | None:
+    def goal_frames(self, timeout_s: float | None = None) -> FrameSet | None:
         """Ask a simulated robot for the goal views it renders at the goal pose."""
         import zenoh
 
@@ -138,7 +137,8 @@ class ZenohRobot(RobotDriver):
             raise PersistentDriverError("not connected")
         frames: dict[str, Frame] = {}
         replies = self._session.get(f"{self.keys.goal}/*", zenoh.handlers.FifoChannel(16),
-                                    timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE)
+                                    timeout=self.config.goal_timeout_s if timeout_s is None else timeout_s,
+                                    consolidation=zenoh.ConsolidationMode.NONE)
         for reply in replies:
             if reply.ok is None:
                 continue

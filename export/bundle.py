@@ -25,7 +25,7 @@ from export.settings import ExportConfig
 from export.step_graph import check_step_graphs, has_step_graphs, step_io_names, write_step_graphs
 from policy.config import IMAGENET_MEAN, IMAGENET_STD, PolicyConfig
 from policy.model import NavigationPolicy
-from runtime.errors import UserError
+from configs.errors import UserError
 from runtime.manifest import (BUNDLE_FORMAT, ENCODER_FILE, GOAL_FILE, HEAD_FILE, MANIFEST_NAME, STEP_FILE, action_table,
                               sha256_file)
 
@@ -140,7 +140,7 @@ def _export_detector(model: Any, config: PolicyConfig, staging: Path, settings: 
     if config.detector == "owlv2":
         from export.owlv2 import export_owlv2
         from policy.owlv2 import owlv2_input_size, owlv2_text_length
-        from runtime.owlv2 import TOKENIZER_FILE
+        from runtime.grounded.owlv2 import TOKENIZER_FILE
 
         side, length = owlv2_input_size(model), owlv2_text_length(model)
         if model_dir is None:
@@ -152,7 +152,7 @@ def _export_detector(model: Any, config: PolicyConfig, staging: Path, settings: 
                 "tokenizer": TOKENIZER_FILE, "tokenizer_sha256": sha256_file(staging / TOKENIZER_FILE),
                 "detector_parity": parity.to_dict()}
     from export.detector import export_grounding_dino
-    from runtime.detector import VOCAB_FILE
+    from runtime.grounded.detector import VOCAB_FILE
 
     if vocab is None:
         raise UserError("Grounding DINO needs its BERT vocab.txt: pass --detector-vocab or keep it in --detector-dir")
@@ -169,7 +169,8 @@ def _export_detector(model: Any, config: PolicyConfig, staging: Path, settings: 
 
 def check_precision(precision: str, config: PolicyConfig, calibrated: bool) -> None:
     """Refuse a precision this policy or machine cannot have, before any slow work."""
-    from export.quantize import DYNAMIC_ENCODERS, STATIC_ENCODERS, gpu_providers
+    from export.quantize import gpu_providers
+    from export.settings import DYNAMIC_ENCODERS, STATIC_ENCODERS
 
     if precision not in PRECISIONS:
         raise UserError(f"precision {precision!r} is not one of {', '.join(PRECISIONS)}")

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.errors import UserError
+from configs.errors import UserError
 from runtime.preprocess import stack_views
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")

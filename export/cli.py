@@ -5,25 +5,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-import re
 import sys
 from pathlib import Path
 
 from configs import default_config_path
-from runtime.config import load_config
-from runtime.errors import UserError, run_reporting_errors
+from configs.loader import load_config, parse_image_size
+from configs.errors import UserError, run_reporting_errors
 
 log = logging.getLogger("lm-export")
-
-
-def parse_image_size(text: str) -> tuple[int, int]:
-    """``224``, ``224x224`` or ``480x640`` (height x width)."""
-    match = re.fullmatch(r"\s*(\d+)\s*(?:[x,]\s*(\d+))?\s*", text)
-    if not match:
-        raise UserError(f"--image-size {text!r} is not HEIGHTxWIDTH (e.g. 224x224 or 480x640)")
-    height = int(match.group(1))
-    width = int(match.group(2)) if match.group(2) else height
-    return height, width
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from export.bundle import export_bundle
 from export.progress import Progress
-from runtime.errors import UserError
+from configs.errors import UserError
 
 SEED = 0
 

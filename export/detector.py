@@ -17,10 +17,11 @@ import torch
 from torch import nn
 
 from export.graphs import export_graph
-from export.parity import check_onnx, cpu_session
+from export.sessions import check_session
+from export.parity import check_onnx
 from policy.grounding_dino import GroundingDinoGraph, exportable_grounding_dino
-from runtime.detector import VOCAB_FILE, load_tokenizer, tokenize_prompt
-from runtime.errors import UserError
+from runtime.grounded.detector import VOCAB_FILE, load_tokenizer, tokenize_prompt
+from configs.errors import UserError
 
 DETECTOR_FILE = "detector.onnx"
 INPUTS = ("views", "input_ids", "attention_mask")
@@ -93,7 +94,7 @@ def export_grounding_dino(model: nn.Module, vocab: Path, out_dir: Path, image_si
         check_onnx(path)
         with torch.no_grad():
             torch_logits, torch_boxes = (t.numpy() for t in graph(*example))
-    session = cpu_session(path)
+    session = check_session(path)
     ort_logits, ort_boxes = session.run(list(OUTPUTS), dict(zip(INPUTS, [views, batch_ids, batch_mask])))
     parity = compare_detections(ort_logits, ort_boxes, torch_logits, torch_boxes, tolerance, min_query_agreement)
     if not parity.passed:

@@ -32,8 +32,9 @@ from torch import nn
 
 from export.calibration import Frames
 from export.graphs import ENCODER_INPUT
+from export.sessions import check_session
 from policy.model import NavigationPolicy
-from runtime.errors import UserError
+from configs.errors import UserError
 
 log = logging.getLogger(__name__)
 
@@ -186,9 +187,7 @@ class FinetuneResult:
 
 
 def _fp32_tokens(fp32_encoder: Path, frames: Frames) -> tuple[torch.Tensor, torch.Tensor]:
-    from export.quantize import _session
-
-    session = _session(fp32_encoder, threads=0)
+    session = check_session(fp32_encoder, threads=0)
     encode = lambda views: session.run(None, {ENCODER_INPUT: views})[0]  # noqa: E731
     return (torch.from_numpy(np.stack([encode(v) for v in frames.views])),
             torch.from_numpy(np.stack([encode(g) for g in frames.goals])))

@@ -26,7 +26,7 @@ from torch import nn
 from policy.config import BOX_FEATURES
 from policy.model import NavigationPolicy
 from policy.resnet import ResNet18Trunk
-from runtime.errors import UserError
+from configs.errors import UserError
 
 log = logging.getLogger(__name__)
 

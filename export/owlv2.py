@@ -17,10 +17,11 @@ import torch
 from torch import nn
 
 from export.graphs import export_graph
-from export.parity import check_onnx, cpu_session
+from export.sessions import check_session
+from export.parity import check_onnx
 from policy.owlv2 import Owlv2ImageGraph, Owlv2TextGraph, owlv2_input_size, owlv2_text_length
-from runtime.errors import UserError
-from runtime.owlv2 import TOKENIZER_FILE, load_json_tokenizer, tokenize_query
+from configs.errors import UserError
+from runtime.grounded.owlv2 import TOKENIZER_FILE, load_json_tokenizer, tokenize_query
 
 TEXT_FILE, IMAGE_FILE = "detector_text.onnx", "detector_image.onnx"
 CHECK_PROMPTS = ("chair", "green chair", "a photo of a blue table")
@@ -93,8 +94,8 @@ def export_owlv2(model: nn.Module, model_dir: Path, out_dir: Path, opset: int,
         torch_logits, torch_boxes = (t.numpy() for t in image(*image_example))
     for path in paths.values():
         check_onnx(path)
-    ort_text = cpu_session(paths["detector_text"]).run(["text_embeds"], {"input_ids": ids, "attention_mask": mask})[0]
-    ort_logits, ort_boxes = cpu_session(paths["detector_image"]).run(["logits", "boxes"],
+    ort_text = check_session(paths["detector_text"]).run(["text_embeds"], {"input_ids": ids, "attention_mask": mask})[0]
+    ort_logits, ort_boxes = check_session(paths["detector_image"]).run(["logits", "boxes"],
                                                                      {"views": views, "query_embeds": query})
     parity = Owlv2Parity(
         samples=len(views), max_abs_text_diff=float(np.abs(ort_text - torch_text).max()),

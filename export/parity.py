@@ -7,13 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import onnx
-import onnxruntime as ort
 import torch
 
 from export.graphs import BOX_INPUTS, ENCODER_INPUT, HEAD_INPUTS
+from export.sessions import check_session
 from export.settings import ParityConfig
 from policy.model import NavigationPolicy
-from runtime.errors import UserError
+from configs.errors import UserError
 
 
 def check_onnx(path: Path) -> None:
@@ -22,13 +22,6 @@ def check_onnx(path: Path) -> None:
         onnx.checker.check_model(str(path), full_check=True)
     except (onnx.checker.ValidationError, onnx.shape_inference.InferenceError) as exc:
         raise UserError(f"{path.name} fails onnx.checker: {str(exc).splitlines()[0]}") from None
-
-
-def cpu_session(path: Path, threads: int = 0) -> ort.InferenceSession:
-    options = ort.SessionOptions()
-    if threads:
-        options.intra_op_num_threads = threads
-    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
 
 
 @dataclass(frozen=True)
@@ -106,8 +99,8 @@ def check_parity(
     """
     policy.eval()
     rng = np.random.default_rng(settings.seed)
-    head = cpu_session(head_path, settings.threads)
-    encoder = cpu_session(encoder_path, settings.threads) if encoder_path is not None else None
+    head = check_session(head_path, settings.threads)
+    encoder = check_session(encoder_path, settings.threads) if encoder_path is not None else None
     token_shape = policy.config.token_shape
 
     def ort_tokens(views: np.ndarray) -> np.ndarray:

@@ -29,33 +29,22 @@ from typing import Any
 import numpy as np
 import onnxruntime as ort
 
+from configs.errors import UserError
 from export.calibration import Frames
 from export.graphs import ENCODER_INPUT, HEAD_INPUTS
-from runtime import int8_kernels
-from runtime.errors import UserError
+from export.sessions import check_session
+from export.settings import DYNAMIC_ENCODERS, STATIC_ENCODERS
 from runtime.manifest import FALLBACK_ENCODER_FILE
-from runtime.policy import GPU_PROVIDERS, falls_back, session_options
-from runtime.settings import InferenceConfig
+from runtime.policy import falls_back
+from runtime.sessions import GPU_PROVIDERS
 
 log = logging.getLogger(__name__)
 
-STATIC_ENCODERS = ("resnet18",)
-DYNAMIC_ENCODERS = ("dinov2-s",)
 
 
 def gpu_providers() -> list[str]:
     """The GPU execution providers this onnxruntime build has (fp16 needs one of them)."""
     return [p for p in GPU_PROVIDERS if p in ort.get_available_providers()]
-
-
-def _session(path: Path, threads: int, providers: list[str] | None = None, int8: bool = False) -> ort.InferenceSession:
-    """A session tuned as the runtime's (spinning off, sequential, and for a static-int8 graph the
-    convolution kernel the runtime picks for this CPU), so the checks time what the robot runs."""
-    config = InferenceConfig(threads=threads)
-    source: str | bytes = str(path)
-    if int8:
-        source, _ = int8_kernels.session_source(path, config.int8_conv, config.int8_gemm_min_depth)
-    return ort.InferenceSession(source, session_options(config), providers=providers or ["CPUExecutionProvider"])
 
 
 class _Images:
@@ -211,7 +200,7 @@ def _cosines(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return (a * b).sum(1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-12)
 
 
-class _Bundle:
+class SessionBundle:
     """An encoder and a head session stepping like the runtime: goal encoded once, tokens reshaped."""
 
     def __init__(self, encoder: ort.InferenceSession, head: ort.InferenceSession, token_shape: tuple[int, ...],
@@ -266,7 +255,7 @@ class Comparison:
         return np.where(self.fell_back[:, None], self.fallback_agree, self.agree)
 
 
-def compare(fp32: _Bundle, low: _Bundle, holdout: Frames) -> Comparison:
+def compare(fp32: SessionBundle, low: SessionBundle, holdout: Frames) -> Comparison:
     """The low-precision bundle against fp32 on each held-out sample (its current and goal views)."""
     cosines, agree, diffs, fallback_agree, fell_back = [], [], [], [], []
     for views, goal in zip(holdout.views, holdout.goals):
@@ -338,9 +327,9 @@ def lower_precision(precision: str, encoder_name: str, graphs: dict[str, Path], 
         raise UserError(f"--precision int8 quantizes the ResNet18 and DINOv2 encoders; a {encoder_name} bundle "
                         "is exported in fp32: drop --precision")
 
-    reference = _Bundle(_session(encoder32, threads, providers), _session(head32, threads, providers), token_shape)
+    reference = SessionBundle(check_session(encoder32, threads, providers), check_session(head32, threads, providers), token_shape)
     static_int8 = precision == "int8" and encoder_name in STATIC_ENCODERS
-    low_encoder = _session(out["encoder"], threads, providers, int8=static_int8)
+    low_encoder = check_session(out["encoder"], threads, providers, int8=static_int8)
     provider = low_encoder.get_providers()[0]
     head_precision = "fp16" if precision == "fp16" else "fp32"
     fallback, margin = None, 0.0
@@ -348,13 +337,13 @@ def lower_precision(precision: str, encoder_name: str, graphs: dict[str, Path], 
         # The bundle keeps the fp32 encoder for the steps whose int8 decision is a near tie.
         out["fallback_encoder"] = Path(shutil.copyfile(encoder32, encoder32.with_name(FALLBACK_ENCODER_FILE)))
         fallback, margin = reference.encoder, settings.fallback_margin
-    low = _Bundle(low_encoder, _session(out["head"], threads, providers), token_shape, fallback, margin)
+    low = SessionBundle(low_encoder, check_session(out["head"], threads, providers), token_shape, fallback, margin)
     result = compare(reference, low, holdout)
     note = ""
     if precision == "int8" and settings.head:
         # The int8 head is kept only if the bundle with it passes the same checks.
         int8_head = quantize_dynamic_matmuls(head32, head32.with_name("head.int8.onnx"))
-        trial = _Bundle(low_encoder, _session(int8_head, threads, providers), token_shape, fallback, margin)
+        trial = SessionBundle(low_encoder, check_session(int8_head, threads, providers), token_shape, fallback, margin)
         trial_result = compare(reference, trial, holdout)
         trial_report = make_report(precision, method, "int8", images, holdout, trial_result, {}, provider, settings)
         if trial_report.passed:

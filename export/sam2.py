@@ -17,10 +17,11 @@ import torch
 from torch import nn
 
 from export.graphs import export_graph
-from export.parity import check_onnx, cpu_session
+from export.sessions import check_session
+from export.parity import check_onnx
 from policy.sam2 import Sam2DecoderGraph, Sam2EncoderGraph, sam2_input_size
-from runtime.errors import UserError
-from runtime.grounding import mask_iou
+from configs.errors import UserError
+from runtime.grounded.features import mask_iou
 
 ENCODER_FILE = "sam2_encoder.onnx"
 DECODER_FILE = "sam2_decoder.onnx"
@@ -85,7 +86,7 @@ def export_sam2(model: nn.Module, out_dir: Path, opset: int, samples: int = 2, s
 def check_sam2_parity(encoder: nn.Module, decoder: nn.Module, paths: dict[str, Path], rng: np.random.Generator,
                       samples: int, embedding_tolerance: float, min_mask_iou: float) -> Sam2Parity:
     side = sam2_input_size(encoder.model)
-    enc_session, dec_session = cpu_session(paths["sam2_encoder"]), cpu_session(paths["sam2_decoder"])
+    enc_session, dec_session = check_session(paths["sam2_encoder"]), check_session(paths["sam2_decoder"])
     views = rng.integers(0, 256, size=(samples, side, side, 3), dtype=np.uint8)
     boxes = random_boxes(rng, samples, side)
     with torch.no_grad():

@@ -43,6 +43,9 @@ class GroundingExportConfig:
             raise ValueError("grounding.detector_tolerance must be positive and detector_min_query_agreement in (0, 1]")
 
 
+#: Encoders that --precision int8 quantizes statically (QDQ, calibrated: CNNs) and dynamically (transformers).
+STATIC_ENCODERS = ("resnet18",)
+DYNAMIC_ENCODERS = ("dinov2-s",)
 #: Static QDQ activation calibrations (quantization.method, lm-bench --calibration-method).
 CALIBRATION_METHODS = ("minmax", "entropy", "percentile")
 

@@ -17,11 +17,11 @@ import numpy as np
 
 from export.graphs import (ENCODER_INPUT, GOAL_INPUT, HEAD_INPUTS, STEP_OUTPUTS, compose_step, export_goal_graphs,
                            goal_state_names)
-from export.parity import cpu_session
+from export.sessions import check_session
 from export.settings import ParityConfig
 from policy.config import PolicyConfig
 from policy.model import NavigationPolicy
-from runtime.errors import UserError
+from configs.errors import UserError
 from runtime.manifest import FALLBACK_STEP_FILE, GOAL_FILE, STEP_FILE
 
 
@@ -55,7 +55,7 @@ def step_io_names(config: PolicyConfig) -> dict[str, dict]:
 
 def check_step_graphs(config: PolicyConfig, graphs: dict[str, Path], parity: ParityConfig) -> float:
     """Largest |logit difference| of goal + step against encoder + head on random views; raise past the tolerance."""
-    sessions = {role: cpu_session(graphs[role], parity.threads) for role in ("encoder", "head", "goal", "step")}
+    sessions = {role: check_session(graphs[role], parity.threads) for role in ("encoder", "head", "goal", "step")}
     rng = np.random.default_rng(parity.seed)
     height, width = config.image_size
     shape = (1, *config.token_shape)

@@ -17,7 +17,7 @@ import torch
 from policy.config import PolicyConfig
 from policy.model import NavigationPolicy, build_policy
 from policy.resnet import describe_key_mismatch, load_strict
-from runtime.errors import UserError
+from configs.errors import UserError
 
 log = logging.getLogger(__name__)
 

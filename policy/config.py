@@ -5,13 +5,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from runtime.config import build_dataclass, to_dict
-from runtime.errors import UserError
+from configs.loader import build_dataclass, to_dict
+from drivers.base import VIEWS
+from configs.errors import UserError
 
 ENCODERS = ("resnet18", "dinov2-s", "gsam2-head")
 ATTENTIONS = ("uni", "bi")
 POOLINGS = ("panorama", "view")
-VIEWS = ("front", "left", "right", "back")
 DETECTORS = ("grounding-dino", "owlv2")
 #: An object box as the gsam2 head takes it: x0, y0, x1, y1 on the panorama grid in [0, 1], found.
 BOX_FEATURES = 5

@@ -10,7 +10,7 @@ import torch
 from torch import nn
 
 from policy.config import DINOV2_PATCH, ENCODER_CHANNELS, PolicyConfig
-from runtime.errors import UserError
+from configs.errors import UserError
 
 
 def tiny_or_full_config(layers: int):

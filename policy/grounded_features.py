@@ -5,7 +5,7 @@ Here the masks come from the recording (``lm-collect --target-masks``: the rende
 segmentation, an oracle) instead of detector + SAM2 decoder, so the head learns from exact
 object masks; at run time the same head is fed by the bundle's detector and SAM2 (or, for
 evaluation, by the same oracle). The features are built by the runtime's own
-``runtime.grounding.object_features``, so training and deployment cannot drift apart.
+``runtime.grounded.features.object_features``, so training and deployment cannot drift apart.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import torch
 from torch import nn
 
 from policy.sam2 import Sam2EncoderGraph, sam2_input_size
-from runtime.grounding import object_features
+from runtime.grounded.features import object_features
 
 
 @torch.no_grad()

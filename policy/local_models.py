@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from runtime.errors import UserError
+from configs.errors import UserError
 
 
 def from_local_dir(model_class, directory: str | Path, what: str, release: str, hint: str = ""):

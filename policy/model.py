@@ -100,7 +100,7 @@ class NavigationPolicy(nn.Module):
         """Measure per-channel mean and std over tokens (N, V, C, h, w) of training samples.
 
         A frozen random or pretrained encoder emits channels of very different scales; the head
-        learns several times faster on standardised tokens (measured: bench/head_training.py).
+        learns several times faster on standardised tokens (measured: python -m bench.head_training).
         Channels that hardly vary are divided by a tenth of the median std at most, not by their
         own: dividing by a tiny std would magnify rounding (ONNX against PyTorch) for no signal.
         """

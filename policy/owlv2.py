@@ -56,7 +56,7 @@ class Owlv2ImageGraph(nn.Module):
     """uint8 square views (N, S, S, 3) and query embeddings (N, Q, D) -> logits (N, P, Q), boxes (N, P, 4).
 
     P = (S / patch)^2 patches, one candidate box each, (cx, cy, w, h) relative to the square
-    image. The views arrive letterboxed to S x S (see ``runtime.owlv2.letterbox``).
+    image. The views arrive letterboxed to S x S (see ``runtime.grounded.owlv2.letterbox``).
     """
 
     def __init__(self, model: nn.Module) -> None:

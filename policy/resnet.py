@@ -13,7 +13,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from runtime.errors import UserError
+from configs.errors import UserError
 
 
 class BasicBlock(nn.Module):

@@ -3,7 +3,7 @@
 They keep the released models' structure (Hiera stages and FPN; Swin + BERT with deformable
 attention; CLIP towers with per-patch boxes) at a size a CPU runs in milliseconds, for the tests
 and for running the Grounded SAM2 pipeline end to end where the released weights are not on disk
-(``bench/random_grounding_models.py``). Random detectors find nothing meaningful.
+(``python -m bench.random_grounding_models``). Random detectors find nothing meaningful.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""``lm-train``: behaviour cloning on recorded episodes (MCAP from ``lm-collect`` / ``lm-run --record``).
+"""Behaviour cloning on recorded episodes (MCAP from ``lm-collect`` / ``lm-run --record``); ``lm-train``
+(``training.cli``) is its command line.
 
 The thesis' settings are the defaults: Adam with a learning rate of 1e-4, batch 8,
 cross-entropy summed over the three heads. Episodes are split into training and held-out sets
@@ -11,12 +12,10 @@ GPU.
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
-import json
 import random
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,11 +23,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from export.settings import CALIBRATION_METHODS
+from configs.errors import UserError
 from policy.checkpoint import save_checkpoint
 from policy.config import PolicyConfig
 from policy.model import NavigationPolicy, build_policy
-from runtime.errors import UserError, run_reporting_errors
+from policy.token_errors import ErrorBank
 from runtime.preprocess import stack_views
 from runtime.recording import read_episode
 
@@ -194,35 +193,21 @@ def check_token_noise(sigma: float, what: str = "token noise") -> None:
         raise UserError(f"{what} {sigma} is negative: pass 0 (off) or a positive scale such as 0.2")
 
 
-def export_quantization(method: str | None):
-    """lm-export's ``quantization`` settings (configs/export.yaml), with ``method`` over its calibration."""
-    from configs import default_config_path
-    from export.settings import ExportConfig
-    from runtime.config import load_config
-
-    settings = load_config(ExportConfig, default_config_path("export")).quantization
-    return dataclasses.replace(settings, method=method) if method else settings
-
-
-def static_int8_encoders() -> tuple[str, ...]:
-    from export.quantize import STATIC_ENCODERS  # onnxruntime: only imported where --int8-noise asks for it
-
-    return STATIC_ENCODERS
-
-
 def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr: float, holdout: float, seed: int,
           train_encoder: bool, out: Path, resnet_weights=None, dinov2_dir=None, log=print,
           cache: Path | None = None, normalise_tokens: bool = True, sam2_dir: str | Path | None = None,
-          token_noise: float = 0.0, int8_noise: float = 0.0, int8_settings=None) -> dict:
+          token_noise: float = 0.0, int8_noise: float = 0.0,
+          int8_errors: Callable[[NavigationPolicy, Dataset, np.ndarray], ErrorBank] | None = None) -> dict:
     """Behaviour cloning of ``config``'s head on ``data``; the best held-out epoch is saved to ``out``.
 
     ``token_noise`` adds Gaussian noise of that many token standard deviations (per channel) to
     the current and goal tokens of every training batch, never to the held-out check: a head
     trained so keeps its decisions when an int8 encoder perturbs the tokens slightly, where a head
     trained without it flips near-tie decisions (lm-export --precision int8 checks agreement).
-    ``int8_noise`` adds that many times a real int8 token error (``export.int8_noise``: the frozen
-    encoder quantized as lm-export does with ``int8_settings``, its export config's ``quantization``
-    section, by default configs/export.yaml's) to each training view's tokens, after the Gaussian noise.
+    ``int8_noise`` adds that many times a real int8 token error to each training view's tokens, after
+    the Gaussian noise: one row of the bank that ``int8_errors(model, data, train_index)`` measures on
+    training samples only (``lm-train`` passes ``training.int8_noise``: the frozen encoder quantized
+    as lm-export does).
     """
     check_token_noise(token_noise)
     check_token_noise(int8_noise, "int8 noise")
@@ -269,11 +254,10 @@ def train(data: Dataset, config: PolicyConfig, epochs: int, batch_size: int, lr:
         for param in model.encoder.parameters() if model.encoder is not None else []:
             param.requires_grad_(False)
         if int8_noise:
-            from export.int8_noise import int8_error_bank
-
+            if int8_errors is None:
+                raise UserError("int8 noise needs the int8 encoder's token errors: train with lm-train --int8-noise")
             began = time.monotonic()
-            bank = int8_error_bank(model, data.views, data.goals, data.goal_index, train_idx,
-                                   int8_settings or export_quantization(None))
+            bank = int8_errors(model, data, train_idx)
             log(f"int8 token errors of {bank.error_samples} training samples ({bank.method} calibration on "
                 f"{bank.calibration_samples}): rms {bank.rms(model.token_std):.3f} token stds, added x{int8_noise} "
                 f"to the training tokens ({time.monotonic() - began:.0f} s)")
@@ -379,76 +363,3 @@ def plot_history(history: list[dict], path: Path) -> Path | None:
     fig.savefig(path, dpi=100, bbox_inches="tight")
     plt.close(fig)
     return path
-
-
-def main(argv: list[str] | None = None) -> int:
-    from export.cli import parse_image_size
-
-    parser = argparse.ArgumentParser(prog="lm-train", description=__doc__.splitlines()[0])
-    parser.add_argument("data", nargs="+", help="directories of .mcap episodes (or files)")
-    parser.add_argument("-o", "--output", default="checkpoints/policy.pt")
-    parser.add_argument("--encoder", default="resnet18", choices=["resnet18", "dinov2-s", "gsam2-head"],
-                        help="gsam2-head: the Grounded SAM2 head, on SAM2 embeddings masked by recorded target masks")
-    parser.add_argument("--attention", default="uni", choices=["uni", "bi"])
-    parser.add_argument("--pooling", default="panorama", choices=["panorama", "view"],
-                        help="average the attended tokens over the panorama (thesis) or per view")
-    parser.add_argument("--image-size", default="224x224")
-    parser.add_argument("--epochs", type=int, default=30)
-    parser.add_argument("--batch-size", type=int, default=8)
-    parser.add_argument("--lr", type=float, default=1e-4)
-    parser.add_argument("--holdout", type=float, default=0.1, help="fraction of episodes held out")
-    parser.add_argument("--stride", type=int, default=1, help="use every N-th step of each episode")
-    parser.add_argument("--train-encoder", action="store_true", help="train the encoder too (slow on a CPU)")
-    parser.add_argument("--resnet-weights", metavar="PATH")
-    parser.add_argument("--dinov2-dir", metavar="PATH")
-    parser.add_argument("--sam2-dir", metavar="PATH", help="gsam2-head: the SAM2 directory (the same one lm-export gets)")
-    parser.add_argument("--no-object-box", action="store_true", help="gsam2-head: do not feed the object boxes to the head")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--cache", metavar="FILE", help="keep the frozen-encoder features here and reuse them next time")
-    parser.add_argument("--no-token-norm", action="store_true",
-                        help="do not standardise the encoder's tokens with statistics of the training set")
-    parser.add_argument("--token-noise", type=float, default=0.0, metavar="SIGMA",
-                        help="train on tokens with Gaussian noise of SIGMA token stds added (e.g. 0.2), so the head "
-                             "keeps its decisions under an int8 encoder; default 0 (the thesis)")
-    parser.add_argument("--int8-noise", type=float, default=0.0, metavar="K",
-                        help="frozen ResNet18: add K times the static-int8 encoder's own token error of another "
-                             "training frame to each view's tokens (e.g. 2), so the head keeps its decisions under "
-                             "lm-export --precision int8; default 0")
-    parser.add_argument("--int8-method", choices=CALIBRATION_METHODS, metavar="METHOD",
-                        help="--int8-noise: the activation calibration of that int8 encoder, as lm-export's "
-                             "quantization.method (default: configs/export.yaml's)")
-    args = parser.parse_args(argv)
-
-    def action() -> int:
-        config = PolicyConfig(encoder=args.encoder, attention=args.attention, pooling=args.pooling,
-                              image_size=parse_image_size(args.image_size), object_box=not args.no_object_box)
-        check_token_noise(args.token_noise)  # before minutes of decoding episodes
-        check_token_noise(args.int8_noise, "int8 noise")
-        if args.int8_noise and (args.train_encoder or args.encoder not in static_int8_encoders()):
-            raise UserError("--int8-noise models lm-export's static int8 encoder, a frozen ResNet18's: drop it with "
-                            "--train-encoder or another encoder")
-        int8_settings = export_quantization(args.int8_method) if args.int8_noise else None
-        began = time.monotonic()
-        data = load_episodes([Path(p) for p in args.data], config.views, config.image_size, args.stride,
-                             target_masks=config.encoder == "gsam2-head")
-        out = Path(args.output)
-        result = train(data, config, args.epochs, args.batch_size, args.lr, args.holdout, args.seed, args.train_encoder,
-                       out, args.resnet_weights, args.dinov2_dir, log=lambda text: print(f"lm-train: {text}", file=sys.stderr),
-                       cache=Path(args.cache) if args.cache else None, normalise_tokens=not args.no_token_norm,
-                       sam2_dir=args.sam2_dir, token_noise=args.token_noise, int8_noise=args.int8_noise,
-                       int8_settings=int8_settings)
-        result["wall_time_s"] = time.monotonic() - began
-        result["config"] = config.to_dict()
-        out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
-        plot = plot_history(result["history"], out.with_suffix(".png"))
-        best = result["history"][result["best_epoch"] - 1]
-        print(f"best epoch {result['best_epoch']}: held-out all three {best['held_out_all_three']:.3f}, per head "
-              + "/".join(f"{a:.3f}" for a in best["held_out_per_head"])
-              + f"; wrote {out}" + (f", {plot}" if plot else "") + f" in {result['wall_time_s']:.0f} s")
-        return 0
-
-    return run_reporting_errors("lm-train", action)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

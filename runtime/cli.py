@@ -20,9 +20,10 @@ import time
 from pathlib import Path
 
 from configs import default_config_path
-from drivers.base import DriverError
-from runtime.config import load_config
-from runtime.errors import UserError, run_reporting_errors
+from configs.errors import UserError, run_reporting_errors
+from configs.loader import load_config
+from drivers.base import VIEWS, DriverError
+from drivers.mock import MockFailed
 
 log = logging.getLogger("lm-run")
 
@@ -73,10 +74,6 @@ def load_runtime_config(args: argparse.Namespace):
     return config
 
 
-class MockFailed(Exception):
-    """lm-mock-robot died before the run could start."""
-
-
 class ProgressLine:
     """One status line on stderr, rewritten in place on a terminal, every few steps otherwise."""
 
@@ -112,7 +109,7 @@ def load_policy(args: argparse.Namespace, config, say):
 
     model = Path(args.model) if args.model else default_bundle(log=say)
     if verify_bundle(model).raw.get("grounding"):
-        from runtime.grounded_policy import GroundedPolicy
+        from runtime.grounded.policy import GroundedPolicy
 
         policy = GroundedPolicy.load(model, config.inference, config.grounding)
         say(f"loaded {model} (Grounded SAM2, {policy.manifest.attention} attention) on {policy.providers['detector']}")
@@ -136,7 +133,8 @@ def prompt_credentials() -> tuple[str, str] | None:
     return input("Spot username: "), getpass.getpass("Spot password: ")
 
 
-def spot_config_from_args(args: argparse.Namespace, config):
+def with_spot_args(args: argparse.Namespace, config):
+    """``config`` with ``--hostname``, ``--port``, ``--cert``, ``--take-lease`` and ``--no-estop`` in its ``spot`` section."""
     spot = config.spot
     changes = {"hostname": args.hostname or spot.hostname, "port": args.port if args.port is not None else spot.port,
                "cert": args.cert or spot.cert}
@@ -144,26 +142,21 @@ def spot_config_from_args(args: argparse.Namespace, config):
         changes["take_lease"] = True
     if args.no_estop:
         changes["use_estop"] = False
-    return dataclasses.replace(spot, **changes)
+    return dataclasses.replace(config, spot=dataclasses.replace(spot, **changes))
 
 
 def record_goal(args: argparse.Namespace, config) -> int:
     """Save the robot's current views as a goal set: park it at the manipulation-ready pose first."""
+    from drivers.factory import make_driver
     from runtime.goal import save_goal_dir
 
     say = _say(args)
-    if args.mock:
-        from drivers.zenoh_robot import ZenohRobot
-
-        if not args.connect:
-            raise UserError("--record-goal with --mock needs a running lm-mock-robot: pass --connect ENDPOINT")
-        driver = ZenohRobot(dataclasses.replace(config.zenoh, connect=tuple(args.connect)), ("front", "left", "right", "back"),
-                            connect_timeout_s=config.connect_timeout_s)
-    else:
-        from drivers.spot import SpotRobot
-
-        # Cameras only: no e-stop, lease or power, so it works while the tablet drives the robot.
-        driver = SpotRobot(spot_config_from_args(args, config), credentials=prompt_credentials, say=say, cameras_only=True)
+    if args.mock and not args.connect:
+        raise UserError("--record-goal with --mock needs a running lm-mock-robot: pass --connect ENDPOINT")
+    # Cameras only on Spot: no e-stop, lease or power, so it works while the tablet drives the robot.
+    driver = make_driver("mock" if args.mock else args.robot, with_spot_args(args, config), VIEWS,
+                         connect=tuple(args.connect or ()), connect_timeout_s=config.connect_timeout_s,
+                         credentials=prompt_credentials, say=say, cameras_only=True)
     try:
         driver.connect()
         if not driver.wait_for_frames(config.connect_timeout_s):
@@ -195,35 +188,21 @@ def startup_check(policy, driver, config, say):
 
 
 def run(args: argparse.Namespace, config) -> int:
+    from drivers.factory import make_driver
     from runtime.goal import load_goal_dir
     from runtime.loop import ControlLoop
     from runtime.report import build_report, fallback_counts, format_report, write_report
 
     say = _say(args)
     model, policy = load_policy(args, config, say)
-    mock = None
-    if args.mock:
-        from drivers.mock.launch import MockRobotProcess
-        from drivers.zenoh_robot import ZenohRobot
-
-        zenoh_config = config.zenoh
-        if args.connect:
-            zenoh_config = dataclasses.replace(zenoh_config, connect=tuple(args.connect))
-        else:
-            mock = MockRobotProcess(robot=zenoh_config.robot, rate_hz=config.mock.rate_hz,
-                                    image_size=config.mock.image_size, start_pose=config.mock.start_pose,
-                                    extra_args=["--target-masks"] if policy.oracle else None).start()
-            zenoh_config = dataclasses.replace(zenoh_config, connect=(mock.endpoint,))
-            say(f"started lm-mock-robot on {mock.endpoint}")
-        driver = ZenohRobot(zenoh_config, policy.streams, connect_timeout_s=config.mock.start_timeout_s)
-    else:
-        from drivers.spot import SpotRobot
-
+    if not args.mock:
         if policy.oracle:
             raise UserError("grounding.source=oracle needs a simulator's target masks: use it with --mock or lm-eval")
         if not args.goal:
             raise UserError("--robot spot needs --goal DIR (record one with --record-goal DIR at the goal pose)")
-        driver = SpotRobot(spot_config_from_args(args, config), credentials=prompt_credentials, say=say)
+    driver = make_driver("mock" if args.mock else args.robot, with_spot_args(args, config), policy.streams,
+                         connect=tuple(args.connect or ()), target_masks=policy.oracle,
+                         credentials=prompt_credentials, say=say)
     goal = load_goal_dir(args.goal, policy.streams) if args.goal else None
     loop = None
     recorder = None
@@ -238,12 +217,7 @@ def run(args: argparse.Namespace, config) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         previous[sig] = signal.signal(sig, on_signal)
     try:
-        try:
-            driver.connect()
-        except DriverError:
-            if mock is not None and mock.failure():
-                raise MockFailed(mock.failure()) from None
-            raise
+        driver.connect()
         say(f"connected to {driver}")
         if not driver.wait_for_frames(config.connect_timeout_s):
             say("not every camera has sent a frame yet: the loop starts, and holds the robot until they do")
@@ -273,8 +247,6 @@ def run(args: argparse.Namespace, config) -> int:
             say(f"recorded {args.record}")
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        if mock is not None:
-            mock.stop()
     report = build_report(result, str(model), policy.providers, {
         "robot": "mock" if args.mock else "spot", "rate_hz": config.loop.rate_hz, "budget_ms": config.loop.budget_s * 1e3,
         "startup_check": rate_check.to_dict() if rate_check else None,
@@ -295,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
         config = load_runtime_config(args)
         return record_goal(args, config) if args.record_goal else run(args, config)
 
-    return run_reporting_errors("lm-run", action, {DriverError: "robot link: ", MockFailed: ""})
+    return run_reporting_errors("lm-run", action, {MockFailed: "", DriverError: "robot link: "})
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from runtime.errors import UserError
+from configs.errors import UserError
 from runtime.manifest import MANIFEST_NAME
 
 DEFAULT_NAME = "default-resnet18-uni-224"

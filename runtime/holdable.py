@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from runtime.errors import UserError
+from configs.errors import UserError
 from runtime.settings import ActionConfig, LoopConfig
 
 

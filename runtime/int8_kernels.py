@@ -29,19 +29,35 @@ CHOICES = ("auto", "gemm", "indirect")
 _INT8 = 3  # onnx.TensorProto.INT8
 
 
-def cpu_has_amx_int8(cpuinfo: str | None = None) -> bool:
-    """True when the CPU (Linux ``/proc/cpuinfo`` flags, or ``cpuinfo``'s text) has AMX-INT8."""
+def cpu_flags(cpuinfo: str | None = None) -> set[str]:
+    """The CPU's feature flags from Linux ``/proc/cpuinfo`` (or ``cpuinfo``'s text); empty elsewhere."""
     if cpuinfo is None:
         if platform.system() != "Linux":
-            return False
+            return set()
         try:
             cpuinfo = Path("/proc/cpuinfo").read_text()
         except OSError:
-            return False
+            return set()
     for line in cpuinfo.splitlines():
         if line.startswith("flags"):
-            return "amx_int8" in line.split(":", 1)[-1].split()
-    return False
+            return set(line.split(":", 1)[-1].split())
+    return set()
+
+
+def cpu_has_amx_int8(cpuinfo: str | None = None) -> bool:
+    """True when the CPU (Linux ``/proc/cpuinfo`` flags, or ``cpuinfo``'s text) has AMX-INT8."""
+    return "amx_int8" in cpu_flags(cpuinfo)
+
+
+def u8s8_is_exact(cpuinfo: str | None = None) -> bool:
+    """Whether onnxruntime's uint8 x int8 products are exact on this CPU: on x86 only with VNNI or
+    AMX. Without them (AVX2, AVX-512BW alone) MLAS multiplies with ``vpmaddubsw``, whose int16 sums
+    saturate, so int8 graphs compute slightly other numbers than their QDQ arithmetic, and a
+    routed convolution can differ from the indirect kernel's (measured on an AVX-512BW Xeon
+    without VNNI: 3% of a test convolution's outputs off by up to 0.64)."""
+    if platform.machine().lower() not in ("x86_64", "amd64", "i386", "i686") and cpuinfo is None:
+        return True
+    return bool(cpu_flags(cpuinfo) & {"avx512_vnni", "avx_vnni", "amx_int8"})
 
 
 def resolve(choice: str, cpuinfo: str | None = None) -> str:
@@ -50,6 +66,9 @@ def resolve(choice: str, cpuinfo: str | None = None) -> str:
         raise ValueError(f"inference.int8_conv must be one of {', '.join(CHOICES)}, not {choice!r}")
     if choice == "auto":
         return "gemm" if cpu_has_amx_int8(cpuinfo) else "indirect"
+    if choice == "gemm" and not u8s8_is_exact(cpuinfo):
+        log.warning("inference.int8_conv=gemm on a CPU without VNNI or AMX: QGEMM's int16 sums can saturate, so "
+                    "the int8 convolutions may not compute what lm-export checked; use auto or indirect here")
     return choice
 
 

@@ -66,7 +66,7 @@ class ControlLoop:
     def __init__(self, policy: Policy, driver: RobotDriver, config: RuntimeConfig,
                  on_step: Callable[[StepRecord], None] | None = None,
                  clock: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time,
-                 recorder=None) -> None:
+                 recorder=None, sleep: Callable[[float], None] = time.sleep) -> None:
         self.policy = policy
         self.driver = driver
         self.config = config
@@ -74,8 +74,10 @@ class ControlLoop:
         self.on_step = on_step
         # An ``EpisodeRecorder``: each step's frames, decision, command, latencies, events.
         self.recorder = recorder
+        # Injectable time, so that a test can run the loop on a fake clock (tests/runtime/test_loop.py).
         self.clock = clock
         self.wall = wall
+        self.sleep = sleep
         self.stop_requested: str | None = None
         self._last_reasons: tuple[str, ...] = ()
 
@@ -142,7 +144,7 @@ class ControlLoop:
         if not self.policy.has_goal:
             raise RuntimeError("set the goal before running the loop")
         result = EpisodeResult()
-        rate = RateKeeper(self.config.loop.rate_hz, clock=self.clock)
+        rate = RateKeeper(self.config.loop.rate_hz, clock=self.clock, sleep=self.sleep)
         start = self.clock()
         step = 0
         try:

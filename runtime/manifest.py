@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from runtime.errors import UserError
+from configs.errors import UserError
 
 BUNDLE_FORMAT = "lastmeter.bundle/1"
 MANIFEST_NAME = "manifest.json"

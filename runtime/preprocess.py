@@ -20,7 +20,7 @@ def shrink(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     OpenCV's area filter is a plain box average, and fast, at whole-number ratios; a camera's
     480x640 to 224x224 is not one. Halving first (480x640 -> 240x320) and interpolating the small
     rest is as close to one area resize as area-averaging the rest, in less than half the time
-    (``python bench/resize.py`` on MAP 2 frames: 0.28 against 0.26 grey levels on average, 0.4
+    (``python -m bench.resize`` on MAP 2 frames: 0.28 against 0.26 grey levels on average, 0.4
     against 0.9 ms a view; one area resize 1.7 ms).
     """
     height, width = size

@@ -18,7 +18,6 @@ from typing import Any
 import cv2
 import numpy as np
 
-VIEWS = ("front", "left", "right", "back")
 JSON_CHANNELS = ("/decision", "/cmd_vel", "/latency", "/safety", "/episode")
 
 

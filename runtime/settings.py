@@ -1,5 +1,7 @@
 """``lm-run``'s tunable numbers as dataclasses; the defaults live in ``configs/runtime.yaml``.
 
+The sections of the drivers (``zenoh``, ``mock``, ``spot``) are defined beside their drivers.
+
 The defaults are the safe ones: slow speeds, a short command TTL, a frame-age limit, a
 latency budget of one period, and an episode time limit.
 """
@@ -8,6 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from drivers.mock import MockConfig
+from drivers.spot import SpotConfig
 from drivers.zenoh_link import ZenohConfig
 from runtime import int8_kernels
 
@@ -145,76 +149,6 @@ class SafetyConfig:
 
 
 @dataclass(frozen=True)
-class MockConfig:
-    # Frames per second the mock robot publishes per camera.
-    rate_hz: float = 15.0
-    # Size (height, width) of the mock's camera images.
-    image_size: tuple[int, int] = (224, 224)
-    # Seconds to wait for the mock robot to come up.
-    start_timeout_s: float = 30.0
-    # Start pose of the mock robot (x m, y m, yaw rad) in its world.
-    start_pose: tuple[float, float, float] = (-0.6, 0.4, 0.5)
-    # Steps of `lm-run --mock` when neither --steps nor loop.max_steps says otherwise.
-    default_steps: int = 150
-
-
-@dataclass(frozen=True)
-class SpotConfig:
-    # Robot hostname or IP (also --hostname).
-    hostname: str = ""
-    # Secure-channel port, for a robot behind a forwarded port (0 = the default 443).
-    port: int = 0
-    # Robot CA certificate file (empty = the one shipped with bosdyn-client).
-    cert: str = ""
-    # Timeout of our own e-stop endpoint (s): a dead or hung runtime cuts motor power after it.
-    estop_timeout_s: float = 2.0
-    # Register our own e-stop endpoint; false only when another endpoint is known to hold it.
-    use_estop: bool = True
-    # Take the lease by force instead of acquiring it (only when you mean to).
-    take_lease: bool = False
-    # Power on and stand at start; sit and power off gently at the end.
-    power_on_and_stand: bool = True
-    sit_and_power_off: bool = True
-    # Seconds to wait for time sync, power-on and stand.
-    time_sync_timeout_s: float = 5.0
-    power_timeout_s: float = 20.0
-    # Stitched front view: size (height, width), horizontal field of view (deg), plane distance (m).
-    front_size: tuple[int, int] = (240, 480)
-    front_fov_deg: float = 120.0
-    front_plane_m: float = 2.0
-    # Timeout of one RPC (s).
-    rpc_timeout_s: float = 1.0
-
-    def __post_init__(self) -> None:
-        if not 0 < self.estop_timeout_s <= 30:
-            raise ValueError("spot.estop_timeout_s must be in (0, 30]")
-        if not 0 <= self.port <= 65535:
-            raise ValueError("spot.port must be a TCP port")
-
-
-@dataclass(frozen=True)
-class ExpertConfig:
-    # The expert moves along an axis while the goal is further than this (m) along it.
-    deadband_m: float = 0.05
-    # ... and turns while the heading error exceeds this (deg).
-    deadband_deg: float = 4.0
-
-    def __post_init__(self) -> None:
-        if self.deadband_m <= 0 or self.deadband_deg <= 0:
-            raise ValueError("expert dead-bands must be positive")
-
-
-@dataclass(frozen=True)
-class EvalConfig:
-    # SR/OSR distance threshold (m): the relaxed translation tolerance.
-    success_radius_m: float = 0.30
-    # Wait after an episode before reading the final pose (s): the last command's TTL.
-    settle_s: float = 0.7
-    # Seconds to wait for the robot to report the reset pose and fresh frames.
-    reset_timeout_s: float = 5.0
-
-
-@dataclass(frozen=True)
 class GroundingConfig:
     # Grounded SAM2: a box is kept when its best prompt-token score exceeds this (the thesis: 0.4) ...
     box_threshold: float = 0.4
@@ -252,8 +186,6 @@ class RuntimeConfig:
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     mock: MockConfig = field(default_factory=MockConfig)
     spot: SpotConfig = field(default_factory=SpotConfig)
-    expert: ExpertConfig = field(default_factory=ExpertConfig)
-    eval: EvalConfig = field(default_factory=EvalConfig)
     grounding: GroundingConfig = field(default_factory=GroundingConfig)
     # Seconds to wait for the robot's link (Zenoh liveliness) at start.
     connect_timeout_s: float = 10.0

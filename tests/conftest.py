@@ -1,6 +1,8 @@
-"""Shared fixtures: tiny, seeded policies so the suite stays fast on two cores."""
+"""Shared fixtures: tiny, seeded policies so the suite stays fast on two cores; and the test tiers."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import pytest
 
@@ -48,13 +50,42 @@ def tiny():
     return tiny_policy
 
 
-@pytest.fixture(scope="session")
-def tiny_bundle(tmp_path_factory):
-    """A ResNet18-uni bundle at 64x64 with seeded random weights, exported once per session."""
-    from export.bundle import export_bundle
+def _export_sources_digest() -> str:
+    """What the tiny bundle depends on: the exporter's and the policy's code, the export settings and
+    the versions of the tools; a change to any of them exports it anew."""
+    import hashlib
+    from importlib.metadata import version
 
+    root = Path(__file__).resolve().parents[1]
+    digest = hashlib.sha256()
+    for path in sorted([*root.glob("export/*.py"), *root.glob("policy/*.py"), root / "runtime/manifest.py",
+                        root / "configs/export.yaml", Path(__file__)]):
+        digest.update(path.read_bytes())
+    for package in ("torch", "onnx", "onnxscript", "onnxruntime"):
+        digest.update(version(package).encode())
+    return digest.hexdigest()[:16]
+
+
+@pytest.fixture(scope="session")
+def tiny_bundle(request, tmp_path_factory):
+    """A ResNet18-uni bundle at 64x64 with seeded random weights, exported once (half a minute on two
+    cores) and kept in pytest's cache directory, keyed by what it is made of, for the next run."""
+    import shutil
+
+    from export.bundle import export_bundle
+    from runtime.manifest import verify_bundle
+
+    cache = getattr(request.config, "cache", None)
     out = tmp_path_factory.mktemp("bundle") / "tiny-resnet18-uni"
+    kept = cache.mkdir("lastmeter-tiny-bundle") / _export_sources_digest() if cache is not None else None
+    if kept is not None and (kept / "manifest.json").is_file():
+        shutil.copytree(kept, out)
+        verify_bundle(out)
+        return out
     export_bundle(tiny_policy("resnet18", "uni", seed=2), out)
+    if kept is not None:
+        shutil.rmtree(kept.parent, ignore_errors=True)  # older digests
+        shutil.copytree(out, kept)
     return out
 
 
@@ -140,3 +171,45 @@ def tiny_owlv2_bundle(tmp_path_factory, tiny_gsam2_bundle, tiny_owlv2_dir):
                         "--detector", "owlv2", "--detector-dir", str(tiny_owlv2_dir), "-q"])
     assert code == 0
     return root / "owl_bundle"
+
+
+@pytest.fixture(scope="session")
+def images_dir(tmp_path_factory):
+    """48 camera-like 64x64 PNG frames: calibration data for int8 exports and lm-bench."""
+    import cv2
+    import numpy as np
+
+    from tests.export.conftest import room_image
+
+    rng = np.random.default_rng(0)
+    out = tmp_path_factory.mktemp("frames")
+    for index in range(48):
+        cv2.imwrite(str(out / f"frame_{index:03d}.png"), room_image(rng)[:, :, ::-1])
+    return out
+
+
+@pytest.fixture(scope="session")
+def resnet_checkpoint(tmp_path_factory):
+    """A tiny seeded ResNet18-uni checkpoint on disk."""
+    from policy import save_checkpoint
+
+    return save_checkpoint(tiny_policy("resnet18", seed=3), tmp_path_factory.mktemp("ckpt") / "r18.pt")
+
+
+# -- the two tiers ----------------------------------------------------------------------------
+# `pytest -m "not slow"` is the fast tier (every module, within two minutes on two cores); CI
+# runs everything. Slow: whole processes end to end, training, the fake Spot, and the tests that
+# export large graphs, known by their directory, file or fixtures (a few more carry the mark).
+SLOW_DIRECTORIES = ("e2e", "training", "spot")
+SLOW_FILES = {"export/test_precision.py", "export/test_finetune.py", "export/test_sam2.py", "export/test_detector.py",
+              "export/test_owlv2.py"}
+SLOW_FIXTURES = {"tiny_gsam2_bundle", "tiny_owlv2_bundle", "tiny_owlv2_dir"}
+
+
+def pytest_collection_modifyitems(config, items):
+    root = Path(__file__).resolve().parent
+    for item in items:
+        parts = Path(str(item.fspath)).resolve().relative_to(root).parts
+        slow_fixture = SLOW_FIXTURES & set(getattr(item, "fixturenames", ()))
+        if parts[0] in SLOW_DIRECTORIES or "/".join(parts) in SLOW_FILES or slow_fixture:
+            item.add_marker(pytest.mark.slow)

@@ -1,6 +1,7 @@
-"""The robot installs ``lastmeter`` without torch: runtime/ and drivers/ must never import it."""
+"""The robot installs ``lastmeter`` without torch: importing the robot side (and the simulation,
+which runs bundles through it) must leave torch unloaded. The import rules themselves are checked
+from the source in tests/test_layering.py; this imports every module for real."""
 
-import ast
 import pathlib
 import subprocess
 import sys
@@ -9,24 +10,10 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 FORBIDDEN = {"torch", "torchvision", "transformers"}
 
 
-def test_no_robot_side_module_imports_torch():
-    offenders = []
-    for package in ("runtime", "drivers"):
-        for path in (ROOT / package).rglob("*.py"):
-            for node in ast.walk(ast.parse(path.read_text())):
-                names = []
-                if isinstance(node, ast.Import):
-                    names = [alias.name for alias in node.names]
-                elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-                    names = [node.module]
-                offenders += [f"{path.relative_to(ROOT)}: {n}" for n in names if n.split(".")[0] in FORBIDDEN]
-    assert offenders == []
-
-
 def test_importing_every_robot_side_module_leaves_torch_unloaded():
     modules = sorted(
         ".".join(p.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")
-        for package in ("runtime", "drivers", "configs")
+        for package in ("runtime", "drivers", "configs", "sim")
         for p in (ROOT / package).rglob("*.py")
     )
     code = (

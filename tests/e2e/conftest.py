@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from drivers.mock.launch import MockRobotProcess
+from drivers.mock import MockRobotProcess
 from drivers.zenoh_link import CommandMessage, Keys, ZenohConfig, open_session
 from drivers.zenoh_robot import ZenohRobot
 from runtime.loop import ControlLoop
@@ -33,7 +33,7 @@ class Observer:
     def __init__(self, endpoint: str, robot: str) -> None:
         import zenoh
 
-        from drivers.mock.launch import free_loopback_port
+        from drivers.mock import free_loopback_port
 
         self.keys = Keys(robot)
         # Zenoh peers do not forward for each other: the runtime connects to this endpoint too.

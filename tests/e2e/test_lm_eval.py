@@ -10,7 +10,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 
 def test_a_short_lm_eval_with_the_expert_scores_every_episode(tmp_path):
     result = subprocess.run(
-        [sys.executable, "-m", "runtime.eval_cli", "--world", "map2", "--expert", "--episodes", "3", "--out", tmp_path],
+        [sys.executable, "-m", "sim.eval_cli", "--world", "map2", "--expert", "--episodes", "3", "--out", tmp_path],
         cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "report.json").read_text())
@@ -25,7 +25,7 @@ def test_a_short_lm_eval_with_the_expert_scores_every_episode(tmp_path):
 
 def test_lm_eval_refuses_a_bundle_too_slow_for_its_rate_before_any_episode(tiny_bundle, tmp_path):
     result = subprocess.run(
-        [sys.executable, "-m", "runtime.eval_cli", "--world", "map2", "--model", tiny_bundle, "--episodes", "2",
+        [sys.executable, "-m", "sim.eval_cli", "--world", "map2", "--model", tiny_bundle, "--episodes", "2",
          "--out", tmp_path, "--set", "loop.budget_ms=0.05"],
         cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr

@@ -10,14 +10,16 @@ import torch
 
 from export.bundle import export_bundle
 from export.settings import ExportConfig
-from runtime.errors import UserError
+from configs.errors import UserError
 from runtime.manifest import BUNDLE_FORMAT, verify_bundle
 from tests.conftest import tiny_policy
 
 COMBOS = [(e, a) for e in ("resnet18", "dinov2-s", "gsam2-head") for a in ("uni", "bi")]
+# Each export takes 10-40 s here: the slow tier (the fast one exports through lm-export's tests).
+PARAMS = [pytest.param(combo, id="-".join(combo), marks=pytest.mark.slow) for combo in COMBOS]
 
 
-@pytest.fixture(scope="module", params=COMBOS, ids=[f"{e}-{a}" for e, a in COMBOS])
+@pytest.fixture(scope="module", params=PARAMS)
 def exported(request, tmp_path_factory):
     encoder, attention = request.param
     policy = tiny_policy(encoder, attention, seed=11)

@@ -7,8 +7,8 @@ import torch
 from export.detector import export_grounding_dino
 from export.settings import ExportConfig
 from policy.grounding_dino import GroundingDinoGraph, exportable_text_masks, load_grounding_dino
-from runtime.detector import GroundingDinoDetector, load_tokenizer, select_boxes, tokenize_prompt
-from runtime.errors import UserError
+from runtime.grounded.detector import GroundingDinoDetector, load_tokenizer, select_boxes, tokenize_prompt
+from configs.errors import UserError
 from tests.conftest import tiny_grounding_dino_config, write_tiny_bert_vocab
 
 PROMPTS = ["green chair", "a chair . a table .", "red chair?", "chair"]

@@ -12,7 +12,7 @@ from export.bundle import export_bundle
 from export.cli import main
 from export.settings import ExportConfig
 from policy import save_checkpoint
-from runtime.errors import UserError
+from configs.errors import UserError
 from tests.conftest import tiny_policy
 
 
@@ -44,11 +44,13 @@ def test_a_checkpoint_becomes_a_bundle(capsys, head_checkpoint, tmp_path):
     assert manifest["source"]["sha256"]
 
 
+@pytest.mark.slow
 def test_exporting_again_into_the_same_bundle_replaces_it(capsys, head_checkpoint, tmp_path):
     assert run_cli(capsys, head_checkpoint, "-o", tmp_path / "b", "-q")[0] == 0
     assert run_cli(capsys, head_checkpoint, "-o", tmp_path / "b", "-q")[0] == 0
 
 
+@pytest.mark.slow
 def test_a_bare_state_dict_exports_with_the_architecture_on_the_command_line(capsys, tmp_path):
     policy = tiny_policy("resnet18", "bi")
     bare = tmp_path / "bare.pt"
@@ -60,6 +62,7 @@ def test_a_bare_state_dict_exports_with_the_architecture_on_the_command_line(cap
     assert manifest["attention"] == "bi" and manifest["input"]["height"] == 64
 
 
+@pytest.mark.slow
 def test_a_view_pooling_policy_with_token_statistics_exports_within_parity(capsys, tmp_path):
     policy = tiny_policy("resnet18", pooling="view")
     policy.set_token_statistics(1.5 + 2.0 * torch.randn(16, *policy.config.token_shape))
@@ -70,6 +73,7 @@ def test_a_view_pooling_policy_with_token_statistics_exports_within_parity(capsy
     assert manifest["parity"]["max_abs_logit_diff"] <= 1e-4
 
 
+@pytest.mark.slow
 def test_the_opset_can_be_chosen(capsys, head_checkpoint, tmp_path):
     assert run_cli(capsys, head_checkpoint, "--opset", "20", "-o", tmp_path / "b", "-q")[0] == 0
     assert json.loads((tmp_path / "b" / "manifest.json").read_text())["opset"] == 20
@@ -95,6 +99,7 @@ def test_an_unknown_format_version(capsys, tmp_path):
     assert_one_line_error(*run_cli(capsys, path)[::2], "lastmeter.policy/2")
 
 
+@pytest.mark.slow
 def test_a_state_dict_that_does_not_match_names_its_keys(capsys, tmp_path):
     path = tmp_path / "dino.pt"
     torch.save(tiny_policy("dinov2-s").state_dict(), path)
@@ -121,6 +126,7 @@ def test_a_malformed_config_value(capsys, head_checkpoint, tmp_path):
     assert_one_line_error(code, err, "parity.samples must be an integer")
 
 
+@pytest.mark.slow
 def test_a_bundle_that_fails_parity_is_not_written_and_says_by_how_much(monkeypatch, tmp_path):
     # An exported head that is off by 1e-3 from the eager model the parity check compares with.
     original = graphs.HeadGraph.forward
@@ -135,6 +141,7 @@ def test_a_bundle_that_fails_parity_is_not_written_and_says_by_how_much(monkeypa
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_the_console_script_exits_2_without_a_traceback(tmp_path):
     result = subprocess.run(
         [sys.executable, "-m", "export.cli", str(tmp_path / "missing.pt")], capture_output=True, text=True

@@ -15,6 +15,7 @@ from export.finetune import QDQMirror, finetune_int8_encoder
 from export.graphs import export_encoder
 from export.quantize import quantize_static_encoder
 from export.settings import QuantizationConfig
+from runtime import int8_kernels
 from tests.conftest import tiny_policy
 
 VIEWS = ("front", "left", "right", "back")
@@ -43,15 +44,22 @@ def initializers(path):
     return {i.name: numpy_helper.to_array(i) for i in onnx.load(str(path)).graph.initializer}
 
 
-def test_the_mirror_runs_the_fp32_graph_and_rounds_like_the_int8_one(quantized):
+def test_the_mirror_runs_the_fp32_graph(quantized):
     _, fp32, prepared, int8, calibration, _ = quantized
-    mirror = QDQMirror(int8, prepared)
+    with torch.no_grad():
+        as_fp32 = QDQMirror(int8, prepared)(torch.from_numpy(calibration.views[0]), quantize=False).numpy()
+    expected32 = run(fp32, calibration.views[0])
+    np.testing.assert_allclose(as_fp32, expected32, atol=1e-4 * np.abs(expected32).max())
+
+
+@pytest.mark.skipif(not int8_kernels.u8s8_is_exact(), reason="this CPU has neither VNNI nor AMX: onnxruntime's uint8 x "
+                    "int8 sums saturate in int16 here, so its int8 tokens are not the QDQ arithmetic the mirror does")
+def test_the_mirror_rounds_like_the_int8_graph(quantized):
+    _, fp32, prepared, int8, calibration, _ = quantized
     views = calibration.views[0]
     with torch.no_grad():
-        as_fp32 = mirror(torch.from_numpy(views), quantize=False).numpy()
-        as_int8 = mirror(torch.from_numpy(views)).numpy()
+        as_int8 = QDQMirror(int8, prepared)(torch.from_numpy(views)).numpy()
     expected32, expected8 = run(fp32, views), run(int8, views)
-    np.testing.assert_allclose(as_fp32, expected32, atol=1e-4 * np.abs(expected32).max())
     # a value on a rounding boundary may go either way (accumulation order differs) and carry on
     # through later layers, but most int8 tokens are onnxruntime's to the bit, and the mirror's
     # are nearer onnxruntime's int8 tokens than the fp32 ones are

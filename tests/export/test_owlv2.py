@@ -10,8 +10,8 @@ from export.cli import main as export_main
 from export.owlv2 import export_owlv2
 from export.settings import ExportConfig
 from policy.owlv2 import Owlv2ImageGraph, Owlv2TextGraph, load_owlv2
-from runtime.owlv2 import TOKENIZER_FILE, Owlv2Detector, letterbox, load_json_tokenizer, select_patches, tokenize_query
-from runtime.errors import UserError
+from runtime.grounded.owlv2 import TOKENIZER_FILE, Owlv2Detector, letterbox, load_json_tokenizer, select_patches, tokenize_query
+from configs.errors import UserError
 
 
 @pytest.fixture(scope="module")

@@ -156,7 +156,7 @@ def test_calibration_frames_come_from_recorded_episodes_with_their_goals(tmp_pat
 
 
 def test_episodes_without_this_bundles_views_are_refused(tmp_path):
-    from runtime.errors import UserError
+    from configs.errors import UserError
 
     write_episode(tmp_path / "episode.mcap", np.random.default_rng(2))
     with pytest.raises(UserError, match="no goal views for top"):
@@ -164,7 +164,7 @@ def test_episodes_without_this_bundles_views_are_refused(tmp_path):
 
 
 def test_a_folder_of_too_few_images_is_refused(tmp_path, images_dir):
-    from runtime.errors import UserError
+    from configs.errors import UserError
 
     import shutil
 

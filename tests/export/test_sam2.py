@@ -7,10 +7,10 @@ import torch
 from export.sam2 import export_sam2
 from export.settings import ExportConfig
 from policy.sam2 import Sam2DecoderGraph, Sam2EncoderGraph, load_sam2
-from runtime.errors import UserError
-from runtime.grounding import mask_iou, object_features
-from runtime.policy import session_options
-from runtime.sam2 import Sam2Runner
+from configs.errors import UserError
+from runtime.grounded.features import mask_iou, object_features
+from runtime.sessions import session_options
+from runtime.grounded.sam2 import Sam2Runner
 from runtime.settings import InferenceConfig
 from tests.conftest import tiny_sam2_config
 

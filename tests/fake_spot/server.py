@@ -25,8 +25,8 @@ from bosdyn.api import (auth_pb2, auth_service_pb2_grpc, directory_pb2, director
                         time_sync_pb2, time_sync_service_pb2_grpc, geometry_pb2)
 from bosdyn.client.server_util import populate_response_header
 
-from drivers.mock.kinematics import PlanarBody, Pose
-from drivers.zenoh_link import CommandMessage
+from sim.kinematics import PlanarBody, Pose
+from drivers.base import Command, CommandMode
 from tests.fake_spot.certs import Certs
 
 SERVICES = {
@@ -343,7 +343,7 @@ class _Servicers(auth_service_pb2_grpc.AuthServiceServicer, directory_service_pb
                 response.status = robot_command_pb2.RobotCommandResponse.STATUS_OK
                 accepted = True
                 if kind == "velocity":
-                    self.state.body.command(CommandMessage("velocity", *velocity, end - now_robot, 0, now_robot), now_robot)
+                    self.state.body.command(Command(CommandMode.VELOCITY, *velocity, end - now_robot), now_robot, now_robot)
                 elif kind == "stop":
                     self.state.body.stop()
                 elif kind == "safe_power_off":
@@ -355,7 +355,7 @@ class _Servicers(auth_service_pb2_grpc.AuthServiceServicer, directory_service_pb
                     dx, dy = goal.position.x - pose.x, goal.position.y - pose.y
                     c, s_ = math.cos(pose.yaw), math.sin(pose.yaw)
                     move = (c * dx + s_ * dy, -s_ * dx + c * dy, math.atan2(math.sin(goal.angle - pose.yaw), math.cos(goal.angle - pose.yaw)))
-                    self.state.body.command(CommandMessage("displacement", *move, end - now_robot, 0, now_robot), now_robot)
+                    self.state.body.command(Command(CommandMode.DISPLACEMENT, *move, end - now_robot), now_robot, now_robot)
             self.state.commands.append(RecordedCommand(kind, now_robot, end, velocity, accepted))
         populate_response_header(response, request)
         return response
@@ -494,7 +494,7 @@ def _quat(rotation: np.ndarray) -> tuple[float, float, float, float]:
 
 
 def camera_specs():
-    from drivers.mock.scene import CameraSpec
+    from sim.scene import CameraSpec
 
     # MuJoCo cameras look along -z with y up: the optical frame with y and z flipped.
     return tuple(CameraSpec(name, pos, _quat(optical_rotation(yaw, roll) @ np.diag([1.0, -1.0, -1.0])), CAMERA_FOVY_DEG)
@@ -523,7 +523,7 @@ class FakeSpot:
     """``with FakeSpot(certs) as spot: spot.port`` -> a TLS gRPC server on 127.0.0.1."""
 
     def __init__(self, certs: Certs, state: FakeSpotState | None = None) -> None:
-        from drivers.mock.scene import SceneRenderer
+        from sim.scene import SceneRenderer
 
         self.certs = certs
         self.state = state or FakeSpotState()

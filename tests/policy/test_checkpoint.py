@@ -3,7 +3,7 @@ import torch
 
 from policy import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
 from policy.resnet import ResNet18
-from runtime.errors import UserError
+from configs.errors import UserError
 from tests.conftest import example_inputs, tiny_config, tiny_policy
 
 

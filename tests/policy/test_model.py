@@ -3,7 +3,7 @@ import torch
 
 from policy import HEADS, PolicyConfig, build_policy
 from policy.model import panorama_tokens
-from runtime.errors import UserError
+from configs.errors import UserError
 from tests.conftest import example_inputs, tiny_config, tiny_policy
 
 

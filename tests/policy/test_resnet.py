@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from policy.resnet import ResNet18, ResNet18Trunk, load_torchvision_resnet18
-from runtime.errors import UserError
+from configs.errors import UserError
 
 
 def torchvision_resnet18_keys() -> list[str]:

@@ -1,8 +1,8 @@
 import pytest
 
 from configs import default_config_path
-from runtime.config import load_config
-from runtime.errors import UserError
+from configs.loader import load_config
+from configs.errors import UserError
 from runtime.settings import RuntimeConfig
 
 

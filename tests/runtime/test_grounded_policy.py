@@ -7,8 +7,8 @@ import pytest
 
 from export.cli import main as export_main
 from policy import save_checkpoint
-from runtime.errors import UserError
-from runtime.grounded_policy import GroundedPolicy
+from configs.errors import UserError
+from runtime.grounded.policy import GroundedPolicy
 from runtime.safety import Supervisor
 from runtime.settings import GroundingConfig, SafetyConfig
 from tests.conftest import tiny_policy

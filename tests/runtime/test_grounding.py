@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from runtime.grounding import (
+from runtime.grounded.features import (
     Detection,
     adaptive_avg_pool2d,
     choose_box,
@@ -86,7 +86,7 @@ def test_goal_reached_needs_both_the_box_overlap_and_the_centred_mask():
 
 
 def test_a_masks_bounding_box_is_an_oracle_detection():
-    from runtime.grounding import mask_detection
+    from runtime.grounded.features import mask_detection
 
     mask = np.zeros((10, 20), bool)
     mask[2:5, 7:12] = True

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from runtime.errors import UserError
+from configs.errors import UserError
 from runtime.holdable import check_rate, require_holdable, time_steps
 from runtime.settings import ActionConfig, LoopConfig
 

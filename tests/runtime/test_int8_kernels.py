@@ -49,9 +49,8 @@ def run(source, x):
     return ort.InferenceSession(source, providers=["CPUExecutionProvider"]).run(None, {"x": x})[0]
 
 
-def test_deep_enough_convolutions_move_to_qgemm_with_the_same_outputs(tmp_path):
-    rng = np.random.default_rng(0)
-    path = int8_convs(tmp_path / "convs.onnx", rng)
+def test_deep_enough_convolutions_move_to_qgemm_by_their_zero_points(tmp_path):
+    path = int8_convs(tmp_path / "convs.onnx", np.random.default_rng(0))
     before = onnx.load(str(path))
     assert all(not zp.any() for zp in weight_zero_points(before).values()), "lm-export's weights are symmetric"
 
@@ -60,6 +59,15 @@ def test_deep_enough_convolutions_move_to_qgemm_with_the_same_outputs(tmp_path):
     assert (routing.routed, routing.kept) == (1, 1)  # the 3x3 (K 72) moves, the 1x1 (K 16) stays
     zero_points = weight_zero_points(model)
     assert sorted(int(zp.min()) for zp in zero_points.values()) == [-1, 0]
+
+
+@pytest.mark.skipif(not int8_kernels.u8s8_is_exact(), reason="this CPU has neither VNNI nor AMX: QGEMM's u8s8 "
+                    "products saturate in int16 here, which is why auto routes only on AMX")
+def test_convolutions_moved_to_qgemm_compute_the_same_outputs(tmp_path):
+    rng = np.random.default_rng(0)
+    path = int8_convs(tmp_path / "convs.onnx", rng)
+    model = onnx.load(str(path))
+    route_to_qgemm(model, min_depth=64)
     x = rng.normal(size=(2, 8, 12, 12)).astype(np.float32)
     np.testing.assert_allclose(run(model.SerializeToString(), x), run(str(path), x), atol=1e-5)
 
@@ -87,6 +95,15 @@ def test_auto_picks_qgemm_only_where_the_cpu_has_amx_int8():
     assert resolve("gemm", VNNI_CPUINFO) == "gemm" and resolve("indirect", AMX_CPUINFO) == "indirect"
     with pytest.raises(ValueError, match="int8_conv must be one of"):
         resolve("fast")
+
+
+def test_gemm_asked_for_on_a_cpu_whose_qgemm_saturates_is_warned_about(caplog):
+    avx512bw = "processor\t: 0\nflags\t\t: fpu sse avx2 avx512f avx512bw\n"
+    assert int8_kernels.u8s8_is_exact(VNNI_CPUINFO) and int8_kernels.u8s8_is_exact(AMX_CPUINFO)
+    assert not int8_kernels.u8s8_is_exact(avx512bw)
+    assert resolve("gemm", avx512bw) == "gemm" and "may not compute what lm-export checked" in caplog.text
+    caplog.clear()
+    assert resolve("gemm", VNNI_CPUINFO) == "gemm" and caplog.text == ""
 
 
 def test_session_source_is_the_file_itself_unless_something_moves(tmp_path):

@@ -4,8 +4,9 @@ import shutil
 import numpy as np
 import pytest
 
-from runtime.errors import UserError
-from runtime.policy import Decision, Policy, provider_name
+from configs.errors import UserError
+from runtime.policy import Decision, Policy
+from runtime.sessions import provider_name
 from runtime.settings import InferenceConfig
 
 
@@ -144,7 +145,7 @@ def test_unavailable_providers_are_skipped_and_none_at_all_is_an_error(tiny_bund
 
 
 def test_an_fp16_bundle_is_refused_where_only_the_cpu_provider_is_left():
-    from runtime.policy import provider_list
+    from runtime.sessions import provider_list
     from runtime.settings import InferenceConfig
 
     config = InferenceConfig(providers=("CPUExecutionProvider",))
@@ -174,7 +175,7 @@ class OpenVinoRefuses:
 def test_openvino_runs_in_fp32_arithmetic_with_the_configured_threads_and_device(monkeypatch):
     import onnxruntime as ort
 
-    from runtime.policy import provider_list
+    from runtime.sessions import provider_list
 
     monkeypatch.setattr(ort, "get_available_providers", lambda: ["OpenVINOExecutionProvider", "CPUExecutionProvider"])
     assert provider_list(InferenceConfig(threads=2)) == [

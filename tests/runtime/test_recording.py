@@ -1,6 +1,7 @@
 """MCAP recordings: a run through lm-run --record reads back with every channel present."""
 
 import numpy as np
+import pytest
 
 from drivers.base import Command, CommandMode, Frame, FrameSet
 from runtime.loop import StepRecord
@@ -35,6 +36,7 @@ def test_every_channel_is_written_and_read_back(tmp_path):
     assert len(safety) == 1
 
 
+@pytest.mark.slow  # a whole lm-run --mock process
 def test_lm_run_record_writes_a_readable_mcap(tiny_bundle, tmp_path):
     import subprocess
     import sys
@@ -58,8 +60,8 @@ def test_a_grounded_step_records_its_boxes_and_lossless_masks(tmp_path):
     import cv2
     from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 
-    from runtime.grounded_policy import Grounding
-    from runtime.grounding import Detection, ObjectFeatures
+    from runtime.grounded.policy import Grounding
+    from runtime.grounded.features import Detection, ObjectFeatures
 
     mask = np.zeros((40, 60), bool)
     mask[10:20, 5:30] = True

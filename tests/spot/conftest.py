@@ -6,7 +6,7 @@ import dataclasses
 
 import pytest
 
-from runtime.settings import SpotConfig
+from drivers.spot import SpotConfig
 from tests.fake_spot.certs import make_certs
 from tests.fake_spot.server import FakeSpot, FakeSpotState
 

@@ -5,9 +5,9 @@ import json
 import pytest
 import torch
 
-from drivers.mock.collect import main as collect_main
+from sim.collect import main as collect_main
 from policy import load_checkpoint
-from policy.train import main as train_main
+from training.cli import main as train_main
 from runtime.recording import read_episode
 
 

@@ -1,0 +1,452 @@
+"""``lm-bench``: one policy step four ways, side by side on the same frames, in one run.
+
+    lm-bench [CKPT] [--sizes 224,448] [--frames DATA] [--steps 20] [--json lm-bench.json]
+
+(a) the thesis authors' way: torch eager, goal views re-encoded every step, frames resized to
+    640x480 and then the encoder's own transform (resize to 256/224 of the input, centre crop);
+(b) torch eager with the goal encoded once (the reference the bundles must act like);
+(c) the bundle in fp32 and (d) in int8 (static QDQ calibrated on half the frames, timed and
+    checked on the other half), with onnxruntime, as ``lm-run`` steps it (preprocessing included):
+    its step graph with the goal state, and as (c2) and (d2) its encoder and head graphs in turn;
+    (d3) the int8 bundle without its fp32 fallback for near ties (the share of samples it took is noted).
+Each at every input size. Where onnxruntime has the CUDA or TensorRT provider, (c) and (d) run on
+each of them too, with (e) an fp16 bundle; where it has OpenVINO (the onnxruntime-openvino build),
+(c) and (d) run on it too.
+Without a checkpoint it measures the built-in default model (random ResNet18-uni).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import platform
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from export.settings import CALIBRATION_METHODS, QuantizationConfig
+from configs.errors import UserError, run_reporting_errors
+
+AUTHORS_FRAME = (480, 640)  # height, width: the authors resize every camera frame to 640x480
+
+
+@dataclass
+class Row:
+    """One way of stepping the policy at one input size."""
+
+    size: int
+    key: str
+    name: str
+    provider: str
+    median_ms: float | None = None
+    p99_ms: float | None = None
+    speedup_vs_a: float | None = None
+    agreement_with_b: dict[str, float] = field(default_factory=dict)
+    # An int8 bundle with an fp32 fallback: the share of the checked samples it stepped in fp32.
+    fallback_rate: float | None = None
+    note: str = ""
+
+
+def approach_poses(starts: list, goal: tuple[float, float, float], count: int) -> list[tuple[float, float, float]]:
+    """``count`` robot poses: the balanced test starts, then poses on the way from them to the goal.
+
+    A closed-loop episode spends most of its steps between its start and the goal, so where more
+    frame sets are asked for than there are starts, the rest lie on the straight line from a start
+    (taken in turn) to the goal, at golden-ratio fractions of the way, heading turned as far.
+    """
+    from export.calibration import GOLDEN
+    from sim.world import spread
+
+    if count <= len(starts):
+        return [start.pose for start in spread(starts, count)]
+    poses = [start.pose for start in starts]
+    gx, gy, gyaw = goal
+    for k in range(count - len(starts)):
+        x, y, yaw = starts[k % len(starts)].pose
+        f = ((k + 1) * GOLDEN) % 1.0
+        turn = math.atan2(math.sin(gyaw - yaw), math.cos(gyaw - yaw))
+        poses.append((x + f * (gx - x), y + f * (gy - y), yaw + f * turn))
+    return poses
+
+
+def render_samples(world_name: str, count: int, views: tuple[str, ...]) -> tuple[list, str]:
+    """Camera-sized frames of the mock world at its test starts and on the way to the goal, with the goal's views."""
+    from sim.scene import SceneRenderer
+    from sim.world import load_world
+
+    world = load_world(world_name)
+    placed = {world.target_body: world.target_pose} if world.target_pose else None
+    renderer = SceneRenderer(world.scene, AUTHORS_FRAME, views, body_poses=placed, target_body=world.target_body)
+    try:
+        goal_pose = world.goal_pose(renderer.body_pose(world.target_body))
+        goal = renderer.render(*goal_pose)
+        starts = world.starts(goal_pose, "test")
+        poses = approach_poses(starts, goal_pose, count)
+        where = "test starts" if len(poses) <= len(starts) else f"{len(starts)} test starts and on the way to the goal"
+        return [(renderer.render(*pose), goal) for pose in poses], f"{len(poses)} renders of {world.name} ({where})"
+    finally:
+        renderer.close()
+
+
+def authors_views(images: dict[str, np.ndarray], views: tuple[str, ...], side: int):
+    """The authors' preprocessing: 640x480, resize the short side to side*256/224, centre crop, [0, 1]."""
+    import cv2
+    import torch
+    import torch.nn.functional as F
+
+    short = round(side * 256 / 224)
+    out = []
+    for view in views:
+        frame = cv2.resize(images[view], AUTHORS_FRAME[::-1], interpolation=cv2.INTER_LINEAR)
+        tensor = torch.from_numpy(frame).permute(2, 0, 1).unsqueeze(0).float().div(255)
+        height, width = short, round(short * AUTHORS_FRAME[1] / AUTHORS_FRAME[0])
+        tensor = F.interpolate(tensor, size=(height, width), mode="bilinear", antialias=True, align_corners=False)
+        top, left = (height - side) // 2, (width - side) // 2
+        out.append(tensor[:, :, top:top + side, left:left + side])
+    return torch.cat(out).unsqueeze(0)  # (1, V, 3, side, side)
+
+
+def time_interleaved(steps: dict[str, Callable[[int], Any]], count: int, warmup: int, timed: int,
+                     rounds: int) -> dict[str, np.ndarray]:
+    """Milliseconds of ``timed`` calls of every way in ``steps``, cycling over ``count`` samples.
+
+    The timed calls are taken in ``rounds`` rounds that visit the ways in turn, so a shared
+    machine that slows down or speeds up mid-run moves every way alike and the ratios hold. Each
+    way first gets ``warmup`` untimed calls, and one more at the start of every round (the others
+    have just had the caches).
+    """
+    for step in steps.values():
+        for k in range(warmup):
+            step(k % count)
+    times: dict[str, list[float]] = {key: [] for key in steps}
+    per_round = -(-timed // rounds)
+    for _ in range(rounds):
+        for key, step in steps.items():
+            done = len(times[key])
+            step(done % count)
+            for k in range(done, min(done + per_round, timed)):
+                start = time.perf_counter()
+                step(k % count)
+                times[key].append((time.perf_counter() - start) * 1e3)
+    return {key: np.asarray(values) for key, values in times.items()}
+
+
+def agreement(classes: list[tuple[int, ...]], reference: list[tuple[int, ...]]) -> dict[str, float]:
+    got, ref = np.asarray(classes), np.asarray(reference)
+    same = got == ref
+    return {**{head: float(same[:, i].mean()) for i, head in enumerate(("x", "y", "yaw"))},
+            "all_three": float(same.all(axis=1).mean())}
+
+
+class TorchSteps:
+    """(a) and (b): the PyTorch policy stepped the authors' way and with the goal cached."""
+
+    def __init__(self, policy, samples: list, side: int) -> None:
+        import torch
+
+        from export.graphs import EncoderGraph
+        from runtime.preprocess import stack_views
+
+        self.torch, self.policy, self.samples, self.side = torch, policy, samples, side
+        self.views = tuple(policy.config.views)
+        self.encoder = EncoderGraph(policy).eval()
+        self.stack = lambda images: torch.from_numpy(stack_views(images, self.views, (side, side)))
+        self._goal: tuple[int, Any] | None = None
+
+    def authors(self, index: int) -> tuple[int, ...]:
+        current, goal = self.samples[index]
+        with self.torch.inference_mode():
+            logits = self.policy(authors_views(current, self.views, self.side), authors_views(goal, self.views, self.side))
+        return tuple(int(c) for c in logits[0].argmax(-1))
+
+    def cached(self, index: int) -> tuple[int, ...]:
+        current, goal = self.samples[index]
+        with self.torch.inference_mode():
+            if self._goal is None or self._goal[0] != id(goal):
+                self._goal = (id(goal), self.encoder(self.stack(goal)).unsqueeze(0))
+            logits = self.policy.head(self.encoder(self.stack(current)).unsqueeze(0), self._goal[1])
+        return tuple(int(c) for c in logits[0].argmax(-1))
+
+
+class BundleSteps:
+    """(c) and (d): a bundle stepped by the runtime's own ``Policy``, preprocessing included."""
+
+    def __init__(self, bundle: Path, samples: list, inference, provider: str) -> None:
+        from runtime.policy import Policy
+
+        providers = (provider,) if provider == "CPUExecutionProvider" else (provider, "CPUExecutionProvider")
+        self.policy = Policy.load(bundle, dataclasses.replace(inference, providers=providers))
+        self.provider = self.policy.provider
+        self.samples = samples
+        self._goal: int | None = None
+
+    def step(self, index: int) -> tuple[int, ...]:
+        current, goal = self.samples[index]
+        if self._goal != id(goal):
+            self.policy.set_goal(goal)
+            self._goal = id(goal)
+        return self.policy.step(current).classes
+
+
+def load_policy(checkpoint: str | None, side: int, resnet_weights: str | None, dinov2_dir: str | None):
+    import torch
+
+    from policy import PolicyConfig, build_policy
+    from policy.checkpoint import load_checkpoint
+
+    if checkpoint is None:
+        from export.default_bundle import SEED
+
+        torch.manual_seed(SEED)
+        return build_policy(PolicyConfig(image_size=(side, side))).eval(), "built-in default (random ResNet18-uni)"
+    policy, _ = load_checkpoint(checkpoint, resnet_weights=resnet_weights, dinov2_dir=dinov2_dir, image_size=(side, side))
+    return policy.eval(), str(checkpoint)
+
+
+def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: list, work: Path,
+               say: Callable[[str], None]) -> tuple[list[Row], dict[str, Any]]:
+    import onnxruntime
+
+    from export.bundle import export_bundle
+    from export.calibration import prepare
+    from export.quantize import gpu_providers
+    from export.settings import ExportConfig, ParityConfig
+    from runtime.sessions import OPENVINO
+
+    policy, _ = load_policy(args.checkpoint, side, args.resnet_weights, args.dinov2_dir)
+    if policy.encoder is None:
+        raise UserError("lm-bench steps image encoders; a gsam2-head checkpoint has none: bench a ResNet18 or DINOv2 policy")
+    views = tuple(policy.config.views)
+    settings = ExportConfig(parity=ParityConfig(samples=2, threads=args.threads))
+    say(f"{side}x{side}: exporting the fp32 and int8 bundles")
+    export_bundle(policy, work / f"fp32-{side}", settings)
+    # The bench measures an int8 bundle even where lm-export would refuse it, and says so: the
+    # export's checks are recorded, not enforced, here.
+    measured = dataclasses.replace(settings, quantization=QuantizationConfig(min_feature_cosine=1e-9,
+                                                                             min_action_agreement=1e-9,
+                                                                             method=args.calibration_method,
+                                                                             finetune_epochs=args.finetune_epochs))
+    int8_dir, int8_error = work / f"int8-{side}", ""
+    calibration_frames = prepare(calibration, views, (side, side), "calibration half")
+    try:
+        int8_report = export_bundle(policy, int8_dir, measured, precision="int8",
+                                    calibration=calibration_frames)["quantization"]
+    except UserError as exc:
+        int8_report, int8_error = None, str(exc)
+    int8_note = ""
+    if int8_report is not None:
+        int8_report = export_verdict(int8_report, settings.quantization)
+        if not int8_report["passed"]:
+            int8_note = f"lm-export would refuse it: {int8_report['failure']}"
+    gpus = gpu_providers()
+    fp16_dir, fp16_error = work / f"fp16-{side}", ""
+    if gpus:
+        try:
+            export_bundle(policy, fp16_dir, settings, precision="fp16", calibration=calibration_frames)
+        except UserError as exc:
+            fp16_error = str(exc)
+
+    torch_steps = TorchSteps(policy, samples, side)
+    count = len(samples)
+    reference = [torch_steps.cached(i) for i in range(count)]
+    rows: list[Row] = []
+    ways: dict[str, Callable[[int], tuple[int, ...]]] = {}  # the rows to time, by key
+    checked: set[str] = set()
+    fallbacks: dict[str, Any] = {}  # int8 rows whose bundle steps its fp32 fallback on near ties
+
+    def add(row: Row, step: Callable[[int], tuple[int, ...]], check: bool) -> None:
+        rows.append(row)
+        ways[row.key] = step
+        if check:
+            checked.add(row.key)
+
+    def add_bundle(row: Row, steps: BundleSteps) -> None:
+        add(row, steps.step, True)
+        if steps.policy.fallback_margin:
+            fallbacks[row.key] = steps.policy
+
+    def layout(steps: BundleSteps) -> str:
+        return "step + goal graphs" if steps.policy.step_graph else "encoder + head"
+
+    add(Row(side, "a", "torch eager, goal re-encoded, authors' preprocessing", "torch CPU"), torch_steps.authors, True)
+    add(Row(side, "b", "torch eager, goal cached", "torch CPU"), torch_steps.cached, False)
+    openvino = [OPENVINO] if OPENVINO in onnxruntime.get_available_providers() else []
+    for provider in ["CPUExecutionProvider"] + gpus + openvino:
+        suffix = "" if provider == "CPUExecutionProvider" else f" [{provider.replace('ExecutionProvider', '')}]"
+        bundles = [("c", "bundle fp32", work / f"fp32-{side}", "")]
+        bundles.append(("d", "bundle int8", int8_dir, "" if int8_report is not None else int8_error))
+        if provider in gpus:
+            bundles.append(("e", "bundle fp16", fp16_dir, fp16_error))
+        for key, name, bundle, error in bundles:
+            if error:
+                rows.append(Row(side, key + suffix, name, provider, note=f"not built: {error}"))
+                continue
+            steps = BundleSteps(bundle, samples, args.inference, provider)
+            add_bundle(Row(side, key + suffix, f"{name}, {layout(steps)}", steps.provider,
+                           note=int8_note if key == "d" else ""), steps)
+            variants = []
+            if steps.policy.step_graph:  # the same bundle the two-graph way, for the difference
+                variants.append(("2", "", dataclasses.replace(args.inference, step_graph=False)))
+            if steps.policy.fallback_margin:  # and int8 alone, without its fp32 fallback
+                variants.append(("3", ", no fp32 fallback", dataclasses.replace(args.inference, int8_fallback=False)))
+            for tag, what, inference in variants:
+                other = BundleSteps(bundle, samples, inference, provider)
+                add_bundle(Row(side, f"{key}{tag}{suffix}", f"{name}, {layout(other)}{what}", other.provider), other)
+    say(f"{side}x{side}: timing ({', '.join(ways)}) in {args.rounds} alternating rounds of "
+        f"{-(-args.steps // args.rounds)} steps each")
+    times = time_interleaved(ways, count, args.warmup, args.steps, args.rounds)
+    for row in rows:
+        if row.key in times:
+            row.median_ms, row.p99_ms = float(np.median(times[row.key])), float(np.percentile(times[row.key], 99))
+        if row.key in checked:
+            policy = fallbacks.get(row.key)
+            if policy is not None:
+                policy.reset_counts()
+            row.agreement_with_b = agreement([ways[row.key](i) for i in range(count)], reference)
+            if policy is not None:
+                row.fallback_rate = policy.fallback_steps / max(1, policy.steps)
+                row.note = "; ".join(filter(None, [row.note, f"fp32 fallback on {policy.fallback_steps} of "
+                                                   f"{policy.steps} samples (margin {policy.fallback_margin:g})"]))
+    baseline = rows[0].median_ms
+    for row in rows:
+        if row.median_ms:
+            row.speedup_vs_a = baseline / row.median_ms
+    return rows, {"int8_checks": int8_report, "int8_error": int8_error}
+
+
+def export_verdict(report: dict[str, Any], required) -> dict[str, Any]:
+    """``report`` judged by ``required`` (lm-export's quantization settings): would lm-export ship it?"""
+    from export.quantize import PrecisionReport
+
+    judged = dataclasses.replace(PrecisionReport.from_dict(report), min_feature_cosine_required=required.min_feature_cosine,
+                                 min_agreement_required=required.min_action_agreement)
+    return {**judged.to_dict(), "failure": judged.failure()}
+
+
+def format_table(rows: list[Row]) -> str:
+    keys = max([4] + [len(row.key) + 2 for row in rows])  # "(d [OpenVINO])" is wider than "(a)"
+    lines = [f"{'size':>5} {'':{keys}} {'way':<55} {'provider':<26} {'median ms':>9} {'p99 ms':>8} {'vs (a)':>7} "
+             f"{'agree x/y/yaw/all with (b)':>26}"]
+    for row in rows:
+        agree = "/".join(f"{row.agreement_with_b[k] * 100:.0f}" for k in ("x", "y", "yaw", "all_three")) \
+            if row.agreement_with_b else "-"
+        timing = (f"{row.median_ms:9.1f} {row.p99_ms:8.1f} {row.speedup_vs_a:6.1f}x" if row.median_ms is not None
+                  else f"{'-':>9} {'-':>8} {'-':>7}")
+        lines.append(f"{row.size:>5} {'(' + row.key + ')':<{keys}} {row.name:<55} {row.provider:<26} {timing} {agree:>26}"
+                     + (f"  {row.note}" if row.note else ""))
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="lm-bench", description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoint", nargs="?", help="a lastmeter checkpoint (default: the built-in random ResNet18-uni)")
+    parser.add_argument("--sizes", default="224,448", help="input sizes of the bundles, comma-separated (default 224,448)")
+    parser.add_argument("--frames", metavar="DATA",
+                        help="recorded episodes or a folder of images (default: renders of --world at its test starts)")
+    parser.add_argument("--world", default="map2", help="world rendered when no --frames are given (default map2)")
+    parser.add_argument("--samples", type=int, default=64,
+                        help="frame sets: half calibrate int8, half are stepped (default 64); beyond the world's "
+                             "test starts, poses on the way to the goal")
+    parser.add_argument("--calibration-method", choices=CALIBRATION_METHODS, default="minmax",
+                        help="the int8 bundle's activation calibration (lm-export's quantization.method; default minmax)")
+    parser.add_argument("--finetune-epochs", type=int, default=QuantizationConfig().finetune_epochs, metavar="N",
+                        help="the int8 weights' fine-tuning (lm-export's quantization.finetune_epochs; 0 = as "
+                             f"rounded, for a head trained with lm-train --int8-noise; default "
+                             f"{QuantizationConfig().finetune_epochs})")
+    parser.add_argument("--steps", type=int, default=20, help="timed steps per way, after the warm-up (default 20)")
+    parser.add_argument("--warmup", type=int, default=3, help="untimed steps first (default 3)")
+    parser.add_argument("--rounds", type=int, default=4,
+                        help="the timed steps of all ways are taken in this many alternating rounds (default 4)")
+    parser.add_argument("--threads", type=int, default=0,
+                        help="torch and onnxruntime threads (default: torch's, and inference.threads)")
+    parser.add_argument("--config", metavar="FILE", help="runtime YAML over configs/runtime.yaml (its inference: section)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="runtime setting for the bundles' sessions, e.g. --set inference.spinning=true")
+    parser.add_argument("--json", default="lm-bench.json", metavar="FILE", help="where the figures go (default lm-bench.json)")
+    parser.add_argument("--work", metavar="DIR", help="keep the exported bundles here (default: a temporary directory)")
+    parser.add_argument("--resnet-weights", metavar="PATH", help="torchvision resnet18 weights for a checkpoint without them")
+    parser.add_argument("--dinov2-dir", metavar="PATH", help="local facebook/dinov2-small for a checkpoint without it")
+    parser.add_argument("-q", "--quiet", action="store_true")
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
+    except ValueError:
+        raise UserError(f"--sizes {args.sizes!r} is not a comma-separated list of sizes such as 224,448") from None
+    if not sizes or min(sizes) < 32:
+        raise UserError(f"--sizes {args.sizes!r}: every size must be at least 32")
+    if args.steps < 20:
+        raise UserError(f"--steps {args.steps}: a median and p99 need at least 20 timed steps")
+    if not 1 <= args.rounds <= args.steps:
+        raise UserError(f"--rounds {args.rounds}: between 1 and --steps ({args.steps})")
+    if args.samples < 4:
+        raise UserError(f"--samples {args.samples}: at least 4 (half calibrate, half are stepped)")
+    if args.finetune_epochs < 0:
+        raise UserError(f"--finetune-epochs {args.finetune_epochs}: 0 (weights as rounded) or more")
+    say = (lambda text: None) if args.quiet else (lambda text: print(f"lm-bench: {text}", file=sys.stderr, flush=True))
+    import onnxruntime
+    import torch
+
+    from configs import default_config_path
+    from configs.loader import load_config
+    from runtime.settings import RuntimeConfig
+
+    inference = load_config(RuntimeConfig, default_config_path("runtime"), args.config, args.overrides).inference
+    if args.threads:
+        torch.set_num_threads(args.threads)
+        inference = dataclasses.replace(inference, threads=args.threads)
+    args.inference = inference
+    from policy import PolicyConfig
+
+    views = tuple(PolicyConfig().views)
+    if args.frames:
+        from export.calibration import load_samples
+
+        frames, source = load_samples(args.frames, views, args.samples)
+    else:
+        frames, source = render_samples(args.world, args.samples, views)
+    if len(frames) < 4:
+        raise UserError(f"{source} gave {len(frames)} sample(s): lm-bench needs 4 at least")
+    calibration, samples = frames[0::2], frames[1::2]
+    say(f"{len(frames)} frame sets from {source}: {len(calibration)} calibrate int8, {len(samples)} are stepped")
+    rows, checks = [], {}
+    with tempfile.TemporaryDirectory(prefix="lm-bench-") as tmp:
+        work = Path(args.work) if args.work else Path(tmp)
+        work.mkdir(parents=True, exist_ok=True)
+        for side in sizes:
+            size_rows, checks[side] = bench_size(args, side, calibration, samples, work, say)
+            rows += size_rows
+    print(format_table(rows))
+    result = {
+        "checkpoint": args.checkpoint or "built-in default (random ResNet18-uni)",
+        "frames": source, "stepped_samples": len(samples), "steps": args.steps, "warmup": args.warmup,
+        "rounds": args.rounds,
+        "threads": args.threads or os.cpu_count(), "inference": dataclasses.asdict(inference), "machine": {"cpu": platform.processor() or platform.machine(),
+                                                                "cores": os.cpu_count(), "system": platform.platform()},
+        "versions": {"torch": torch.__version__, "onnxruntime": onnxruntime.__version__},
+        "gpu": torch.cuda.is_available() or any("CUDA" in p or "Tensorrt" in p
+                                                for p in onnxruntime.get_available_providers()),
+        "rows": [asdict(row) for row in rows], "int8": {str(k): v for k, v in checks.items()},
+    }
+    Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {args.json}" + ("" if result["gpu"] else "; no GPU provider on this machine: CPU rows only"))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return run_reporting_errors("lm-bench", lambda: run(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

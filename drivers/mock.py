@@ -1,0 +1,153 @@
+"""The mock robot as a driver: ``lm-mock-robot`` started as a process, reached over Zenoh.
+
+The mock itself (renderer, kinematics, faults) is simulation and lives in ``sim/``; this is the
+robot side of it, what ``lm-run --mock`` and ``lm-eval`` need: its settings, a process on a free
+loopback port that is always stopped, and a ``ZenohRobot`` that owns that process. Nothing here
+imports the simulator: the process boundary is the only link.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from drivers.base import DriverError, PersistentDriverError
+from drivers.zenoh_link import ZenohConfig
+from drivers.zenoh_robot import ZenohRobot
+
+#: The module that ``lm-mock-robot`` runs (``python -m``), so the launcher needs no installed script.
+MOCK_MODULE = "sim.mock_robot"
+
+
+@dataclass(frozen=True)
+class MockConfig:
+    """``mock:`` in configs/runtime.yaml: what ``lm-mock-robot`` publishes and where it starts."""
+
+    # Frames per second the mock robot publishes per camera.
+    rate_hz: float = 15.0
+    # Size (height, width) of the mock's camera images.
+    image_size: tuple[int, int] = (224, 224)
+    # Seconds to wait for the mock robot to come up.
+    start_timeout_s: float = 30.0
+    # Start pose of the mock robot (x m, y m, yaw rad) in its world.
+    start_pose: tuple[float, float, float] = (-0.6, 0.4, 0.5)
+    # Steps of `lm-run --mock` when neither --steps nor loop.max_steps says otherwise.
+    default_steps: int = 150
+
+
+def free_loopback_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+class MockRobotProcess:
+    """``with MockRobotProcess(...) as mock: mock.endpoint`` -> a running mock robot."""
+
+    def __init__(self, robot: str = "lastmeter/mock", rate_hz: float = 15.0,
+                 image_size: tuple[int, int] = (224, 224), start_pose: tuple[float, float, float] | None = None,
+                 faults: list[str] | None = None, extra_args: list[str] | None = None, world: str = "map1",
+                 log_file: str | Path | None = None) -> None:
+        self.port = free_loopback_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.robot = robot
+        args = [sys.executable, "-m", MOCK_MODULE, "--listen", self.endpoint, "--robot", robot,
+                "--rate", str(rate_hz), "--image-size", f"{image_size[0]}x{image_size[1]}", "--world", world]
+        if start_pose is not None:
+            args.append("--start-pose=" + ",".join(str(v) for v in start_pose))  # "=": it may start with "-"
+        for fault in faults or []:
+            args += ["--fault", fault]
+        self.args = args + list(extra_args or [])
+        self.log_file = log_file
+        self.process: subprocess.Popen | None = None
+
+    def start(self) -> "MockRobotProcess":
+        env = dict(os.environ)
+        env.setdefault("MUJOCO_GL", "egl")
+        if self.log_file is None:
+            handle, name = tempfile.mkstemp(prefix="lm-mock-robot-", suffix=".log")
+            os.close(handle)
+            self.log_file = name
+        with open(self.log_file, "w") as log:
+            self.process = subprocess.Popen(self.args, stdin=subprocess.DEVNULL, stdout=log, stderr=log, env=env)
+        return self
+
+    def failure(self) -> str | None:
+        """Why the mock exited, from the last line of its log; None while it runs."""
+        if self.alive or self.process is None:
+            return None
+        lines = Path(self.log_file).read_text().strip().splitlines() if self.log_file else []
+        return f"lm-mock-robot exited with code {self.process.returncode}" + (f": {lines[-1]}" if lines else "")
+
+    @property
+    def alive(self) -> bool:
+        return self.process is not None and self.process.poll() is None
+
+    def kill(self) -> None:
+        if self.alive:
+            self.process.kill()
+            self.process.wait(5)
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        if self.process is None:
+            return
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+            try:
+                self.process.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(5)
+
+    def __enter__(self) -> "MockRobotProcess":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+class MockFailed(PersistentDriverError):
+    """lm-mock-robot exited before its link came up; the message is the reason from its log."""
+
+
+class MockRobot(ZenohRobot):
+    """``lm-mock-robot`` in a process of its own, driven over Zenoh on loopback; ``close`` stops it."""
+
+    def __init__(self, zenoh: ZenohConfig, mock: MockConfig, cameras: tuple[str, ...], world: str = "map1",
+                 target_masks: bool = False, say: Callable[[str], None] = lambda text: None) -> None:
+        self.process = MockRobotProcess(robot=zenoh.robot, rate_hz=mock.rate_hz, image_size=mock.image_size,
+                                        start_pose=mock.start_pose, world=world,
+                                        extra_args=["--target-masks"] if target_masks else None)
+        self.say = say
+        super().__init__(dataclasses.replace(zenoh, connect=(self.process.endpoint,)), cameras,
+                         connect_timeout_s=mock.start_timeout_s)
+
+    @property
+    def endpoint(self) -> str:
+        """Where the mock listens, for a second session (``lm-eval``'s own link to the simulator)."""
+        return self.process.endpoint
+
+    def connect(self) -> None:
+        self.process.start()
+        self.say(f"started lm-mock-robot on {self.endpoint}")
+        try:
+            super().connect()
+        except DriverError:
+            failure = self.process.failure()
+            if failure:
+                raise MockFailed(failure) from None
+            raise
+
+    def close(self) -> None:
+        try:
+            super().close()
+        finally:
+            self.process.stop()

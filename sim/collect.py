@@ -1,0 +1,135 @@
+"""``lm-collect``: expert demonstrations from the thesis' training starts, one MCAP per episode.
+
+The expert drives the mock robot's kinematics and renderer in-process, stepping the clock by
+one control period at a time instead of waiting for it: the same views, actions and poses a run
+through ``lm-run --record`` gives, 715 episodes in minutes instead of an hour.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from configs.errors import run_reporting_errors
+from configs.loader import parse_image_size
+from drivers.base import VIEWS, target_stream
+
+def collect_episode(task) -> dict:
+    """Run the expert from one start and record it; returns a summary for the index."""
+    world_file, start, goal, config, out_path, image_size, max_steps, target_masks = task
+    from runtime.recording import EpisodeRecorder
+    from sim.expert import classes_to_logits, expert_rollout
+    from sim.world import load_world
+
+    world = load_world(world_file)
+    renderer = _renderer(world, image_size)
+    steps, reached = 0, False
+    with EpisodeRecorder(out_path, metadata={"world": world.name, "start": start.label, "goal": json.dumps(goal),
+                                             "source": "lm-collect expert"}) as recorder:
+        recorder.views("goal", renderer.render(*goal), 0.0)
+        if target_masks:
+            record_target_masks(recorder, renderer, "goal", goal, 0.0)
+        for step, stamp, pose, classes, command in expert_rollout(start.pose, goal, config, max_steps):
+            recorder.views("cam", renderer.render(*pose), stamp)
+            if target_masks:
+                record_target_masks(recorder, renderer, "cam", pose, stamp)
+            recorder.pose(pose, stamp)
+            recorder.json("/decision", {"step": step, "logits": classes_to_logits(classes)[0].tolist(),
+                                        "classes": list(classes)}, stamp)
+            steps += 1
+            if command is None:
+                reached = True
+                break
+            recorder.json("/cmd_vel", {"mode": command.mode.value, "x": command.x, "y": command.y, "yaw": command.yaw,
+                                       "ttl": command.ttl_s}, stamp)
+        recorder.json("/episode", {"start": start.label, "steps": steps, "reached": reached}, stamp)
+    return {"file": out_path.name, "start": start.label, "steps": steps, "reached": reached}
+
+
+def record_target_masks(recorder, renderer, prefix: str, pose, stamp: float) -> None:
+    """Each view's target mask (the renderer's segmentation) as the lossless stream ``<view>_target``."""
+    for view in VIEWS:
+        mask = renderer.target_mask(view, *pose).astype(np.uint8) * 255
+        recorder.image(f"/{prefix}/{target_stream(view)}", mask, stamp, view, lossless=True)
+
+
+_RENDERERS: dict = {}
+
+
+def _renderer(world, image_size):
+    # One renderer per worker process and world: building the GL context is the slow part.
+    key = (str(world.path), image_size)
+    if key not in _RENDERERS:
+        from sim.scene import SceneRenderer
+
+        placed = {world.target_body: world.target_pose} if world.target_pose else None
+        _RENDERERS[key] = SceneRenderer(world.scene, image_size, VIEWS, body_poses=placed, target_body=world.target_body)
+    return _RENDERERS[key]
+
+
+def main(argv: list[str] | None = None) -> int:
+    from sim.settings import load_sim_config
+    from sim.world import load_world, spread
+
+    parser = argparse.ArgumentParser(prog="lm-collect", description=__doc__.splitlines()[0])
+    parser.add_argument("--world", default="map1", help="map1 ... map5 or a world YAML (default map1)")
+    parser.add_argument("--grid", choices=["train", "test"], default="train")
+    parser.add_argument("--episodes", type=int, help="this many starts spread over the grid (default all)")
+    parser.add_argument("--out", default="data/map1", help="directory for the episode MCAPs and index.json")
+    parser.add_argument("--image-size", default="224x224", help="HEIGHTxWIDTH of the recorded views")
+    parser.add_argument("--max-steps", type=int, default=400)
+    parser.add_argument("--workers", type=int, default=1, help="parallel processes")
+    parser.add_argument("--target-masks", action="store_true",
+                        help="also record each view's target mask (for training gsam2-head on oracle masks)")
+    parser.add_argument("--config", metavar="FILE")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    args = parser.parse_args(argv)
+
+    def action() -> int:
+        config = load_sim_config(args.config, args.overrides)
+        world = load_world(args.world)
+        image_size = parse_image_size(args.image_size)
+        renderer = _renderer(world, image_size)
+        goal = world.goal_pose(renderer.body_pose(world.target_body))
+        starts = spread(world.starts(goal, args.grid), args.episodes)
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        tasks = [(str(world.path), s, goal, config, out / f"episode_{i:04d}_{s.label}.mcap", image_size, args.max_steps,
+                  args.target_masks) for i, s in enumerate(starts)]
+        began = time.monotonic()
+        results = []
+        if args.workers > 1:
+            with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
+                for i, result in enumerate(pool.imap(collect_episode, tasks), 1):
+                    results.append(result)
+                    _progress(i, len(tasks), results, began)
+        else:
+            for i, task in enumerate(tasks, 1):
+                results.append(collect_episode(task))
+                _progress(i, len(tasks), results, began)
+        sys.stderr.write("\n")
+        index = {"world": world.name, "goal_pose": list(goal), "grid": args.grid, "image_size": list(image_size),
+                 "episodes": results, "steps": sum(r["steps"] for r in results),
+                 "wall_time_s": time.monotonic() - began}
+        (out / "index.json").write_text(json.dumps(index, indent=2) + "\n")
+        print(f"recorded {len(results)} episodes, {index['steps']} image-action pairs, "
+              f"{sum(r['reached'] for r in results)} reached, in {index['wall_time_s']:.0f} s -> {out}")
+        return 0
+
+    return run_reporting_errors("lm-collect", action)
+
+
+def _progress(done: int, total: int, results: list, began: float) -> None:
+    steps = sum(r["steps"] for r in results)
+    sys.stderr.write(f"\r[{done}/{total}] episodes, {steps} pairs, {time.monotonic() - began:.0f} s")
+    sys.stderr.flush()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

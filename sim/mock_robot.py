@@ -1,0 +1,294 @@
+"""``lm-mock-robot``: a separate process that behaves like a robot on the Zenoh link.
+
+It publishes the four views at a fixed rate, rendered by MuJoCo from its planar pose, applies
+the velocity commands it receives until their TTL runs out, publishes its pose, answers goal-view
+queries, and injects faults on request (``<robot>/sim/fault``, or ``--fault`` at start):
+
+- ``stop_publishing``: no more frames from any camera;
+- ``delay:SECONDS``: frames arrive SECONDS after their capture stamp;
+- ``drop_camera:VIEW``: one camera goes silent;
+- ``corrupt:VIEW``: that camera's frames are truncated;
+- ``die``: the process exits at once, without closing anything;
+- ``clear``: back to normal;
+- ``reset:X,Y,YAW``: put the robot at a pose, stopped (how ``lm-eval`` starts each episode).
+
+``<robot>/sim/info`` answers with the world, the goal and target poses, the current pose, and
+the centre of mass of the target's mask (MuJoCo segmentation) in the current and the goal front
+views, which ``lm-eval`` scores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from configs import default_config_path
+from configs.errors import UserError
+from configs.loader import load_config, parse_image_size
+from drivers.base import VIEWS, target_stream
+from drivers.zenoh_link import CommandMessage, Keys, ZenohConfig, encode_frame, open_session
+from runtime.rate import RateKeeper
+from runtime.settings import RuntimeConfig
+from sim.kinematics import PlanarBody, Pose
+
+log = logging.getLogger("lm-mock-robot")
+
+@dataclass
+class Faults:
+    stop_publishing: bool = False
+    delay_s: float = 0.0
+    dropped: set[str] = field(default_factory=set)
+    corrupt: set[str] = field(default_factory=set)
+
+    def apply(self, spec: str) -> bool:
+        """Apply ``kind[:arg]``; returns False for ``die`` (the caller exits)."""
+        kind, _, arg = spec.partition(":")
+        if kind == "reset":
+            return True  # handled by the robot: it moves the body
+        if kind == "clear":
+            self.__init__()  # type: ignore[misc]
+        elif kind == "stop_publishing":
+            self.stop_publishing = True
+        elif kind == "delay":
+            self.delay_s = float(arg or 1.0)
+        elif kind == "drop_camera":
+            self.dropped.add(arg or "front")
+        elif kind == "corrupt":
+            self.corrupt.add(arg or "front")
+        elif kind == "die":
+            return False
+        else:
+            raise ValueError(f"unknown fault {spec!r}")
+        return True
+
+
+def parse_pose(text: str) -> tuple[float, float, float]:
+    try:
+        x, y, yaw = (float(v) for v in text.split(","))
+    except ValueError:
+        raise UserError(f"pose {text!r} is not x,y,yaw (metres, metres, radians)") from None
+    return x, y, yaw
+
+
+class SimulatedRobot:
+    """The mock robot's main loop: commands -> kinematics -> render -> publish."""
+
+    def __init__(self, zenoh_config: ZenohConfig, listen: tuple[str, ...], rate_hz: float,
+                 image_size: tuple[int, int], start_pose: tuple[float, float, float], world: str = "map1",
+                 scheduled_faults: list[tuple[float, str]] | None = None, target_masks: bool = False) -> None:
+        from sim.scene import SceneRenderer
+        from sim.world import load_world
+
+        self.config = zenoh_config
+        self.listen = listen
+        self.keys = Keys(zenoh_config.robot)
+        self.rate_hz = rate_hz
+        self.world = load_world(world)
+        placed = {self.world.target_body: self.world.target_pose} if self.world.target_pose else None
+        self.renderer = SceneRenderer(self.world.scene, image_size, VIEWS, body_poses=placed,
+                                      target_body=self.world.target_body)
+        self.target_pose = self.renderer.body_pose(self.world.target_body)
+        self.goal_pose = self.world.goal_pose(self.target_pose)
+        self.body = PlanarBody(Pose(*start_pose))
+        self.faults = Faults()
+        self.scheduled = sorted(scheduled_faults or [])
+        # The simulator's oracle: each view's target mask as one more camera stream, "<view>_target".
+        self.target_masks = target_masks
+        self.running = True
+        self.seq = 0
+
+    def run(self) -> None:
+        import zenoh
+
+        session = open_session(self.config, listen=self.listen)
+        declared = []
+        try:
+            publishers = {
+                view: session.declare_publisher(self.keys.image(view), congestion_control=zenoh.CongestionControl.DROP)
+                for view in VIEWS + (tuple(target_stream(v) for v in VIEWS) if self.target_masks else ())
+            }
+            pose_pub = session.declare_publisher(self.keys.pose)
+            commands = session.declare_subscriber(self.keys.cmd_vel, zenoh.handlers.FifoChannel(256))
+            faults = session.declare_subscriber(self.keys.fault, zenoh.handlers.FifoChannel(16))
+            goal = session.declare_queryable(f"{self.keys.goal}/*", zenoh.handlers.FifoChannel(4))
+            info = session.declare_queryable(self.keys.sim_info, zenoh.handlers.FifoChannel(4))
+            token = session.liveliness().declare_token(self.keys.alive("robot"))
+            declared = [*publishers.values(), pose_pub, commands, faults, goal, info, token]
+            log.info("mock robot up: %s, %d Hz, listening on %s", self.keys.robot, self.rate_hz, ", ".join(self.listen))
+            rate = RateKeeper(self.rate_hz)
+            started = time.time()
+            while self.running:
+                now = time.time()
+                while self.scheduled and now - started >= self.scheduled[0][0]:
+                    if not self._fault(self.scheduled.pop(0)[1]):
+                        os._exit(3)
+                while (sample := faults.try_recv()) is not None:
+                    if not self._fault(sample.payload.to_bytes().decode()):
+                        os._exit(3)  # die: no cleanup, like a crashed robot process
+                while (sample := commands.try_recv()) is not None:
+                    try:
+                        message = CommandMessage.decode(sample.payload.to_bytes())
+                        self.body.command(message.to_command(), message.stamp_s, time.time(), message.seq)
+                    except (ValueError, KeyError) as exc:
+                        log.warning("bad command ignored: %s", exc)
+                self.body.advance(time.time())
+                while (query := goal.try_recv()) is not None:
+                    self._answer_goal(query)
+                while (query := info.try_recv()) is not None:
+                    self._answer_info(query)
+                self._publish_frames(publishers)
+                pose_pub.put(json.dumps(self._state()).encode())
+                rate.keep_time()
+        finally:
+            for entity in declared:
+                try:
+                    entity.undeclare()
+                except Exception:  # noqa: BLE001
+                    pass
+            session.close()
+            self.renderer.close()
+
+    def _fault(self, spec: str) -> bool:
+        spec = spec.strip()
+        if spec.startswith("reset:"):
+            try:
+                x, y, yaw = parse_pose(spec.partition(":")[2])
+            except UserError as exc:
+                log.error("%s", exc)
+                return True
+            self.body.stop()
+            self.body.pose.x, self.body.pose.y, self.body.pose.yaw = x, y, yaw
+            return True
+        log.warning("fault injected: %s", spec)
+        try:
+            return self.faults.apply(spec)
+        except ValueError as exc:
+            log.error("%s", exc)
+            return True
+
+    def _state(self) -> dict:
+        pose = self.body.pose
+        return {
+            "x": pose.x, "y": pose.y, "yaw": pose.yaw, "stamp": time.time(),
+            "velocity": list(self.body.velocity), "moving": self.body.moving,
+            "end_time": self.body.end_time_s, "last_seq": self.body.last_seq,
+            "rejected": self.body.rejected, "expiries": self.body.expiries,
+        }
+
+    def _publish_frames(self, publishers) -> None:
+        if self.faults.stop_publishing:
+            return
+        pose = self.body.pose
+        stamp = time.time()
+        images = self.rendered(pose.x, pose.y, pose.yaw)
+        self.seq += 1
+        for view, image in images.items():
+            if view in self.faults.dropped:
+                continue
+            encoding = self.config.encoding if view in VIEWS else "raw"  # masks stay exact
+            payload, attachment = encode_frame(image, self.seq, stamp - self.faults.delay_s,
+                                               encoding, self.config.jpeg_quality)
+            if view in self.faults.corrupt:
+                payload = payload[: len(payload) // 2]
+            publishers[view].put(payload, attachment=attachment)
+
+    def _answer_info(self, query) -> None:
+        from sim.metrics import mask_centre_of_mass
+
+        pose = self.body.pose
+        achieved = mask_centre_of_mass(self.renderer.target_mask("front", pose.x, pose.y, pose.yaw))
+        goal = mask_centre_of_mass(self.renderer.target_mask("front", *self.goal_pose))
+        info = {
+            "world": self.world.name, "prompt": self.world.prompt, "goal_pose": list(self.goal_pose),
+            "target_pose": list(self.target_pose), "pose": [pose.x, pose.y, pose.yaw],
+            "front_com_px": achieved, "goal_front_com_px": goal, "front_width_px": self.renderer.image_size[1],
+        }
+        query.reply(self.keys.sim_info, json.dumps(info).encode())
+        query.drop()
+
+    def rendered(self, x: float, y: float, yaw: float) -> dict:
+        """The views at a pose, and with ``target_masks`` each view's target mask (uint8 0/255)."""
+        images = self.renderer.render(x, y, yaw)
+        if self.target_masks:
+            for view in VIEWS:
+                images[target_stream(view)] = self.renderer.target_mask(view, x, y, yaw).astype(np.uint8) * 255
+        return images
+
+    def _answer_goal(self, query) -> None:
+        images = self.rendered(*self.goal_pose)
+        for view, image in images.items():
+            payload, attachment = encode_frame(image, 0, time.time())
+            query.reply(f"{self.keys.goal}/{view}", payload, attachment=attachment)
+        query.drop()
+
+
+def parse_fault(text: str) -> tuple[float, str]:
+    """``kind[:arg][@seconds]`` -> (seconds after start, spec)."""
+    spec, _, at = text.partition("@")
+    try:
+        return float(at or 0.0), spec
+    except ValueError:
+        raise UserError(f"--fault {text!r}: the time after @ must be seconds") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="lm-mock-robot", description=__doc__.splitlines()[0])
+    parser.add_argument("--robot", help="key prefix of the robot's topics (zenoh.robot)")
+    parser.add_argument("--listen", action="append", default=[],
+                        help="endpoint to listen on (default: zenoh.connect, where lm-run connects)")
+    parser.add_argument("--rate", type=float, help="frames per second per camera (mock.rate_hz)")
+    parser.add_argument("--image-size", help="HEIGHTxWIDTH of the camera images (mock.image_size)")
+    parser.add_argument("--start-pose", help="x,y,yaw in m, m, rad (mock.start_pose)")
+    parser.add_argument("--world", default="map1", help="map1 ... map5, or a world YAML file (sim/worlds/)")
+    parser.add_argument("--encoding", choices=["raw", "jpeg"], help="frames on the wire (zenoh.encoding)")
+    parser.add_argument("--target-masks", action="store_true",
+                        help="also publish each view's target mask (the renderer's segmentation) as '<view>_target'")
+    parser.add_argument("--fault", action="append", default=[], help="kind[:arg][@seconds], e.g. drop_camera:left@3")
+    parser.add_argument("--config", metavar="FILE", help="YAML file layered over configs/runtime.yaml (its mock: and zenoh:)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config value, e.g. --set mock.rate_hz=10")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="lm-mock-robot: %(message)s")
+    args = build_parser().parse_args(argv)
+    try:
+        settings = load_config(RuntimeConfig, default_config_path("runtime"), args.config, args.overrides)
+        mock, zenoh = settings.mock, settings.zenoh
+        image_size = parse_image_size(args.image_size) if args.image_size else mock.image_size
+        start_pose = parse_pose(args.start_pose) if args.start_pose else mock.start_pose
+        listen = tuple(args.listen) or zenoh.connect
+        config = dataclasses.replace(zenoh, robot=args.robot or zenoh.robot, listen=listen, connect=(),
+                                     encoding=args.encoding or zenoh.encoding)
+        rate = args.rate if args.rate is not None else mock.rate_hz
+        robot = SimulatedRobot(config, listen, rate, image_size, start_pose, args.world,
+                               [parse_fault(f) for f in args.fault], target_masks=args.target_masks)
+    except (UserError, ValueError) as exc:
+        print(f"lm-mock-robot: error: {exc}", file=sys.stderr)
+        return 2
+
+    def shutdown(signum, _frame):
+        robot.running = False
+
+    signal.signal(signal.SIGTERM, shutdown)
+    signal.signal(signal.SIGINT, shutdown)
+    try:
+        robot.run()
+    except UserError as exc:
+        print(f"lm-mock-robot: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

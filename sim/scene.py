@@ -1,0 +1,139 @@
+"""MuJoCo rendering of the mock robot's four camera views from a planar pose."""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from configs.errors import UserError
+
+VIEW_CAMERAS = {"front": "cam_front", "left": "cam_left", "right": "cam_right", "back": "cam_back"}
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """An extra camera on the robot body: position (m), orientation (w, x, y, z), vertical FOV (deg)."""
+
+    name: str
+    pos: tuple[float, float, float]
+    quat: tuple[float, float, float, float]
+    fovy_deg: float
+
+
+def default_scene_path() -> Path:
+    return Path(str(resources.files("sim") / "scenes" / "room.xml"))
+
+
+# Offscreen through EGL with Mesa's software renderer (osmesa crashed at exit with mujoco 4).
+# Set at import, before anything imports mujoco: it reads the variable once.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def _import_mujoco():
+    try:
+        import mujoco
+    except ImportError:
+        raise UserError("the mock robot renders with MuJoCo: pip install 'lastmeter[sim]'") from None
+    return mujoco
+
+
+class SceneRenderer:
+    """Renders the named views at a pose (x, y, yaw) of the robot body in the world."""
+
+    def __init__(self, scene: str | Path | None = None, image_size: tuple[int, int] = (224, 224),
+                 views: tuple[str, ...] = tuple(VIEW_CAMERAS), extra_cameras: tuple[CameraSpec, ...] = (),
+                 body_poses: dict[str, tuple[float, float, float]] | None = None, target_body: str = "target") -> None:
+        mujoco = _import_mujoco()
+        self._mujoco = mujoco
+        path = Path(scene) if scene else default_scene_path()
+        if not path.is_file():
+            raise UserError(f"scene file {path} does not exist: check --scene")
+        try:
+            if extra_cameras or body_poses:
+                spec = mujoco.MjSpec.from_file(str(path))
+                body = spec.body("robot")
+                for cam in extra_cameras:
+                    body.add_camera(name=cam.name, pos=list(cam.pos), quat=list(cam.quat), fovy=cam.fovy_deg)
+                for name, (x, y, yaw) in (body_poses or {}).items():
+                    moved = spec.body(name)
+                    if moved is None:
+                        raise UserError(f"scene {path} has no body {name!r} to place")
+                    moved.pos = [x, y, 0.0]
+                    moved.alt.type = mujoco.mjtOrientation.mjORIENTATION_QUAT  # drop the XML's euler
+                    moved.quat = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+                self.model = spec.compile()
+            else:
+                self.model = mujoco.MjModel.from_xml_path(str(path))
+        except ValueError as exc:
+            raise UserError(f"scene {path} does not load: {str(exc).splitlines()[0]}") from None
+        self.data = mujoco.MjData(self.model)
+        body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "robot")
+        if body < 0 or self.model.body_mocapid[body] < 0:
+            raise UserError(f"scene {path} has no mocap body named 'robot'")
+        self._mocap = int(self.model.body_mocapid[body])
+        self.views = views
+        self._cameras = {}
+        for view in views:
+            name = VIEW_CAMERAS.get(view, view)
+            cam = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, name)
+            if cam < 0:
+                raise UserError(f"scene {path} has no camera {name} for view {view}")
+            self._cameras[view] = cam
+        target = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, target_body)
+        self.target_body = target
+        self._target_geoms = np.flatnonzero(self.model.geom_bodyid == target) if target >= 0 else np.array([], int)
+        height, width = image_size
+        self.image_size = (height, width)
+        try:
+            self._renderer = mujoco.Renderer(self.model, height=height, width=width)
+        except Exception as exc:  # EGL or GL missing
+            raise UserError(
+                f"MuJoCo cannot render offscreen ({type(exc).__name__}: {exc}): install the Debian "
+                "packages libegl1 libegl-mesa0 libgl1-mesa-dri and keep MUJOCO_GL=egl"
+            ) from None
+
+    def set_pose(self, x: float, y: float, yaw: float) -> None:
+        self.data.mocap_pos[self._mocap] = (x, y, 0.0)
+        self.data.mocap_quat[self._mocap] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        self._mujoco.mj_kinematics(self.model, self.data)
+        self._mujoco.mj_camlight(self.model, self.data)
+
+    def render(self, x: float, y: float, yaw: float) -> dict[str, np.ndarray]:
+        """RGB uint8 (H, W, 3) image of each view at the pose."""
+        self.set_pose(x, y, yaw)
+        images = {}
+        for view, cam in self._cameras.items():
+            self._renderer.update_scene(self.data, camera=cam)
+            images[view] = self._renderer.render().copy()
+        return images
+
+    def body_pose(self, name: str) -> tuple[float, float, float]:
+        """Planar pose (x, y, yaw) of a body as the scene places it."""
+        mujoco = self._mujoco
+        body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
+        if body < 0:
+            raise UserError(f"the scene has no body {name!r}")
+        mujoco.mj_kinematics(self.model, self.data)
+        x, y = self.data.xpos[body][:2]
+        w, _, _, z = self.data.xquat[body]
+        return float(x), float(y), float(2 * math.atan2(z, w))
+
+    def target_mask(self, view: str, x: float, y: float, yaw: float) -> np.ndarray:
+        """Boolean mask of the target's pixels in one view at a pose (MuJoCo segmentation)."""
+        mujoco = self._mujoco
+        self.set_pose(x, y, yaw)
+        self._renderer.enable_segmentation_rendering()
+        try:
+            self._renderer.update_scene(self.data, camera=self._cameras[view])
+            seg = self._renderer.render()
+        finally:
+            self._renderer.disable_segmentation_rendering()
+        return (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & np.isin(seg[..., 0], self._target_geoms)
+
+    def close(self) -> None:
+        self._renderer.close()

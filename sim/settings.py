@@ -1,0 +1,54 @@
+"""The simulation side's tunable numbers; the defaults live in ``configs/sim.yaml``.
+
+``lm-eval`` and ``lm-collect`` run the robot side's loop, so their settings are the runtime's
+(``configs/runtime.yaml``) plus the demonstration expert and the scoring (``configs/sim.yaml``),
+in one tree: ``--set loop.rate_hz=...`` and ``--set expert.deadband_m=...`` both work.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from configs import default_config_path
+from configs.loader import load_config
+from runtime.settings import RuntimeConfig
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    # The expert moves along an axis while the goal is further than this (m) along it.
+    deadband_m: float = 0.05
+    # ... and turns while the heading error exceeds this (deg).
+    deadband_deg: float = 4.0
+
+    def __post_init__(self) -> None:
+        if self.deadband_m <= 0 or self.deadband_deg <= 0:
+            raise ValueError("expert dead-bands must be positive")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    # SR/OSR distance threshold (m): the relaxed translation tolerance.
+    success_radius_m: float = 0.30
+    # Wait after an episode before reading the final pose (s): the last command's TTL.
+    settle_s: float = 0.7
+    # Seconds to wait for the robot to report the reset pose and fresh frames.
+    reset_timeout_s: float = 5.0
+
+
+@dataclass(frozen=True)
+class SimConfig(RuntimeConfig):
+    """The runtime's settings with the expert's and the evaluation's."""
+
+    expert: ExpertConfig = field(default_factory=ExpertConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+
+#: The shipped defaults files of ``SimConfig``, merged in this order.
+DEFAULTS = ("runtime", "sim")
+
+
+def load_sim_config(user_file: str | Path | None = None, overrides: list[str] | None = None) -> SimConfig:
+    """configs/runtime.yaml and configs/sim.yaml, a user file over them, then ``--set`` overrides."""
+    return load_config(SimConfig, [default_config_path(name) for name in DEFAULTS], user_file, overrides)

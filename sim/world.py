@@ -1,0 +1,118 @@
+"""Evaluation worlds: a scene, its target object, the goal pose, and the thesis' start grids.
+
+A world is a YAML file (``sim/worlds/map1.yaml`` ... ``map5.yaml``) that names a
+MuJoCo scene, the target body and the prompt, where the target stands, and how far in front of
+it the goal pose is. Copy one and edit it to make a new world.
+
+Start poses follow the thesis' parametrisation around the goal pose: radius R (m) from the goal
+position, approach angle A (deg) from the target's front direction (0 = straight out from the
+seat, +-90 = to its sides), and heading O (deg) relative to the goal heading.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+from configs.loader import read_yaml
+from configs.errors import UserError
+
+TRAIN_GRID = {"R": (0.3, 0.45, 0.6, 0.9, 1.2), "A": tuple(range(-90, 91, 15)), "O": tuple(range(-150, 151, 30))}
+TEST_GRID = {"R": (0.5, 1.0), "A": (-80, -50, -25, 0, 25, 50, 80), "O": (-135, -90, -45, 0, 45, 90, 135)}
+WORLD_NAMES = ("map1", "map2", "map3", "map4", "map5")
+
+
+@dataclass(frozen=True)
+class Start:
+    radius_m: float
+    approach_deg: float
+    heading_deg: float
+    pose: tuple[float, float, float]
+
+    @property
+    def label(self) -> str:
+        return f"R{self.radius_m:g}_A{self.approach_deg:+g}_O{self.heading_deg:+g}"
+
+
+@dataclass(frozen=True)
+class World:
+    name: str
+    path: Path
+    scene: Path
+    target_body: str
+    prompt: str
+    target_pose: tuple[float, float, float] | None
+    goal_distance_m: float
+    starts_grid: str
+
+    def goal_pose(self, target: tuple[float, float, float]) -> tuple[float, float, float]:
+        """``goal_distance_m`` in front of the target's seat, facing it."""
+        x, y, yaw = target
+        gx, gy = x + self.goal_distance_m * math.cos(yaw), y + self.goal_distance_m * math.sin(yaw)
+        return gx, gy, math.atan2(math.sin(yaw + math.pi), math.cos(yaw + math.pi))
+
+    def starts(self, goal: tuple[float, float, float], grid: str | None = None) -> list[Start]:
+        """The thesis' start poses around ``goal`` (``train``: 715, ``test``: 98)."""
+        grid = grid or self.starts_grid
+        if grid not in ("train", "test"):
+            raise UserError(f"start grid {grid!r} must be train or test")
+        params = TRAIN_GRID if grid == "train" else TEST_GRID
+        gx, gy, gyaw = goal
+        front = gyaw + math.pi  # from the goal pose, away from the target
+        out = []
+        for r, a, o in itertools.product(params["R"], params["A"], params["O"]):
+            angle = front + math.radians(a)
+            yaw = gyaw + math.radians(o)
+            pose = (gx + r * math.cos(angle), gy + r * math.sin(angle), math.atan2(math.sin(yaw), math.cos(yaw)))
+            out.append(Start(r, a, o, pose))
+        return out
+
+
+def world_path(name_or_path: str) -> Path:
+    if name_or_path.lower().replace(" ", "") in WORLD_NAMES:
+        return Path(str(resources.files("sim") / "worlds" / f"{name_or_path.lower().replace(' ', '')}.yaml"))
+    path = Path(name_or_path)
+    if not path.is_file():
+        raise UserError(f"world {name_or_path!r} is neither one of {', '.join(WORLD_NAMES)} nor a world file")
+    return path
+
+
+def load_world(name_or_path: str) -> World:
+    path = world_path(name_or_path)
+    data = read_yaml(path)
+    try:
+        target = data["target"]
+        pose = data.get("target_pose")
+        return World(
+            name=str(data.get("name", path.stem)), path=path, scene=(path.parent / data["scene"]).resolve(),
+            target_body=str(target["body"]), prompt=str(target.get("prompt", "")),
+            target_pose=tuple(float(v) for v in pose) if pose else None,
+            goal_distance_m=float(data.get("goal_distance_m", 1.0)), starts_grid=str(data.get("starts", "test")),
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise UserError(f"world file {path} is incomplete ({type(exc).__name__}: {exc}): see sim/worlds/map1.yaml") from None
+
+
+def spread(starts: list, count: int | None) -> list:
+    """``count`` starts balanced over the grid's radii, approach angles and headings.
+
+    The grid is ordered radius x approach x heading, so taking every k-th start can land on one
+    heading only (k = 7 picks only the starts facing away). Each pick is instead the start whose
+    radius, approach and heading have been used least so far (grid order breaks ties), and the
+    picks come back in grid order: any 7 of the 98 test starts cover all 7 headings and angles.
+    """
+    if not count or count >= len(starts):
+        return starts
+    uses: dict[tuple[str, float], int] = {}
+    keys = [(("R", s.radius_m), ("A", s.approach_deg), ("O", s.heading_deg)) for s in starts]
+    chosen: set[int] = set()
+    for _ in range(count):
+        best = min((i for i in range(len(starts)) if i not in chosen),
+                   key=lambda i: (sum(uses.get(k, 0) for k in keys[i]), i))
+        chosen.add(best)
+        for k in keys[best]:
+            uses[k] = uses.get(k, 0) + 1
+    return [starts[i] for i in sorted(chosen)]

@@ -1,0 +1,102 @@
+"""``lm-bench``: the four ways of stepping a policy, timed and compared on the same frames."""
+
+import json
+import re
+
+import pytest
+
+from bench.lm_bench import agreement, authors_views, main, time_interleaved
+
+
+@pytest.mark.slow  # exports and quantizes a bundle, then times six ways
+def test_lm_bench_times_and_compares_the_four_ways(capsys, resnet_checkpoint, images_dir, tmp_path):
+    out_json = tmp_path / "bench.json"
+    code = main([str(resnet_checkpoint), "--sizes", "64", "--frames", str(images_dir), "--samples", "8",
+                 "--steps", "20", "--json", str(out_json), "-q"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    result = json.loads(out_json.read_text())
+    rows = {row["key"]: row for row in result["rows"]}
+    assert {"a", "b", "c", "d", "c2", "d2", "d3"} <= set(rows)  # the step graph, encoder + head (2), no fallback (3)
+    assert "step + goal graphs" in rows["d"]["name"] and rows["d2"]["name"].endswith("encoder + head")
+    assert rows["d3"]["name"].endswith("no fp32 fallback") and rows["d3"]["fallback_rate"] is None
+    assert 0 <= rows["d"]["fallback_rate"] <= 1 and "fp32 fallback on" in rows["d"]["note"]
+    if rows["d"]["fallback_rate"] == 0:  # no near tie among the samples: int8 alone is the same bundle
+        assert rows["d3"]["agreement_with_b"] == rows["d"]["agreement_with_b"]
+    assert rows["a"]["speedup_vs_a"] == 1.0
+    for key in "abcd":
+        assert 0 < rows[key]["median_ms"] <= rows[key]["p99_ms"]
+    for key in ("c", "d", "c2", "d2", "d3"):
+        assert set(rows[key]["agreement_with_b"]) == {"x", "y", "yaw", "all_three"}
+        assert rows[key]["provider"] == "CPUExecutionProvider"
+    assert rows["d"]["agreement_with_b"]["all_three"] >= 0.75 and rows["c"]["agreement_with_b"]["all_three"] == 1.0
+    assert rows["d2"]["agreement_with_b"] == rows["d"]["agreement_with_b"]  # the same int8 encoder either way
+    assert result["int8"]["64"]["int8_checks"]["passed"]
+    assert result["stepped_samples"] == 4 and result["steps"] == 20 and result["rounds"] == 4
+    assert re.search(r"^   64 \(d\) +bundle int8", captured.out, re.M) and "vs (a)" in captured.out
+
+
+def test_too_few_steps_for_a_p99_are_refused(capsys):
+    code = main(["--steps", "5"])
+    err = capsys.readouterr().err
+    assert code == 2 and "at least 20 timed steps" in err and "Traceback" not in err
+
+
+def test_a_negative_fine_tuning_is_refused_before_any_work(capsys):
+    code = main(["--finetune-epochs", "-1"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--finetune-epochs -1: 0 (weights as rounded) or more" in err and "Traceback" not in err
+
+
+def test_the_ways_are_timed_in_alternating_rounds_so_a_slowdown_hits_them_alike(capsys):
+    calls = []
+
+    def way(name):
+        return lambda index: calls.append((name, index))
+
+    times = time_interleaved({"a": way("a"), "b": way("b")}, count=3, warmup=2, timed=6, rounds=3)
+    assert {key: len(t) for key, t in times.items()} == {"a": 6, "b": 6}
+    warm, rounds = calls[:4], calls[4:]
+    assert warm == [("a", 0), ("a", 1), ("b", 0), ("b", 1)]
+    # per round: one untimed call, then two timed ones, way after way; samples cycle on
+    assert [name for name, _ in rounds] == ["a"] * 3 + ["b"] * 3 + ["a"] * 3 + ["b"] * 3 + ["a"] * 3 + ["b"] * 3
+    assert [index for name, index in rounds if name == "a"] == [0, 0, 1, 2, 2, 0, 1, 1, 2]
+    code = main(["--steps", "20", "--rounds", "21"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--rounds 21: between 1 and --steps (20)" in err and "Traceback" not in err
+
+
+def test_the_authors_preprocessing_resizes_to_640x480_then_crops_the_centre():
+    import numpy as np
+
+    image = np.zeros((240, 320, 3), np.uint8)
+    image[:, 150:170] = 255  # a bright column at the centre survives the crop
+    views = authors_views({"front": image}, ("front",), 224)
+    assert tuple(views.shape) == (1, 1, 3, 224, 224)
+    assert float(views.max()) <= 1.0 and float(views[0, 0, :, :, 112].mean()) > 0.9
+    assert float(views[0, 0, :, :, 0].mean()) < 0.05
+
+
+def test_agreement_counts_heads_and_whole_actions():
+    got = agreement([(1, 1, 1), (0, 1, 2)], [(1, 1, 1), (0, 2, 2)])
+    assert got == {"x": 1.0, "y": 0.5, "yaw": 1.0, "all_three": 0.5}
+
+
+def test_more_frame_sets_than_test_starts_lie_on_the_way_to_the_goal():
+    import math
+
+    from sim.world import load_world
+    from bench.lm_bench import approach_poses
+
+    world = load_world("map2")
+    goal = world.goal_pose(world.target_pose or (1.0, 0.0, 0.0))
+    starts = world.starts(goal, "test")
+    assert len(approach_poses(starts, goal, 7)) == 7
+    poses = approach_poses(starts, goal, len(starts) + 50)
+    assert len(poses) == len(starts) + 50 and poses[:len(starts)] == [s.pose for s in starts]
+    for k, (x, y, _) in enumerate(poses[len(starts):]):
+        sx, sy, _ = starts[k % len(starts)].pose
+        # on the segment from its start to the goal: the two parts add up to the whole
+        whole = math.dist((sx, sy), goal[:2])
+        assert math.isclose(math.dist((sx, sy), (x, y)) + math.dist((x, y), goal[:2]), whole, abs_tol=1e-9)
+        assert 0 < math.dist((x, y), goal[:2]) < whole

@@ -1,0 +1,52 @@
+"""``lm-run`` in-process: what it refuses before anything moves, and how it finds its model."""
+
+import numpy as np
+import pytest
+
+from runtime.cli import main
+from runtime.default_model import DEFAULT_NAME, cache_dir, default_bundle
+from runtime.goal import load_goal_dir, save_goal_dir
+from runtime.manifest import MANIFEST_NAME
+
+
+def one_line_error(capsys, code, fragment):
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.startswith("lm-run: error:")]
+    assert code == 2 and len(lines) == 1 and fragment in lines[0], err
+    assert "Traceback" not in err
+
+
+def test_a_missing_bundle_is_one_line(capsys, tmp_path):
+    one_line_error(capsys, main(["--mock", "--model", str(tmp_path / "nope"), "-q"]), "does not exist")
+
+
+def test_a_malformed_setting_is_refused_before_the_bundle_is_read(capsys, tmp_path):
+    one_line_error(capsys, main(["--mock", "--model", str(tmp_path / "nope"), "--set", "loop.rate_hz=fast"]),
+                   "loop.rate_hz must be a number")
+
+
+def test_spot_needs_a_goal_and_a_recorded_goal_with_the_mock_needs_a_running_mock(capsys, tiny_bundle, tmp_path):
+    one_line_error(capsys, main(["--robot", "spot", "--hostname", "h", "--model", str(tiny_bundle), "-q"]),
+                   "needs --goal DIR")
+    one_line_error(capsys, main(["--mock", "--record-goal", str(tmp_path / "g"), "-q"]), "pass --connect ENDPOINT")
+
+
+def test_a_goal_set_round_trips_through_its_directory_and_names_a_missing_view(tmp_path):
+    rng = np.random.default_rng(0)
+    images = {v: rng.integers(0, 256, (8, 12, 3), dtype=np.uint8) for v in ("front", "left")}
+    save_goal_dir(images, tmp_path / "goal")
+    loaded = load_goal_dir(tmp_path / "goal", ("front", "left"))
+    assert all(np.array_equal(loaded[v], images[v]) for v in images)  # PNG: lossless, RGB kept
+    with pytest.raises(Exception, match="no image for view 'back'"):
+        load_goal_dir(tmp_path / "goal", ("front", "back"))
+    with pytest.raises(Exception, match="record one with --record-goal"):
+        load_goal_dir(tmp_path / "missing", ("front",))
+
+
+def test_the_default_bundle_is_taken_from_the_cache_when_it_is_there(monkeypatch, tmp_path):
+    monkeypatch.setenv("LASTMETER_CACHE", str(tmp_path))
+    assert cache_dir() == tmp_path
+    (tmp_path / DEFAULT_NAME).mkdir()
+    (tmp_path / DEFAULT_NAME / MANIFEST_NAME).write_text("{}")
+    said = []
+    assert default_bundle(log=said.append) == tmp_path / DEFAULT_NAME and said == []  # nothing exported

@@ -1,0 +1,51 @@
+"""lm-eval's report and plots, its refusals, and lm-collect recording a demonstration in-process."""
+
+import json
+
+import pytest
+
+from runtime.recording import read_episode
+from sim.collect import main as collect_main
+from sim.eval_cli import main as eval_main
+from sim.evaluate import EpisodeRecord, evaluation_report
+from sim.metrics import score_episode
+from sim.plots import plot_report
+from sim.world import Start
+
+
+def record(final, goal=(0.0, 0.0, 0.0)):
+    start = Start(0.5, 0.0, 45.0, (0.5, 0.0, 0.8))
+    path = [start.pose, final]
+    return EpisodeRecord(start, "reached", "goal_reached: 2 consecutive stop decisions", 12, 2.4, path, final,
+                         score_episode(path, goal), com_px={"front_com_px": [320.0, 240.0],
+                                                            "goal_front_com_px": [330.0, 250.0]})
+
+
+def test_the_report_summarises_and_the_plots_are_written(tmp_path):
+    report = evaluation_report("MAP 2", "bundles/x", [record((0.05, 0.0, 0.01)), record((0.6, 0.0, 0.0))],
+                               (0.0, 0.0, 0.0), {"target_pose": [1.2, 0.0, 3.14]})
+    assert report["summary"]["relaxed_pct"] == 50.0 and report["mean_steps"] == 12
+    json.dumps(report)  # what lm-eval writes
+    paths = plot_report(report, tmp_path)
+    assert [p.name for p in paths] == ["trajectories.png", "com.png"] and all(p.stat().st_size > 1000 for p in paths)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--world", "nowhere", "--expert"], "neither one of map1"),
+    (["--world", "map2", "--expert", "--set", "expert.deadband_m=0"], "dead-bands must be positive"),
+    (["--world", "map2", "--model", "no/such/bundle"], "does not exist"),
+])
+def test_lm_eval_refuses_bad_input_before_starting_a_mock(capsys, argv, message):
+    assert eval_main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+def test_lm_collect_records_an_expert_demonstration(tmp_path, capsys):
+    out = tmp_path / "demos"
+    assert collect_main(["--world", "map1", "--episodes", "1", "--image-size", "32x32", "--out", str(out)]) == 0
+    index = json.loads((out / "index.json").read_text())
+    assert index["episodes"][0]["reached"] and index["image_size"] == [32, 32]
+    episode = read_episode(out / index["episodes"][0]["file"])
+    assert len(episode.steps) == index["steps"] and episode.classes[-1] == (1, 1, 1) and len(episode.goal) == 4
+    assert "recorded 1 episodes" in capsys.readouterr().out

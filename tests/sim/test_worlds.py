@@ -1,0 +1,60 @@
+import math
+
+import numpy as np
+import pytest
+
+from sim.scene import SceneRenderer
+from sim.world import WORLD_NAMES, load_world
+from configs.errors import UserError
+
+
+def test_the_training_grid_has_the_thesis_715_starts_and_the_test_grid_98():
+    world = load_world("map1")
+    goal = (0.3, 0.0, 0.0)
+    assert len(world.starts(goal, "train")) == 715
+    test = world.starts(goal, "test")
+    assert len(test) == 98
+    assert {s.radius_m for s in test} == {0.5, 1.0}
+
+
+def test_starts_lie_at_radius_r_and_heading_o_from_the_goal():
+    world = load_world("map2")
+    goal = (0.3, 0.0, 0.0)
+    for start in world.starts(goal, "test"):
+        x, y, yaw = start.pose
+        assert math.hypot(x - goal[0], y - goal[1]) == pytest.approx(start.radius_m)
+        assert math.degrees(math.atan2(math.sin(yaw), math.cos(yaw))) == pytest.approx(
+            (start.heading_deg + 180) % 360 - 180)
+    straight_back = next(s for s in world.starts(goal, "test") if s.approach_deg == 0)
+    assert straight_back.pose[0] < goal[0]  # A = 0: further out from the chair's seat
+
+
+@pytest.mark.parametrize("name", WORLD_NAMES)
+def test_every_world_sees_its_target_from_the_goal_pose(name):
+    world = load_world(name)
+    placed = {world.target_body: world.target_pose} if world.target_pose else None
+    renderer = SceneRenderer(world.scene, (96, 96), body_poses=placed, target_body=world.target_body)
+    try:
+        target = renderer.body_pose(world.target_body)
+        goal = world.goal_pose(target)
+        assert math.hypot(goal[0] - target[0], goal[1] - target[1]) == pytest.approx(world.goal_distance_m)
+        mask = renderer.target_mask("front", *goal)
+        assert mask.mean() > 0.05  # the target fills a good part of the goal front view
+        ys, xs = np.nonzero(mask)
+        assert abs(xs.mean() - 48) < 10  # centred: the goal pose faces the target
+        assert not renderer.target_mask("back", *goal).any()
+    finally:
+        renderer.close()
+
+
+def test_map3_moves_the_chair_and_map5_changes_it():
+    base = load_world("map1")
+    moved = load_world("map3")
+    assert moved.scene == base.scene and moved.target_pose == (-0.6, 2.0, -1.0)
+    assert load_world("map5").prompt == "blue chair" and load_world("map5").scene != base.scene
+    assert load_world("map4").scene.name == "office.xml"
+
+
+def test_an_unknown_world_is_named(tmp_path):
+    with pytest.raises(UserError, match="map1"):
+        load_world("map9")
