@@ -61,8 +61,21 @@ def linked(tmp_path):
         peer.close()
 
 
+def routed(peer, driver) -> bool:
+    """Publish a first frame per camera until the driver has them all: a put made before the
+    driver's subscriptions reached the peer is lost, as on any Zenoh link."""
+    def arrived() -> bool:
+        for view in VIEWS:
+            peer.publish(view, 1, 1000.0)
+        time.sleep(0.05)
+        return set(driver.latest_frames().frames) == set(VIEWS)
+
+    return wait_for(arrived)
+
+
 def test_the_newest_frame_of_each_camera_arrives_and_a_corrupt_one_is_named(linked):
     peer, driver = linked
+    assert routed(peer, driver)
     for value in (10, 20):  # only the newest of a burst is kept
         for view in VIEWS:
             peer.publish(view, value, 1000.0 + value)

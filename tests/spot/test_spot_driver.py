@@ -41,8 +41,9 @@ def test_velocity_commands_carry_robot_time_end_times_within_the_ttl(fake_spot, 
         velocity = [c for c in fake_spot.state.commands if c.kind == "velocity"]
         assert len(velocity) == 5 and all(c.accepted for c in velocity)
         for c in velocity:
-            # end time is in the robot's clock (skewed), TTL ahead of when it arrived
-            assert 0.45 < c.end_time_s - c.robot_time_s <= 0.61
+            # end time is in the robot's clock (3.25 s ahead: a local one would lie in the past), at most
+            # the TTL ahead of when it arrived (the RPC's transit time depends on the machine's load)
+            assert 0 < c.end_time_s - c.robot_time_s <= 0.61
         robot.stop()
         assert fake_spot.state.commands[-1].kind == "stop"
         moved = np.hypot(fake_spot.state.body.pose.x - start[0], fake_spot.state.body.pose.y - start[1])

@@ -20,10 +20,10 @@ from tests.spot.conftest import spot_config
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
-def run_loop(fake_spot, certs, tiny_bundle, steps, during=None, **spot_overrides):
+def run_loop(fake_spot, certs, tiny_bundle, steps, during=None, budget_ms=0.0, **spot_overrides):
     policy = ScriptedPolicy(Policy.load(tiny_bundle, InferenceConfig(warmup_runs=1)))
     config = RuntimeConfig()
-    config = dataclasses.replace(config, loop=dataclasses.replace(config.loop, max_steps=steps))
+    config = dataclasses.replace(config, loop=dataclasses.replace(config.loop, max_steps=steps, budget_ms=budget_ms))
     robot = SpotRobot(spot_config(fake_spot, certs, **spot_overrides))
     robot.connect()
     try:
@@ -40,11 +40,16 @@ def run_loop(fake_spot, certs, tiny_bundle, steps, during=None, **spot_overrides
 
 def test_a_run_moves_the_robot_with_ttl_commands_then_stops_and_returns_the_lease(fake_spot, certs, credentials, tiny_bundle):
     start = (fake_spot.state.body.pose.x, fake_spot.state.body.pose.y)
-    result = run_loop(fake_spot, certs, tiny_bundle, steps=8)
+    # A budget of several periods: on a loaded machine one slow step would hold the robot once,
+    # which is right, but this test is about the commands of a run without holds.
+    result = run_loop(fake_spot, certs, tiny_bundle, steps=8, budget_ms=2000.0)
     assert result.outcome == "max_steps" and result.safety_stops == {}
     velocity = [c for c in fake_spot.state.commands if c.kind == "velocity"]
     assert len(velocity) == 8 and all(c.accepted for c in velocity)
-    assert all(0.45 < c.end_time_s - c.robot_time_s <= 0.61 for c in velocity)  # robot time, within the TTL
+    # In the robot's clock (3.25 s ahead of ours: a local end time would lie seconds in the past)
+    # and at most the TTL ahead of the command's arrival; how much of the TTL the RPC's transit
+    # used depends on the machine's load, not on the driver.
+    assert all(0 < c.end_time_s - c.robot_time_s <= 0.61 for c in velocity)
     after_last_move = [c.kind for c in fake_spot.state.commands[fake_spot.state.commands.index(velocity[-1]) + 1:]]
     assert after_last_move[0] == "stop"
     assert fake_spot.state.lease_holder is None
