@@ -184,9 +184,10 @@ def load_config(
 
 
 def to_dict(obj: Any) -> Any:
-    """A dataclass tree as plain dicts and lists (tuples become lists), for JSON and YAML."""
+    """A dataclass tree as plain dicts and lists (tuples become lists), for JSON and YAML; fields
+    that are not constructor arguments (caches, derived state) are left out."""
     if dataclasses.is_dataclass(obj):
-        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.init}
     if isinstance(obj, (list, tuple)):
         return [to_dict(v) for v in obj]
     if isinstance(obj, dict):

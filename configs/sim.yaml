@@ -14,3 +14,17 @@ eval:
   settle_s: 0.7
   # Seconds to wait for the mock to report the reset pose and fresh frames.
   reset_timeout_s: 5.0
+
+mask_noise:
+  # Imperfect masks (sim/mask_noise.py): lm-eval --mask-noise turns them on in the mock's masks;
+  # lm-train --recipe object-centric trains on them.
+  enabled: false
+  # Each view's mask eroded (negative) or dilated by up to this many pixels.
+  max_morph_px: 3
+  # Chance that a view's mask is dropped (the target "not found" there).
+  drop_view_p: 0.1
+  # Chance that a view gains a false blob, and the blob's largest radius (pixels).
+  false_blob_p: 0.1
+  false_blob_max_px: 12
+  # Seed of the noise.
+  seed: 0

@@ -19,3 +19,34 @@ token_noise: 0.0
 int8_noise: 0.0
 int8_noise_calibrate: 40
 int8_noise_samples: 300
+
+# lm-train --recipe object-centric -o OUT.pt (training/recipe.py): randomised collection, training,
+# DAgger rounds, selection on held-out randomised worlds. Never touches MAPs 2-5.
+recipe:
+  # Expert episodes before the first training, and the share of them in MAP 1 (the training room).
+  episodes: 360
+  map1_share: 0.2
+  # DAgger rounds, the episodes each rolls the current head out in, and the chance a step that
+  # the expert acts instead of the head.
+  dagger_rounds: 2
+  dagger_episodes: 160
+  dagger_beta: 0.3
+  # Chance a step of a random action burst (recovery states), and its longest length in steps.
+  perturb_p: 0.06
+  perturb_steps: 4
+  # Share of the episodes whose masks get the mask_noise of configs/sim.yaml.
+  noise_share: 0.5
+  # Starts up to this far from the goal (m), and the longest episode (steps).
+  start_radius_m: 1.4
+  max_steps: 160
+  # Held-out randomised worlds for the closed-loop checkpoint selection.
+  holdout_worlds: 60
+  # Epochs of the first training and of each round's retraining; batch size and Adam's rate.
+  epochs: 12
+  round_epochs: 6
+  batch_size: 256
+  lr: 5.0e-4
+  # Size (height, width) of the rendered masks, and worker processes.
+  image_size: [224, 224]
+  workers: 2
+  seed: 0

@@ -122,10 +122,11 @@ class MockRobot(ZenohRobot):
     """``lm-mock-robot`` in a process of its own, driven over Zenoh on loopback; ``close`` stops it."""
 
     def __init__(self, zenoh: ZenohConfig, mock: MockConfig, cameras: tuple[str, ...], world: str = "map1",
-                 target_masks: bool = False, say: Callable[[str], None] = lambda text: None) -> None:
+                 target_masks: bool = False, say: Callable[[str], None] = lambda text: None,
+                 extra_args: tuple[str, ...] = ()) -> None:
         self.process = MockRobotProcess(robot=zenoh.robot, rate_hz=mock.rate_hz, image_size=mock.image_size,
                                         start_pose=mock.start_pose, world=world,
-                                        extra_args=["--target-masks"] if target_masks else None)
+                                        extra_args=(["--target-masks"] if target_masks else []) + list(extra_args))
         self.say = say
         super().__init__(dataclasses.replace(zenoh, connect=(self.process.endpoint,)), cameras,
                          connect_timeout_s=mock.start_timeout_s)

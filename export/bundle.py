@@ -6,28 +6,21 @@ check passed, so a failed export never leaves a half-written bundle that a robot
 
 from __future__ import annotations
 
-import datetime as dt
-import json
-import os
-import shutil
 from pathlib import Path
 from typing import Any
 
-import onnx
-import onnxruntime
-import torch
 
 from export.calibration import Frames
-from export.graphs import ENCODER_INPUT, ENCODER_OUTPUT, HEAD_OUTPUT, export_encoder, export_head, head_inputs
-from export.parity import ParityReport, check_onnx, check_parity
+from export.graphs import export_encoder, export_head
+from export.manifest import build_manifest, publish, stamp_metadata, staging_dir
+from export.parity import check_onnx, check_parity
 from export.progress import Progress
 from export.settings import ExportConfig
 from export.step_graph import check_step_graphs, has_step_graphs, step_io_names, write_step_graphs
-from policy.config import IMAGENET_MEAN, IMAGENET_STD, PolicyConfig
+from policy.config import PolicyConfig
 from policy.model import NavigationPolicy
 from configs.errors import UserError
-from runtime.manifest import (BUNDLE_FORMAT, ENCODER_FILE, GOAL_FILE, HEAD_FILE, MANIFEST_NAME, STEP_FILE, action_table,
-                              sha256_file)
+from runtime.manifest import (ENCODER_FILE, GOAL_FILE, HEAD_FILE, MANIFEST_NAME, STEP_FILE, sha256_file)
 
 
 PRECISIONS = ("fp32", "int8", "fp16")
@@ -42,90 +35,6 @@ def check_output_dir(out_dir: Path) -> None:
             f"output directory {out_dir} already holds files that are not a model bundle: "
             "choose an empty or new directory"
         )
-
-
-def _io_specs(path: Path) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    model = onnx.load(str(path), load_external_data=False)
-
-    def spec(value: onnx.ValueInfoProto) -> dict[str, Any]:
-        tensor = value.type.tensor_type
-        dims = [d.dim_param if d.dim_param else d.dim_value for d in tensor.shape.dim]
-        return {"name": value.name, "shape": dims, "dtype": onnx.helper.tensor_dtype_to_np_dtype(tensor.elem_type).name}
-
-    return [spec(v) for v in model.graph.input], [spec(v) for v in model.graph.output]
-
-
-def _stamp_metadata(path: Path, role: str, config: PolicyConfig) -> None:
-    """Each graph carries its own contract in ``metadata_props`` as well as in the manifest."""
-    model = onnx.load(str(path))
-    props = {
-        "lastmeter.format": BUNDLE_FORMAT,
-        "lastmeter.role": role,
-        "lastmeter.encoder": config.encoder,
-        "lastmeter.attention": config.attention,
-        "lastmeter.policy_config": json.dumps(config.to_dict(), sort_keys=True),
-    }
-    del model.metadata_props[:]
-    for key, value in props.items():
-        model.metadata_props.append(onnx.StringStringEntryProto(key=key, value=value))
-    onnx.save(model, str(path))
-
-
-def _versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        lastmeter = version("lastmeter")
-    except PackageNotFoundError:
-        lastmeter = "unknown"
-    return {"lastmeter": lastmeter, "torch": torch.__version__, "onnx": onnx.__version__, "onnxruntime": onnxruntime.__version__}
-
-
-def build_manifest(
-    config: PolicyConfig,
-    graphs: dict[str, Path],
-    opset: int,
-    parity: ParityReport,
-    source: dict[str, Any] | None,
-    precision: str = "fp32",
-) -> dict[str, Any]:
-    height, width = config.image_size
-    graph_specs = {}
-    for role, path in graphs.items():
-        inputs, outputs = _io_specs(path)
-        graph_specs[role] = {"file": path.name, "sha256": sha256_file(path), "inputs": inputs, "outputs": outputs}
-    return {
-        "format": BUNDLE_FORMAT,
-        "created": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
-        "encoder": config.encoder,
-        "attention": config.attention,
-        "pooling": config.pooling,
-        "policy_config": config.to_dict(),
-        "views": list(config.views),
-        "input": (
-            {"height": height, "width": width, "channels": 3, "dtype": "uint8", "layout": "NHWC", "color": "RGB"}
-            if config.encoder != "gsam2-head"
-            else {"height": height, "width": width, "channels": 3, "dtype": "float32", "layout": "features"}
-        ),
-        "normalization": {
-            "scale": 1.0 / 255.0,
-            "mean": list(IMAGENET_MEAN),
-            "std": list(IMAGENET_STD),
-            "in_graph": config.encoder != "gsam2-head",
-        },
-        "tokens": {"shape": list(config.token_shape), "dtype": "float32", "layout": "VCHW"},
-        "action": action_table(),
-        "opset": opset,
-        "graphs": graph_specs,
-        "io_names": {
-            "encoder": {"input": ENCODER_INPUT, "output": ENCODER_OUTPUT},
-            "head": {"inputs": list(head_inputs(config)), "output": HEAD_OUTPUT},
-        },
-        "versions": _versions(),
-        "parity": parity.to_dict(),
-        "source": source or {},
-        "precision": precision,
-    }
 
 
 def _export_detector(model: Any, config: PolicyConfig, staging: Path, settings: ExportConfig, progress: Progress,
@@ -211,7 +120,7 @@ def _lower_precision(precision: str, policy: NavigationPolicy, graphs: dict[str,
         target = graphs.get(role, path)  # a new role (the int8 bundle's fp32 fallback) keeps its file
         if path != target or role not in graphs:
             path.replace(target)
-            _stamp_metadata(target, role, config)
+            stamp_metadata(target, role, config)
         final[role] = target
     return final, report
 
@@ -246,11 +155,11 @@ def export_bundle(
     if (sam2 is not None or detector is not None) and config.encoder != "gsam2-head":
         raise UserError(f"SAM2 and the detector belong to gsam2-head policies, not to a {config.encoder} one: "
                         "drop --sam2-dir / --detector-dir")
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    staging = out_dir.parent / f".{out_dir.name}.partial-{os.getpid()}"
-    shutil.rmtree(staging, ignore_errors=True)
-    staging.mkdir()
-    try:
+    if config.encoder == "geometry":
+        from export.geometry import export_geometry_bundle
+
+        return export_geometry_bundle(policy, out_dir, settings, source, progress)
+    with staging_dir(out_dir) as staging:
         policy.eval()
         graphs: dict[str, Path] = {}
         if has_encoder:
@@ -260,7 +169,7 @@ def export_bundle(
             graphs["head"] = export_head(policy, staging / HEAD_FILE, settings.opset)
         with progress.step("checking graphs with onnx.checker (full shape inference)"):
             for role, path in graphs.items():
-                _stamp_metadata(path, role, config)
+                stamp_metadata(path, role, config)
                 check_onnx(path)
         with progress.step(f"comparing onnxruntime with PyTorch on {settings.parity.samples} random inputs"):
             parity = check_parity(policy, graphs.get("encoder"), graphs["head"], settings.parity)
@@ -280,7 +189,7 @@ def export_bundle(
                 step_graphs = write_step_graphs(policy, graphs["encoder"], staging, settings.opset,
                                                 graphs.get("fallback_encoder"))
                 for role, path in step_graphs.items():
-                    _stamp_metadata(path, role, config)
+                    stamp_metadata(path, role, config)
                     check_onnx(path)
                 graphs.update(step_graphs)
                 step_check = check_step_graphs(config, graphs, settings.parity)
@@ -297,7 +206,7 @@ def export_bundle(
             with progress.step(f"exporting SAM2 ({side}x{side}): image encoder and box-prompted mask decoder"):
                 sam2_graphs, sam2_parity = export_sam2(sam2, staging, settings.opset)
             for role, path in sam2_graphs.items():
-                _stamp_metadata(path, role, config)
+                stamp_metadata(path, role, config)
             graphs.update(sam2_graphs)
             progress.note(f"SAM2 max |embedding diff| {sam2_parity.max_abs_embedding_diff:.2e}, "
                           f"min mask IoU {sam2_parity.min_mask_iou:.3f}")
@@ -306,7 +215,7 @@ def export_bundle(
             detector_graphs, entries = _export_detector(detector, config, staging, settings, progress,
                                                         detector_vocab, detector_dir)
             for role, path in detector_graphs.items():
-                _stamp_metadata(path, role, config)
+                stamp_metadata(path, role, config)
             graphs.update(detector_graphs)
             grounding = {**(grounding or {}), **entries}
         with progress.step(f"writing {out_dir}"):
@@ -318,10 +227,5 @@ def export_bundle(
             if step_check is not None:
                 manifest["io_names"].update(step_io_names(config))
                 manifest["parity"]["step_max_abs_logit_diff"] = step_check
-            (staging / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2) + "\n")
-            if out_dir.exists():
-                shutil.rmtree(out_dir)  # a previous bundle, checked by check_output_dir
-            staging.rename(out_dir)
+            publish(staging, out_dir, manifest)  # replaces a previous bundle, checked by check_output_dir
         return manifest
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)

@@ -135,8 +135,11 @@ def run(args: argparse.Namespace) -> int:
               f"{quantization['all_three_agreement']:.1%} on {quantization['samples']} held-out samples{fallback}, "
               f"median step {quantization['latency_ms'][args.precision]:.1f} ms vs fp32 "
               f"{quantization['latency_ms']['fp32']:.1f} ms")
+    architecture = (f"object geometry ({config.geometry.size} features a side, spec version {config.geometry.version})"
+                    if config.encoder == "geometry" else
+                    f"{config.encoder}-{config.attention} ({config.pooling} pooling) at {config.image_size[0]}x{config.image_size[1]}")
     print(
-        f"wrote {out_dir} ({args.precision}): {config.encoder}-{config.attention} ({config.pooling} pooling) at {config.image_size[0]}x{config.image_size[1]}, "
+        f"wrote {out_dir} ({args.precision}): {architecture}, "
         f"graphs {', '.join(spec['file'] for spec in manifest['graphs'].values())}, "
         f"parity max |logit diff| {parity['max_abs_logit_diff']:.1e} on {parity['samples']} inputs"
     )

@@ -112,7 +112,7 @@ def load_checkpoint(
             flag = "--resnet-weights PATH" if config.encoder == "resnet18" else "--dinov2-dir PATH"
             raise UserError(f"{path} does not carry the {config.encoder} encoder weights: pass {flag}")
         state = {**{k: v for k, v in expected.items() if k.startswith("encoder.")}, **state}
-    state = {**{k: expected[k] for k in OPTIONAL_KEYS if k not in state}, **state}
+    state = {**{k: expected[k] for k in OPTIONAL_KEYS if k in expected and k not in state}, **state}
     missing = [k for k in expected if k not in state]
     unexpected = [k for k in state if k not in expected]
     if missing or unexpected:

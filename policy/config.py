@@ -7,9 +7,10 @@ from typing import Any, Literal
 
 from configs.loader import build_dataclass, to_dict
 from drivers.base import VIEWS
+from runtime.geometry import GeometrySpec
 from configs.errors import UserError
 
-ENCODERS = ("resnet18", "dinov2-s", "gsam2-head")
+ENCODERS = ("resnet18", "dinov2-s", "gsam2-head", "geometry")
 ATTENTIONS = ("uni", "bi")
 POOLINGS = ("panorama", "view")
 DETECTORS = ("grounding-dino", "owlv2")
@@ -17,7 +18,7 @@ DETECTORS = ("grounding-dino", "owlv2")
 BOX_FEATURES = 5
 
 #: Channels of each encoder's tokens.
-ENCODER_CHANNELS = {"resnet18": 512, "dinov2-s": 384, "gsam2-head": 256}
+ENCODER_CHANNELS = {"resnet18": 512, "dinov2-s": 384, "gsam2-head": 256, "geometry": 0}
 #: ImageNet statistics, which both ResNet18 and DINOv2 were trained with.
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -33,7 +34,9 @@ class PolicyConfig:
 
     # Vision encoder shared by all views: resnet18, dinov2-s, or gsam2-head (the second stage of
     # Grounded SAM2, fed with masked SAM2 features already pooled to a grid).
-    encoder: Literal["resnet18", "dinov2-s", "gsam2-head"] = "resnet18"
+    # geometry: the object-geometry features of the target's masks (runtime/geometry.py), no
+    # image encoder and no attention: current, goal and their difference into the MLP.
+    encoder: Literal["resnet18", "dinov2-s", "gsam2-head", "geometry"] = "resnet18"
     # Cross-attention: "uni" (current queries goal) or "bi" (also goal queries current).
     attention: Literal["uni", "bi"] = "uni"
     # Global average pooling after the attention: over the whole panorama (the thesis), or per
@@ -59,6 +62,8 @@ class PolicyConfig:
     object_box: bool = True
     # gsam2-head: the text-prompted detector whose boxes SAM2 segments (lm-export --detector).
     detector: Literal["grounding-dino", "owlv2"] = "grounding-dino"
+    # geometry: the camera rig and feature layout (stored in the checkpoint and the manifest).
+    geometry: GeometrySpec | None = None
 
     def __post_init__(self) -> None:
         if self.encoder not in ENCODERS:
@@ -87,6 +92,12 @@ class PolicyConfig:
             raise UserError("gsam2_grid must be positive")
         if len(set(self.views)) != len(self.views) or not self.views:
             raise UserError(f"views {self.views} must be a non-empty list of distinct names")
+        if self.encoder == "geometry":
+            if self.geometry is None:
+                raise UserError("a geometry policy needs its camera rig (config.geometry): lm-train --recipe "
+                                "object-centric writes one")
+            if self.geometry.views != tuple(self.views):
+                raise UserError(f"geometry cameras {self.geometry.views} do not match the views {self.views}")
 
     @property
     def channels(self) -> int:
@@ -109,8 +120,10 @@ class PolicyConfig:
         return 1 if self.encoder == "gsam2-head" else len(self.views)
 
     @property
-    def token_shape(self) -> tuple[int, int, int, int]:
-        """Shape (V, C, h, w) of one sample's tokens as the head takes them."""
+    def token_shape(self) -> tuple[int, ...]:
+        """Shape (V, C, h, w) of one sample's tokens as the head takes them; (F,) for geometry."""
+        if self.encoder == "geometry":
+            return (self.geometry.size,)
         h, w = self.feature_grid
         return (self.token_views, self.channels, h, w)
 

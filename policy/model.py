@@ -9,11 +9,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from policy.config import IMAGENET_MEAN, IMAGENET_STD, PolicyConfig
-
-#: Heads of the action output, in order, and what each class means.
-HEADS = ("x", "y", "yaw")
-NUM_CLASSES = 3
-
+from policy.decoder import HEADS, NUM_CLASSES, action_decoder
 
 def panorama_tokens(tokens: torch.Tensor) -> torch.Tensor:
     """(B, V, C, h, w) per-view feature maps -> (B, h * V * w, C) tokens of one panorama.
@@ -61,17 +57,6 @@ class CrossAttention(nn.Module):
             return current_out, goal
         attended_goal, _ = self.goal_to_current(goal, current, current, need_weights=False)
         return current_out, goal + attended_goal
-
-
-def action_decoder(in_features: int, hidden: int, layers: int) -> nn.Sequential:
-    """``layers`` Linear layers with ReLU between them, ending in 3 heads x 3 classes."""
-    modules: list[nn.Module] = []
-    width = in_features
-    for _ in range(layers - 1):
-        modules += [nn.Linear(width, hidden), nn.ReLU(inplace=True)]
-        width = hidden
-    modules.append(nn.Linear(width, len(HEADS) * NUM_CLASSES))
-    return nn.Sequential(*modules)
 
 
 class NavigationPolicy(nn.Module):
@@ -242,6 +227,10 @@ def build_policy(
         from policy.dinov2 import Dinov2Encoder
 
         encoder = Dinov2Encoder(config, pretrained_dir=dinov2_dir)
+    elif config.encoder == "geometry":
+        from policy.geometry_head import GeometryHead
+
+        return GeometryHead(config)  # type: ignore[return-value]
     else:
         encoder = None
     return NavigationPolicy(config, encoder)

@@ -108,7 +108,15 @@ def load_policy(args: argparse.Namespace, config, say):
     from runtime.policy import Policy
 
     model = Path(args.model) if args.model else default_bundle(log=say)
-    if verify_bundle(model).raw.get("grounding"):
+    manifest = verify_bundle(model)
+    if manifest.encoder == "geometry":
+        from runtime.geometry_policy import GeometryPolicy
+
+        policy = GeometryPolicy.load(model, config.inference, config.grounding)
+        say(f"loaded {model} (object geometry, {policy.spec.size} features a side, masks from "
+            f"grounding.source={config.grounding.source}) on {policy.provider}")
+        return model, policy
+    if manifest.raw.get("grounding"):
         from runtime.grounded.policy import GroundedPolicy
 
         policy = GroundedPolicy.load(model, config.inference, config.grounding)

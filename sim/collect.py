@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from configs.errors import run_reporting_errors
+from configs.errors import UserError, run_reporting_errors
 from configs.loader import parse_image_size
 from drivers.base import VIEWS, target_stream
 
@@ -27,10 +27,19 @@ def collect_episode(task) -> dict:
     from sim.expert import classes_to_logits, expert_rollout
     from sim.world import load_world
 
-    world = load_world(world_file)
-    renderer = _renderer(world, image_size)
+    if world_file.startswith(RANDOM_PREFIX):  # a randomised world, made from its seed
+        from sim.procedural import RandomWorld
+
+        seed = int(world_file[len(RANDOM_PREFIX):])
+        renderer = _procedural_renderer(image_size)
+        RandomWorld.sample(seed).apply(renderer)
+        name = f"random world {seed}"
+    else:
+        world = load_world(world_file)
+        renderer = _renderer(world, image_size)
+        name = world.name
     steps, reached = 0, False
-    with EpisodeRecorder(out_path, metadata={"world": world.name, "start": start.label, "goal": json.dumps(goal),
+    with EpisodeRecorder(out_path, metadata={"world": name, "start": start.label, "goal": json.dumps(goal),
                                              "source": "lm-collect expert"}) as recorder:
         recorder.views("goal", renderer.render(*goal), 0.0)
         if target_masks:
@@ -60,6 +69,18 @@ def record_target_masks(recorder, renderer, prefix: str, pose, stamp: float) -> 
 
 
 _RENDERERS: dict = {}
+#: ``--world random``: each episode's world is ``random:<seed>`` (sim/procedural.py).
+RANDOM_PREFIX = "random:"
+
+
+def _procedural_renderer(image_size):
+    key = ("procedural", image_size)
+    if key not in _RENDERERS:
+        from sim.procedural import scene_path
+        from sim.scene import SceneRenderer
+
+        _RENDERERS[key] = SceneRenderer(scene_path(), image_size, VIEWS)
+    return _RENDERERS[key]
 
 
 def _renderer(world, image_size):
@@ -78,7 +99,10 @@ def main(argv: list[str] | None = None) -> int:
     from sim.world import load_world, spread
 
     parser = argparse.ArgumentParser(prog="lm-collect", description=__doc__.splitlines()[0])
-    parser.add_argument("--world", default="map1", help="map1 ... map5 or a world YAML (default map1)")
+    parser.add_argument("--world", default="map1",
+                        help="map1, a world YAML, or random: each episode in a randomised world of its own "
+                             "(sim/procedural.py; MAPs 2-5 are for evaluation only) (default map1)")
+    parser.add_argument("--seed", type=int, default=0, help="--world random: seed of the first world (then +1 each)")
     parser.add_argument("--grid", choices=["train", "test"], default="train")
     parser.add_argument("--episodes", type=int, help="this many starts spread over the grid (default all)")
     parser.add_argument("--out", default="data/map1", help="directory for the episode MCAPs and index.json")
@@ -93,15 +117,23 @@ def main(argv: list[str] | None = None) -> int:
 
     def action() -> int:
         config = load_sim_config(args.config, args.overrides)
-        world = load_world(args.world)
         image_size = parse_image_size(args.image_size)
-        renderer = _renderer(world, image_size)
-        goal = world.goal_pose(renderer.body_pose(world.target_body))
-        starts = spread(world.starts(goal, args.grid), args.episodes)
         out = Path(args.out)
+        if args.world == "random":
+            tasks = random_world_tasks(args, config, image_size, out)
+            world_name, goal = "random worlds", None
+        else:
+            world = load_world(args.world)
+            if world.path.stem in EVALUATION_WORLDS:
+                raise UserError(f"{world.name} is an evaluation world, held out from collection: collect on map1 or "
+                                "--world random")
+            renderer = _renderer(world, image_size)
+            goal = world.goal_pose(renderer.body_pose(world.target_body))
+            starts = spread(world.starts(goal, args.grid), args.episodes)
+            tasks = [(str(world.path), s, goal, config, out / f"episode_{i:04d}_{s.label}.mcap", image_size,
+                      args.max_steps, args.target_masks) for i, s in enumerate(starts)]
+            world_name = world.name
         out.mkdir(parents=True, exist_ok=True)
-        tasks = [(str(world.path), s, goal, config, out / f"episode_{i:04d}_{s.label}.mcap", image_size, args.max_steps,
-                  args.target_masks) for i, s in enumerate(starts)]
         began = time.monotonic()
         results = []
         if args.workers > 1:
@@ -114,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
                 results.append(collect_episode(task))
                 _progress(i, len(tasks), results, began)
         sys.stderr.write("\n")
-        index = {"world": world.name, "goal_pose": list(goal), "grid": args.grid, "image_size": list(image_size),
+        index = {"world": world_name, "goal_pose": list(goal) if goal else None, "grid": args.grid, "image_size": list(image_size),
                  "episodes": results, "steps": sum(r["steps"] for r in results),
                  "wall_time_s": time.monotonic() - began}
         (out / "index.json").write_text(json.dumps(index, indent=2) + "\n")
@@ -123,6 +155,28 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     return run_reporting_errors("lm-collect", action)
+
+
+#: Worlds held out for evaluation: never collected on.
+EVALUATION_WORLDS = ("map2", "map3", "map4", "map5", "map5-same-room")
+
+
+def random_world_tasks(args, config, image_size, out: Path) -> list[tuple]:
+    """One task per randomised world: seed ``--seed + i``, its own goal, one random start around it."""
+    import numpy as np
+
+    from sim.procedural import RandomWorld, random_start
+
+    if not args.episodes:
+        raise UserError("--world random needs --episodes N (one randomised world per episode)")
+    tasks = []
+    for i in range(args.episodes):
+        seed = args.seed + i
+        goal = RandomWorld.sample(seed).goal_pose
+        start = random_start(goal, np.random.default_rng([seed, 23]))
+        tasks.append((f"{RANDOM_PREFIX}{seed}", start, goal, config, out / f"episode_{i:04d}_seed{seed}.mcap",
+                      image_size, args.max_steps, args.target_masks))
+    return tasks
 
 
 def _progress(done: int, total: int, results: list, began: float) -> None:

@@ -29,36 +29,43 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--rate", type=float, help="control rate in Hz (loop.rate_hz), as for lm-run")
     parser.add_argument("--grid", choices=["test", "train"], help="start grid (default: the world's)")
     parser.add_argument("--out", metavar="DIR", help="report.json, trajectories.png, com.png (default eval/<world>-<model>)")
+    parser.add_argument("--mask-noise", action="store_true",
+                        help="with oracle masks: the mock publishes imperfect ones (mask_noise: in configs/sim.yaml)")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="evaluate in this many processes, each with its own mock robot (default 1)")
     parser.add_argument("--config", metavar="FILE", help="YAML file layered over configs/runtime.yaml and sim.yaml")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("-q", "--quiet", action="store_true")
     return parser
 
 
-def run(args: argparse.Namespace) -> int:
+def evaluate_share(args: argparse.Namespace, worker: int = 0, workers: int = 1) -> dict:
+    """Evaluate every ``workers``-th start from the ``worker``-th on one mock robot of its own."""
     from drivers.factory import make_driver
     from runtime.cli import load_policy, startup_check
     from runtime.report import fallback_counts
-    from sim.evaluate import SimLink, evaluation_report, format_table, run_episode
+    from sim.evaluate import SimLink, run_episode
     from sim.expert import ExpertPolicy
-    from sim.plots import plot_report
     from sim.settings import load_sim_config
     from sim.world import load_world, spread
 
-    say = (lambda text: None) if args.quiet else (lambda text: print(f"lm-eval: {text}", file=sys.stderr))
+    prefix = f"[worker {worker + 1}/{workers}] " if workers > 1 else ""
+    say = (lambda text: None) if args.quiet else (lambda text: print(f"lm-eval: {prefix}{text}", file=sys.stderr))
     rate = [f"loop.rate_hz={args.rate}"] if args.rate is not None else []
-    config = load_sim_config(args.config, [*args.overrides, *rate])
+    noise = ["mask_noise.enabled=true"] if args.mask_noise else []
+    config = load_sim_config(args.config, [*args.overrides, *rate, *noise])
     world = load_world(args.world)
     model_name = "expert" if args.expert else str(Path(args.model))
     policy = None if args.expert else load_policy(args, config, say)[1]
     oracle = policy is not None and policy.oracle
+    if args.mask_noise and not oracle:
+        raise UserError("--mask-noise perturbs the oracle masks: evaluate a bundle with --set grounding.source=oracle")
     robot = f"lastmeter/eval-{os.getpid()}"
     config = dataclasses.replace(config, zenoh=dataclasses.replace(config.zenoh, robot=robot))
-    out_dir = Path(args.out) if args.out else Path("eval") / f"{world.path.stem}-{Path(model_name).name}"
     records, rate_check = [], None
-    started = time.monotonic()
+    mock_args = ("--mask-noise", f"--set=mask_noise.seed={config.mask_noise.seed + worker}") if args.mask_noise else ()
     driver = make_driver("mock", config, policy.streams if policy is not None else VIEWS, world=str(world.path),
-                         target_masks=oracle)
+                         target_masks=oracle, mock_args=mock_args)
     link = None
     try:
         try:
@@ -76,25 +83,68 @@ def run(args: argparse.Namespace) -> int:
             rate_check = startup_check(policy, driver, config, say)
             policy.reset_counts()
         starts = spread(world.starts(goal, args.grid), args.episodes)
-        say(f"{world.name}: {len(starts)} starts, goal {tuple(round(v, 2) for v in goal)}, model {model_name}")
-        for index, start in enumerate(starts, 1):
+        mine = list(range(worker, len(starts), workers))
+        say(f"{world.name}: {len(mine)} of {len(starts)} starts, goal {tuple(round(v, 2) for v in goal)}, model {model_name}")
+        for done, index in enumerate(mine, 1):
+            start = starts[index]
             record = run_episode(policy, driver, link, config, start, goal)
-            records.append(record)
-            ok = sum(r.score.relaxed for r in records)
-            say(f"[{index}/{len(starts)}] {start.label}: {record.outcome}, T {record.score.translation_m * 100:.1f} cm, "
-                f"R {record.score.rotation_deg:+.1f} deg, {record.steps} steps; relaxed {ok}/{index}")
+            records.append((index, record))
+            ok = sum(r.score.relaxed for _, r in records)
+            say(f"[{done}/{len(mine)}] {start.label}: {record.outcome}, T {record.score.translation_m * 100:.1f} cm, "
+                f"R {record.score.rotation_deg:+.1f} deg, {record.steps} steps; relaxed {ok}/{done}")
     finally:
         driver.stop()
         driver.close()
         if link is not None:
             link.close()
-    report = evaluation_report(world.name, model_name, records, goal, {
-        "target_pose": info["target_pose"], "world_file": str(world.path), "rate_hz": config.loop.rate_hz,
-        "wall_time_s": time.monotonic() - started, "precision": None if args.expert else policy.manifest.precision,
-        "startup_check": rate_check.to_dict() if rate_check else None,
-        "fallback": None if args.expert else fallback_counts(policy)})
+    return {"records": records, "info": info, "goal": goal, "rate_hz": config.loop.rate_hz,
+            "precision": None if args.expert else policy.manifest.precision,
+            "startup_check": rate_check.to_dict() if rate_check else None,
+            "fallback": None if args.expert else fallback_counts(policy)}
+
+
+def _worker(job: tuple) -> dict:
+    args, worker, workers = job
+    logging.basicConfig(level=logging.ERROR, format="lm-eval: %(levelname)s: %(message)s")
+    return evaluate_share(args, worker, workers)
+
+
+def merged_fallback(parts: list[dict]) -> dict | None:
+    counts = [p["fallback"] for p in parts if p["fallback"]]
+    if not counts:
+        return None
+    return {"margin": counts[0]["margin"], "steps": sum(c["steps"] for c in counts),
+            "fallback_steps": sum(c["fallback_steps"] for c in counts)}
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim.evaluate import evaluation_report, format_table
+    from sim.plots import plot_report
+    from sim.world import load_world
+
+    if args.workers < 1:
+        raise UserError(f"--workers {args.workers}: pass 1 or more")
+    started = time.monotonic()
+    world = load_world(args.world)
+    model_name = "expert" if args.expert else str(Path(args.model))
+    out_dir = Path(args.out) if args.out else Path("eval") / f"{world.path.stem}-{Path(model_name).name}"
+    if args.workers == 1:
+        parts = [evaluate_share(args)]
+    else:
+        import multiprocessing
+
+        with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
+            parts = pool.map(_worker, [(args, w, args.workers) for w in range(args.workers)])
+    records = [record for _, record in sorted((pair for part in parts for pair in part["records"]), key=lambda p: p[0])]
+    head = parts[0]
+    report = evaluation_report(world.name, model_name, records, head["goal"], {
+        "target_pose": head["info"]["target_pose"], "world_file": str(world.path), "rate_hz": head["rate_hz"],
+        "wall_time_s": time.monotonic() - started, "precision": head["precision"],
+        "startup_check": head["startup_check"], "fallback": merged_fallback(parts), "workers": args.workers,
+        "mask_noise": args.mask_noise})
     if report.get("fallback"):
-        say(f"int8 near ties stepped in fp32: {report['fallback']['fallback_steps']} of {report['fallback']['steps']} steps")
+        print(f"lm-eval: int8 near ties stepped in fp32: {report['fallback']['fallback_steps']} of "
+              f"{report['fallback']['steps']} steps", file=sys.stderr)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     plots = plot_report(report, out_dir)

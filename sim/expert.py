@@ -79,12 +79,13 @@ class ExpertPolicy:
         return classes_to_logits(expert_classes(self.pose_source(), self.goal_pose, self.config))
 
 
-def expert_rollout(start: tuple[float, float, float], goal: tuple[float, float, float], config: SimConfig,
-                   max_steps: int = 1000):
-    """The expert driving the mock's kinematics one control period at a time, without transport.
+def rollout(start: tuple[float, float, float], config: SimConfig,
+            decide: Callable[[int, tuple[float, float, float]], tuple[int, int, int]], max_steps: int = 1000):
+    """Any decider driving the mock's kinematics one control period at a time, without transport.
 
-    Yields ``(step, stamp_s, pose, classes, command)`` per decision; ``command`` is None for the
-    decision that ends the episode (``stop_after`` consecutive stops).
+    ``decide(step, pose)`` gives the classes to act on. Yields ``(step, stamp_s, pose, classes,
+    command)`` per decision; ``command`` is None for the decision that ends the episode
+    (``stop_after`` consecutive stops), as the runtime's supervisor ends it.
     """
     body = PlanarBody(Pose(*start))
     period = config.loop.period_s
@@ -93,7 +94,7 @@ def expert_rollout(start: tuple[float, float, float], goal: tuple[float, float, 
     stops = 0
     for step in range(max_steps):
         pose = (body.pose.x, body.pose.y, body.pose.yaw)
-        classes = expert_classes(pose, goal, config.expert)
+        classes = decide(step, pose)
         stops = stops + 1 if classes == STOP_ACTION else 0
         if stops >= config.safety.stop_after:
             yield step, stamp, pose, classes, None
@@ -103,6 +104,12 @@ def expert_rollout(start: tuple[float, float, float], goal: tuple[float, float, 
         body.command(command, stamp, stamp, seq=step + 1)
         stamp += period
         body.advance(stamp)
+
+
+def expert_rollout(start: tuple[float, float, float], goal: tuple[float, float, float], config: SimConfig,
+                   max_steps: int = 1000):
+    """The expert's ``rollout`` from ``start`` to ``goal``."""
+    return rollout(start, config, lambda step, pose: expert_classes(pose, goal, config.expert), max_steps)
 
 
 def simulate_expert(start: tuple[float, float, float], goal: tuple[float, float, float], config: SimConfig,

@@ -31,14 +31,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from configs import default_config_path
 from configs.errors import UserError
-from configs.loader import load_config, parse_image_size
+from configs.loader import parse_image_size
 from drivers.base import VIEWS, target_stream
 from drivers.zenoh_link import CommandMessage, Keys, ZenohConfig, encode_frame, open_session
 from runtime.rate import RateKeeper
-from runtime.settings import RuntimeConfig
 from sim.kinematics import PlanarBody, Pose
+from sim.mask_noise import MaskNoiseConfig, noisy_mask
+from sim.settings import load_sim_config
 
 log = logging.getLogger("lm-mock-robot")
 
@@ -84,7 +84,8 @@ class SimulatedRobot:
 
     def __init__(self, zenoh_config: ZenohConfig, listen: tuple[str, ...], rate_hz: float,
                  image_size: tuple[int, int], start_pose: tuple[float, float, float], world: str = "map1",
-                 scheduled_faults: list[tuple[float, str]] | None = None, target_masks: bool = False) -> None:
+                 scheduled_faults: list[tuple[float, str]] | None = None, target_masks: bool = False,
+                 mask_noise: MaskNoiseConfig | None = None) -> None:
         from sim.scene import SceneRenderer
         from sim.world import load_world
 
@@ -103,6 +104,9 @@ class SimulatedRobot:
         self.scheduled = sorted(scheduled_faults or [])
         # The simulator's oracle: each view's target mask as one more camera stream, "<view>_target".
         self.target_masks = target_masks
+        # With ``mask_noise.enabled``, those masks are imperfect on purpose (sim/mask_noise.py).
+        self.mask_noise = mask_noise if mask_noise is not None and mask_noise.enabled else None
+        self._noise_rng = np.random.default_rng(mask_noise.seed if mask_noise is not None else 0)
         self.running = True
         self.seq = 0
 
@@ -215,16 +219,26 @@ class SimulatedRobot:
         query.reply(self.keys.sim_info, json.dumps(info).encode())
         query.drop()
 
-    def rendered(self, x: float, y: float, yaw: float) -> dict:
-        """The views at a pose, and with ``target_masks`` each view's target mask (uint8 0/255)."""
+    def rendered(self, x: float, y: float, yaw: float, goal: bool = False) -> dict:
+        """The views at a pose, and with ``target_masks`` each view's target mask (uint8 0/255).
+
+        With mask noise, the goal views' masks are never dropped: the runtime refuses goal views
+        that do not show the target, so a deployed goal always shows it (the user records again).
+        """
         images = self.renderer.render(x, y, yaw)
+        noise = self.mask_noise
+        if noise is not None and goal:
+            noise = dataclasses.replace(noise, drop_view_p=0.0)
         if self.target_masks:
             for view in VIEWS:
-                images[target_stream(view)] = self.renderer.target_mask(view, x, y, yaw).astype(np.uint8) * 255
+                mask = self.renderer.target_mask(view, x, y, yaw)
+                if noise is not None:
+                    mask = noisy_mask(mask, noise, self._noise_rng)
+                images[target_stream(view)] = mask.astype(np.uint8) * 255
         return images
 
     def _answer_goal(self, query) -> None:
-        images = self.rendered(*self.goal_pose)
+        images = self.rendered(*self.goal_pose, goal=True)
         for view, image in images.items():
             payload, attachment = encode_frame(image, 0, time.time())
             query.reply(f"{self.keys.goal}/{view}", payload, attachment=attachment)
@@ -252,8 +266,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--encoding", choices=["raw", "jpeg"], help="frames on the wire (zenoh.encoding)")
     parser.add_argument("--target-masks", action="store_true",
                         help="also publish each view's target mask (the renderer's segmentation) as '<view>_target'")
+    parser.add_argument("--mask-noise", action="store_true",
+                        help="with --target-masks: imperfect masks (mask_noise: in configs/sim.yaml)")
     parser.add_argument("--fault", action="append", default=[], help="kind[:arg][@seconds], e.g. drop_camera:left@3")
-    parser.add_argument("--config", metavar="FILE", help="YAML file layered over configs/runtime.yaml (its mock: and zenoh:)")
+    parser.add_argument("--config", metavar="FILE", help="YAML file layered over configs/runtime.yaml and sim.yaml (mock:, zenoh:, mask_noise:)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config value, e.g. --set mock.rate_hz=10")
     return parser
@@ -263,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="lm-mock-robot: %(message)s")
     args = build_parser().parse_args(argv)
     try:
-        settings = load_config(RuntimeConfig, default_config_path("runtime"), args.config, args.overrides)
+        settings = load_sim_config(args.config, [*args.overrides, *(["mask_noise.enabled=true"] if args.mask_noise else [])])
         mock, zenoh = settings.mock, settings.zenoh
         image_size = parse_image_size(args.image_size) if args.image_size else mock.image_size
         start_pose = parse_pose(args.start_pose) if args.start_pose else mock.start_pose
@@ -272,7 +288,8 @@ def main(argv: list[str] | None = None) -> int:
                                      encoding=args.encoding or zenoh.encoding)
         rate = args.rate if args.rate is not None else mock.rate_hz
         robot = SimulatedRobot(config, listen, rate, image_size, start_pose, args.world,
-                               [parse_fault(f) for f in args.fault], target_masks=args.target_masks)
+                               [parse_fault(f) for f in args.fault], target_masks=args.target_masks,
+                               mask_noise=settings.mask_noise)
     except (UserError, ValueError) as exc:
         print(f"lm-mock-robot: error: {exc}", file=sys.stderr)
         return 2

@@ -1,4 +1,9 @@
-"""MuJoCo rendering of the mock robot's four camera views from a planar pose."""
+"""MuJoCo rendering of the mock robot's four camera views from a planar pose.
+
+The cameras come from ``sim.rig`` (one definition for every scene and for the geometry features);
+a scene only needs a mocap body named ``robot``. Geoms in group ``HIDDEN_GROUP`` are not drawn
+(the procedural worlds keep their unused parts there).
+"""
 
 from __future__ import annotations
 
@@ -11,8 +16,11 @@ from pathlib import Path
 import numpy as np
 
 from configs.errors import UserError
+from sim.rig import MOCK_CAMERAS, camera_quat
 
 VIEW_CAMERAS = {"front": "cam_front", "left": "cam_left", "right": "cam_right", "back": "cam_back"}
+#: Geoms in this group are neither rendered nor segmented.
+HIDDEN_GROUP = 5
 
 
 @dataclass(frozen=True)
@@ -54,24 +62,33 @@ class SceneRenderer:
         if not path.is_file():
             raise UserError(f"scene file {path} does not exist: check --scene")
         try:
-            if extra_cameras or body_poses:
-                spec = mujoco.MjSpec.from_file(str(path))
-                body = spec.body("robot")
-                for cam in extra_cameras:
-                    body.add_camera(name=cam.name, pos=list(cam.pos), quat=list(cam.quat), fovy=cam.fovy_deg)
-                for name, (x, y, yaw) in (body_poses or {}).items():
-                    moved = spec.body(name)
-                    if moved is None:
-                        raise UserError(f"scene {path} has no body {name!r} to place")
-                    moved.pos = [x, y, 0.0]
-                    moved.alt.type = mujoco.mjtOrientation.mjORIENTATION_QUAT  # drop the XML's euler
-                    moved.quat = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
-                self.model = spec.compile()
-            else:
-                self.model = mujoco.MjModel.from_xml_path(str(path))
+            spec = mujoco.MjSpec.from_file(str(path))
+            body = spec.body("robot")
+            if body is None:
+                raise UserError(f"scene {path} has no mocap body named 'robot'")
+            height, width = image_size
+            for cam in MOCK_CAMERAS:  # MuJoCo's fovy is vertical: the rig's width over the image's aspect
+                fovy = math.degrees(2 * math.atan(math.tan(math.radians(cam.hfov_deg) / 2) * height / width))
+                name = VIEW_CAMERAS[cam.view]
+                existing = spec.camera(name)
+                if existing is not None:
+                    spec.delete(existing)
+                body.add_camera(name=name, pos=[cam.x_m, cam.y_m, cam.height_m], quat=list(camera_quat(cam)), fovy=fovy)
+            for cam in extra_cameras:
+                body.add_camera(name=cam.name, pos=list(cam.pos), quat=list(cam.quat), fovy=cam.fovy_deg)
+            for name, (x, y, yaw) in (body_poses or {}).items():
+                moved = spec.body(name)
+                if moved is None:
+                    raise UserError(f"scene {path} has no body {name!r} to place")
+                moved.pos = [x, y, 0.0]
+                moved.alt.type = mujoco.mjtOrientation.mjORIENTATION_QUAT  # drop the XML's euler
+                moved.quat = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+            self.model = spec.compile()
         except ValueError as exc:
             raise UserError(f"scene {path} does not load: {str(exc).splitlines()[0]}") from None
         self.data = mujoco.MjData(self.model)
+        self.option = mujoco.MjvOption()
+        self.option.geomgroup[HIDDEN_GROUP] = 0
         body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "robot")
         if body < 0 or self.model.body_mocapid[body] < 0:
             raise UserError(f"scene {path} has no mocap body named 'robot'")
@@ -108,7 +125,7 @@ class SceneRenderer:
         self.set_pose(x, y, yaw)
         images = {}
         for view, cam in self._cameras.items():
-            self._renderer.update_scene(self.data, camera=cam)
+            self._renderer.update_scene(self.data, camera=cam, scene_option=self.option)
             images[view] = self._renderer.render().copy()
         return images
 
@@ -129,7 +146,7 @@ class SceneRenderer:
         self.set_pose(x, y, yaw)
         self._renderer.enable_segmentation_rendering()
         try:
-            self._renderer.update_scene(self.data, camera=self._cameras[view])
+            self._renderer.update_scene(self.data, camera=self._cameras[view], scene_option=self.option)
             seg = self._renderer.render()
         finally:
             self._renderer.disable_segmentation_rendering()

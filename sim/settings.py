@@ -13,6 +13,7 @@ from pathlib import Path
 from configs import default_config_path
 from configs.loader import load_config
 from runtime.settings import RuntimeConfig
+from sim.mask_noise import MaskNoiseConfig
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,7 @@ class SimConfig(RuntimeConfig):
 
     expert: ExpertConfig = field(default_factory=ExpertConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    mask_noise: MaskNoiseConfig = field(default_factory=MaskNoiseConfig)
 
 
 #: The shipped defaults files of ``SimConfig``, merged in this order.

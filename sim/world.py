@@ -22,7 +22,14 @@ from configs.errors import UserError
 
 TRAIN_GRID = {"R": (0.3, 0.45, 0.6, 0.9, 1.2), "A": tuple(range(-90, 91, 15)), "O": tuple(range(-150, 151, 30))}
 TEST_GRID = {"R": (0.5, 1.0), "A": (-80, -50, -25, 0, 25, 50, 80), "O": (-135, -90, -45, 0, 45, 90, 135)}
-WORLD_NAMES = ("map1", "map2", "map3", "map4", "map5")
+WORLD_NAMES = ("map1", "map2", "map3", "map4", "map5", "map5-same-room")
+
+
+def goal_in_front(target: tuple[float, float, float], distance_m: float) -> tuple[float, float, float]:
+    """The pose ``distance_m`` in front of a target's seat (along its yaw), facing it."""
+    x, y, yaw = target
+    return x + distance_m * math.cos(yaw), y + distance_m * math.sin(yaw), math.atan2(math.sin(yaw + math.pi),
+                                                                                        math.cos(yaw + math.pi))
 
 
 @dataclass(frozen=True)
@@ -50,9 +57,7 @@ class World:
 
     def goal_pose(self, target: tuple[float, float, float]) -> tuple[float, float, float]:
         """``goal_distance_m`` in front of the target's seat, facing it."""
-        x, y, yaw = target
-        gx, gy = x + self.goal_distance_m * math.cos(yaw), y + self.goal_distance_m * math.sin(yaw)
-        return gx, gy, math.atan2(math.sin(yaw + math.pi), math.cos(yaw + math.pi))
+        return goal_in_front(target, self.goal_distance_m)
 
     def starts(self, goal: tuple[float, float, float], grid: str | None = None) -> list[Start]:
         """The thesis' start poses around ``goal`` (``train``: 715, ``test``: 98)."""

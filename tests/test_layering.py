@@ -30,7 +30,7 @@ ALLOWED = {
     "sim": {"configs", "drivers", "runtime"},
     "policy": {"configs", "drivers", "runtime"},
     "export": {"configs", "drivers", "runtime", "policy"},
-    "training": {"configs", "drivers", "runtime", "policy", "export"},
+    "training": {"configs", "drivers", "runtime", "sim", "policy", "export"},
     "bench": {"configs", "drivers", "runtime", "sim", "policy", "export", "training", "tests"},
 }
 TORCH = {"torch", "torchvision", "transformers"}

@@ -1,6 +1,7 @@
 """``lm-train``: behaviour cloning on recorded episodes (MCAP from ``lm-collect`` / ``lm-run --record``).
 
     lm-train DATA... -o OUT.pt [--encoder resnet18] [--image-size 224x224] [--epochs 30] ...
+    lm-train --recipe object-centric -o OUT.pt      # the object-geometry policy from scratch
 
 The command line of ``policy.train``. It sits above the policy package because it also reaches
 lm-export's int8 encoder: ``--int8-noise`` measures that encoder's token errors
@@ -29,7 +30,10 @@ TRAIN_FLAGS = {"epochs": "epochs", "batch_size": "batch_size", "lr": "lr", "hold
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="lm-train", description=__doc__.splitlines()[0])
-    parser.add_argument("data", nargs="+", help="directories of .mcap episodes (or files)")
+    parser.add_argument("data", nargs="*", help="directories of .mcap episodes (or files)")
+    parser.add_argument("--recipe", choices=["object-centric"],
+                        help="object-centric: collect in randomised worlds, train the geometry head, DAgger, select "
+                             "on held-out worlds (recipe: in configs/train.yaml); takes no DATA")
     parser.add_argument("-o", "--output", default="checkpoints/policy.pt")
     parser.add_argument("--encoder", default="resnet18", choices=["resnet18", "dinov2-s", "gsam2-head"],
                         help="gsam2-head: the Grounded SAM2 head, on SAM2 embeddings masked by recorded target masks")
@@ -91,8 +95,31 @@ def int8_errors(settings: TrainConfig, method: str | None):
     return measure
 
 
+def run_recipe(args: argparse.Namespace) -> int:
+    from sim.settings import load_sim_config
+    from training.recipe import object_centric
+
+    if args.data:
+        raise UserError("--recipe collects its own data: drop the DATA arguments")
+    settings = load_train_config(args)
+    out = Path(args.output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    result = object_centric(out, settings.recipe, load_sim_config(), lambda text: print(f"lm-train: {text}", file=sys.stderr))
+    out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
+    best = result["history"][result["selected_round"]]
+    print(f"selected round {result['selected_round']}: held-out closed loop relaxed {best['held_out_relaxed']:.1%}, "
+          f"strict {best['held_out_strict']:.1%}, step accuracy {best['held_out_step_accuracy']:.3f}; wrote {out} "
+          f"in {result['wall_time_s']:.0f} s")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     from policy.config import PolicyConfig
+
+    if args.recipe:
+        return run_recipe(args)
+    if not args.data:
+        raise UserError("no training data: pass directories of .mcap episodes (lm-collect), or --recipe object-centric")
     from policy.train import check_token_noise, load_episodes, plot_history, train
 
     settings = load_train_config(args)

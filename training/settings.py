@@ -2,7 +2,53 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class RecipeConfig:
+    """``recipe:``: lm-train --recipe object-centric (training/recipe.py)."""
+
+    # Expert episodes collected before the first training, and the share of them in MAP 1.
+    episodes: int = 360
+    map1_share: float = 0.2
+    # DAgger: rounds, the episodes each round rolls the current head out in, and the chance a
+    # step that the expert acts instead.
+    dagger_rounds: int = 2
+    dagger_episodes: int = 160
+    dagger_beta: float = 0.3
+    # Chance a step of starting a random action burst, and the longest burst (steps).
+    perturb_p: float = 0.06
+    perturb_steps: int = 4
+    # Share of the collected episodes whose masks get mask_noise (configs/sim.yaml).
+    noise_share: float = 0.5
+    # Starts are drawn up to this far from the goal (m).
+    start_radius_m: float = 1.4
+    # Longest episode (steps).
+    max_steps: int = 160
+    # Held-out randomised worlds the closed-loop selection drives in.
+    holdout_worlds: int = 60
+    # Epochs of the first training and of each DAgger round's retraining; batch and Adam's rate.
+    epochs: int = 12
+    round_epochs: int = 6
+    batch_size: int = 256
+    lr: float = 5.0e-4
+    # Size (height, width) of the rendered masks.
+    image_size: tuple[int, int] = (224, 224)
+    # Worker processes for collection and rollouts.
+    workers: int = 2
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if min(self.episodes, self.holdout_worlds, self.epochs, self.batch_size, self.workers, self.max_steps) < 1:
+            raise ValueError("recipe: episodes, holdout_worlds, epochs, batch_size, workers and max_steps must be >= 1")
+        if self.dagger_rounds < 0 or self.dagger_episodes < 1 or self.round_epochs < 1 or self.perturb_steps < 1:
+            raise ValueError("recipe: dagger_rounds >= 0, dagger_episodes, round_epochs and perturb_steps >= 1")
+        for name in ("map1_share", "dagger_beta", "perturb_p", "noise_share"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"recipe.{name} must be in [0, 1]")
+        if not 0 < self.lr < 1 or self.start_radius_m <= 0:
+            raise ValueError("recipe: lr in (0, 1), start_radius_m > 0")
 
 
 @dataclass(frozen=True)
@@ -25,6 +71,8 @@ class TrainConfig:
     int8_noise: float = 0.0
     int8_noise_calibrate: int = 40
     int8_noise_samples: int = 300
+    # lm-train --recipe object-centric.
+    recipe: RecipeConfig = field(default_factory=RecipeConfig)
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or self.stride < 1:

@@ -51,10 +51,6 @@
     <geom name="cabinet" type="box" pos="0.6 -2.7 0.5" size="0.5 0.25 0.5" material="metal"/>
 
     <body name="robot" mocap="true" pos="0 0 0">
-      <camera name="cam_front" pos="0.45 0 0.55" xyaxes="0 -1 0 0.12 0 1" fovy="75"/>
-      <camera name="cam_left" pos="0 0.12 0.55" xyaxes="1 0 0 0 0.12 1" fovy="75"/>
-      <camera name="cam_right" pos="0 -0.12 0.55" xyaxes="-1 0 0 0 -0.12 1" fovy="75"/>
-      <camera name="cam_back" pos="-0.45 0 0.55" xyaxes="0 1 0 -0.12 0 1" fovy="75"/>
     </body>
   </worldbody>
 </mujoco>

@@ -1,7 +1,6 @@
 <!-- MAP 5: the training room with a blue chair of another shape in place of the green one.
-     The robot is a kinematic camera rig (a mocap body) with four cameras at Spot's camera
-     positions; edit freely, the renderer only needs the body "robot" and cameras
-     cam_front, cam_left, cam_right, cam_back. -->
+     The robot is a kinematic camera rig (a mocap body); the renderer adds its four cameras
+     from sim/rig.py. Edit freely: the renderer only needs the mocap body "robot". -->
 <mujoco model="lastmeter-room-blue-chair">
   <visual>
     <quality shadowsize="0" offsamples="0"/>
@@ -63,14 +62,7 @@
     <geom name="box_blue" type="box" pos="-2.5 1.8 0.25" size="0.25 0.25 0.25" material="blue"/>
     <geom name="hanger" type="cylinder" pos="0.8 -2.4 0.9" size="0.03 0.9" material="yellow"/>
     <geom name="hanger_top" type="box" pos="0.8 -2.4 1.8" size="0.3 0.03 0.03" material="yellow"/>
-
-    <!-- Spot's body cameras, roughly: the stitched front pair at the nose, the sides mid-body,
-         the back camera at the rear. Camera frames look along their -z axis. -->
     <body name="robot" mocap="true" pos="0 0 0">
-      <camera name="cam_front" pos="0.45 0 0.55" xyaxes="0 -1 0 0.12 0 1" fovy="75"/>
-      <camera name="cam_left" pos="0 0.12 0.55" xyaxes="1 0 0 0 0.12 1" fovy="75"/>
-      <camera name="cam_right" pos="0 -0.12 0.55" xyaxes="-1 0 0 0 -0.12 1" fovy="75"/>
-      <camera name="cam_back" pos="-0.45 0 0.55" xyaxes="0 1 0 -0.12 0 1" fovy="75"/>
     </body>
   </worldbody>
 </mujoco>

@@ -32,3 +32,19 @@ def test_lm_eval_refuses_a_bundle_too_slow_for_its_rate_before_any_episode(tiny_
     errors = [line for line in result.stderr.splitlines() if line.startswith("lm-eval: error:")]
     assert len(errors) == 1 and "over the 0.05 ms budget" in errors[0] and "it can hold" in errors[0], result.stderr
     assert "[1/2]" not in result.stderr and not (tmp_path / "report.json").exists()
+
+
+def test_lm_eval_with_workers_splits_the_starts_and_reports_them_in_grid_order(tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "sim.eval_cli", "--world", "map2", "--expert", "--episodes", "4", "--workers", "2",
+         "--out", tmp_path], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["workers"] == 2 and report["summary"]["episodes"] == 4
+    assert "[worker 1/2]" in result.stderr and "[worker 2/2]" in result.stderr
+    from sim.world import load_world, spread
+
+    world = load_world("map2")
+    expected = [s.label for s in spread(world.starts(tuple(report["goal_pose"])), 4)]
+    labels = [f"R{e['start']['R']:g}_A{e['start']['A']:+g}_O{e['start']['O']:+g}" for e in report["episodes"]]
+    assert labels == expected and report["summary"]["relaxed_pct"] == 100.0

@@ -34,6 +34,8 @@ def test_the_report_summarises_and_the_plots_are_written(tmp_path):
     (["--world", "nowhere", "--expert"], "neither one of map1"),
     (["--world", "map2", "--expert", "--set", "expert.deadband_m=0"], "dead-bands must be positive"),
     (["--world", "map2", "--model", "no/such/bundle"], "does not exist"),
+    (["--world", "map2", "--expert", "--workers", "0"], "--workers 0"),
+    (["--world", "map2", "--expert", "--mask-noise"], "perturbs the oracle masks"),
 ])
 def test_lm_eval_refuses_bad_input_before_starting_a_mock(capsys, argv, message):
     assert eval_main(argv) == 2
@@ -49,3 +51,23 @@ def test_lm_collect_records_an_expert_demonstration(tmp_path, capsys):
     episode = read_episode(out / index["episodes"][0]["file"])
     assert len(episode.steps) == index["steps"] and episode.classes[-1] == (1, 1, 1) and len(episode.goal) == 4
     assert "recorded 1 episodes" in capsys.readouterr().out
+
+
+def test_lm_collect_records_each_episode_in_a_randomised_world_of_its_own(tmp_path):
+    out = tmp_path / "random"
+    assert collect_main(["--world", "random", "--episodes", "2", "--seed", "5", "--image-size", "32x32",
+                         "--out", str(out)]) == 0
+    index = json.loads((out / "index.json").read_text())
+    assert [e["file"].split("_")[-1] for e in index["episodes"]] == ["seed5.mcap", "seed6.mcap"]
+    goals = [read_episode(out / e["file"]).goal for e in index["episodes"]]
+    assert not all((goals[0][v] == goals[1][v]).all() for v in goals[0])  # each its own goal views
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--world", "map3", "--episodes", "1"], "held out from collection"),
+    (["--world", "random"], "needs --episodes"),
+])
+def test_lm_collect_refuses_evaluation_worlds_and_an_unbounded_random_run(tmp_path, capsys, argv, message):
+    assert collect_main([*argv, "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err

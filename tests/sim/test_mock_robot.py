@@ -99,3 +99,19 @@ def test_bad_arguments_are_one_line_and_exit_2(capsys, argv, message):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
+
+
+def test_mask_noise_perturbs_the_published_masks_but_never_drops_the_goals():
+    from drivers.base import target_stream
+    from sim.mask_noise import MaskNoiseConfig
+
+    noise = MaskNoiseConfig(enabled=True, max_morph_px=0, drop_view_p=1.0, false_blob_p=0.0)
+    robot = SimulatedRobot(ZenohConfig(robot="test/noise"), ("tcp/127.0.0.1:1",), 15.0, (48, 48), (0.3, 0.0, 0.0),
+                           world="map2", target_masks=True, mask_noise=noise)
+    try:
+        current = robot.rendered(0.3, 0.0, 0.0)
+        goal = robot.rendered(*robot.goal_pose, goal=True)
+    finally:
+        robot.renderer.close()
+    assert not current[target_stream("front")].any()  # every view dropped
+    assert goal[target_stream("front")].any()  # the goal still shows the chair

@@ -1,0 +1,122 @@
+"""The object-geometry bundle on the robot: target masks -> geometry features -> head.onnx.
+
+The same interface as ``Policy`` (``prepare``, ``set_goal``, ``infer``), so the control loop and
+its supervisor run it unchanged. The masks come from ``grounding.source``: ``oracle`` takes the
+mock's segmentation streams (``<view>_target``); a bundle with no mask stage of its own refuses
+``detector`` at load with a one-line reason. ``found`` says whether the step saw the target, for
+the supervisor's ``target_lost`` check.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+from configs.errors import UserError
+from drivers.base import target_stream
+from runtime.geometry import GEOMETRY_VERSION, GeometrySpec, any_found, geometry_features
+from runtime.manifest import Manifest, verify_bundle
+from runtime.policy import BundleRunner
+from runtime.preprocess import require_views
+from runtime.sessions import open_sessions
+from runtime.settings import GroundingConfig, InferenceConfig
+
+
+def read_geometry_spec(manifest: Manifest, bundle: Path) -> GeometrySpec:
+    """The bundle's feature specification, refused when this runtime computes another version."""
+    data = manifest.raw.get("geometry")
+    if not isinstance(data, dict):
+        raise UserError(f"{bundle} is a geometry bundle without its feature specification: re-export it with lm-export")
+    if data.get("version") != GEOMETRY_VERSION:
+        raise UserError(f"{bundle} was exported for geometry features version {data.get('version')!r}, this lastmeter "
+                        f"computes version {GEOMETRY_VERSION}: re-export the checkpoint with this lm-export")
+    try:
+        return GeometrySpec.from_dict(data)
+    except (UserError, ValueError, TypeError) as exc:
+        raise UserError(f"{bundle}'s geometry specification is invalid ({exc}): re-export the bundle") from None
+
+
+class GeometryPolicy(BundleRunner):
+    def __init__(self, bundle: Path, manifest: Manifest, sessions: dict[str, ort.InferenceSession],
+                 spec: GeometrySpec, grounding: GroundingConfig) -> None:
+        self.bundle, self.manifest, self._sessions, self.spec, self.config = bundle, manifest, sessions, spec, grounding
+        self._inputs = tuple(manifest.raw["io_names"]["head"]["inputs"])
+        self.prompt: str | None = None
+        self.goal: np.ndarray | None = None
+        self.last_features: np.ndarray | None = None
+        self.masks: dict[str, np.ndarray | None] = {}
+
+    @classmethod
+    def load(cls, bundle: str | Path, config: InferenceConfig | None = None,
+             grounding: GroundingConfig | None = None) -> "GeometryPolicy":
+        config, grounding, bundle = config or InferenceConfig(), grounding or GroundingConfig(), Path(bundle)
+        manifest = verify_bundle(bundle)
+        if manifest.encoder != "geometry" or "head" not in manifest.graphs:
+            raise UserError(f"{bundle} is not a geometry bundle: export a geometry checkpoint with lm-export")
+        spec = read_geometry_spec(manifest, bundle)
+        if grounding.source != "oracle":
+            raise UserError(f"{bundle} has no mask stage of its own, so grounding.source={grounding.source} has no "
+                            "masks to give it: on the mock run it with --set grounding.source=oracle")
+        return cls(bundle, manifest, open_sessions(bundle, manifest, ("head",), config), spec, grounding)
+
+    @property
+    def oracle(self) -> bool:
+        return self.config.source == "oracle"
+
+    @property
+    def streams(self) -> tuple[str, ...]:
+        return self.views + tuple(target_stream(v) for v in self.views)
+
+    @property
+    def has_goal(self) -> bool:
+        return self.goal is not None
+
+    @property
+    def found(self) -> bool:
+        """Whether the last step saw the target in any view."""
+        return self.last_features is not None and any_found(self.last_features)
+
+    def prepare(self, images: Mapping[str, np.ndarray]) -> dict[str, np.ndarray | None]:
+        """The camera streams -> each view's boolean target mask (None where it is empty)."""
+        require_views(images, self.streams)
+        masks = {}
+        for view in self.views:
+            mask = np.asarray(images[target_stream(view)])
+            mask = (mask[..., 0] if mask.ndim == 3 else mask) > 127
+            masks[view] = mask if mask.any() else None
+        return masks
+
+    def features(self, masks: Mapping[str, np.ndarray | None]) -> np.ndarray:
+        return geometry_features(masks, self.spec)
+
+    def set_goal(self, goal_views: Mapping[str, np.ndarray], prompt: str | None = None) -> None:
+        """The goal views' features, once per episode."""
+        self.prompt = prompt
+        self.goal = self.features(self.prepare(goal_views))
+        if not any_found(self.goal):
+            raise UserError("the goal views do not show the target: pick goal views in which it is visible")
+        self.restart()
+
+    def restart(self) -> None:
+        self.last_features = None
+
+    def infer(self, masks: Mapping[str, np.ndarray | None]) -> np.ndarray:
+        if self.goal is None:
+            raise RuntimeError("set_goal() must be called before infer()")
+        self.last_features = None
+        self.masks = dict(masks)
+        current = self.features(masks)
+        self.last_features = current
+        return self.run_head(current, self.goal)
+
+    def run_head(self, current: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """Features (F,) or (B, F) of both sides -> logits (B, 3, 3)."""
+        feeds = {self._inputs[0]: np.atleast_2d(current).astype(np.float32),
+                 self._inputs[1]: np.atleast_2d(goal).astype(np.float32)}
+        return self._sessions["head"].run(None, feeds)[0]
+
+    def at_goal(self) -> bool:
+        return False

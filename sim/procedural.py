@@ -1,0 +1,196 @@
+"""Randomised training worlds: one room, re-made per seed, for the object-centric recipe.
+
+``RandomWorld.sample(seed)`` draws a room (size, wall, floor and light colours), a chair of the
+procedural family (seat size and height, back height and width, four legs or a pedestal, arms or
+none, colour), the chair's position and yaw over the free floor, and up to six distractors, and
+checks that the chair, its goal pose and the ring of starts in front of it stand clear of the walls
+and of every distractor. ``apply(renderer)`` writes it into ``sim/scenes/procedural.xml``'s model
+without recompiling, so one renderer serves every seed. The same seed gives the same world.
+
+These worlds are for collection and for selecting checkpoints on held-out seeds; the evaluation
+worlds (MAPs 2-5) have their own scenes and are never drawn from here.
+"""
+
+from __future__ import annotations
+
+import colorsys
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from sim.scene import HIDDEN_GROUP
+from sim.world import Start, goal_in_front
+
+#: Distance (m) of the goal pose in front of the chair's seat, as in the evaluation worlds.
+GOAL_DISTANCE_M = 1.2
+#: Starts are drawn up to this far (m) from the goal; the free-floor check covers them.
+START_RADIUS_M = 1.4
+#: Clearance (m) kept between walls or distractors and the chair, its goal and its starts.
+CLEARANCE_M = 0.35
+DISTRACTORS = 6
+
+
+def scene_path() -> Path:
+    return Path(str(resources.files("sim") / "scenes" / "procedural.xml"))
+
+
+def _colour(rng: np.random.Generator, saturation: tuple[float, float], value: tuple[float, float]) -> list[float]:
+    r, g, b = colorsys.hsv_to_rgb(rng.random(), rng.uniform(*saturation), rng.uniform(*value))
+    return [r, g, b, 1.0]
+
+
+@dataclass
+class RandomWorld:
+    """One randomised world: everything ``apply`` writes, and the poses the expert needs."""
+
+    seed: int
+    room: tuple[float, float]
+    target_pose: tuple[float, float, float]
+    geoms: dict[str, dict] = field(default_factory=dict)  # name -> {pos, size, rgba, hidden}
+    bodies: dict[str, tuple[float, float, float]] = field(default_factory=dict)  # name -> (x, y, yaw)
+    floor_rgba: list[float] = field(default_factory=list)
+    lights: list[tuple[list[float], list[float]]] = field(default_factory=list)  # (pos, diffuse)
+    headlight: tuple[float, float] = (0.45, 0.5)
+
+    @property
+    def goal_pose(self) -> tuple[float, float, float]:
+        return goal_in_front(self.target_pose, GOAL_DISTANCE_M)
+
+    def inside(self, x: float, y: float, margin: float) -> bool:
+        return abs(x) <= self.room[0] - margin and abs(y) <= self.room[1] - margin
+
+    @classmethod
+    def sample(cls, seed: int) -> "RandomWorld":
+        rng = np.random.default_rng([7001, seed])
+        room = (float(rng.uniform(2.8, 4.5)), float(rng.uniform(2.8, 4.5)))
+        world = cls(seed, room, (0.0, 0.0, 0.0))
+        world._sample_chair(rng)
+        for _ in range(200):
+            pose = (float(rng.uniform(-room[0], room[0])), float(rng.uniform(-room[1], room[1])),
+                    float(rng.uniform(-math.pi, math.pi)))
+            world.target_pose = pose
+            if world._chair_clear():
+                break
+        else:  # a small room: the centre, facing along its longer side, always fits
+            world.target_pose = (-(GOAL_DISTANCE_M + START_RADIUS_M) / 2, 0.0, 0.0) if room[0] >= room[1] else (0.0, -1.3, math.pi / 2)
+        world.bodies["target"] = world.target_pose
+        world._sample_room(rng)
+        world._sample_distractors(rng)
+        return world
+
+    def _chair_clear(self) -> bool:
+        x, y, yaw = self.target_pose
+        if not self.inside(x, y, 0.45 + CLEARANCE_M):
+            return False
+        gx, gy, _ = self.goal_pose
+        for angle in np.linspace(-math.pi / 2, math.pi / 2, 9):
+            px, py = gx + START_RADIUS_M * math.cos(yaw + angle), gy + START_RADIUS_M * math.sin(yaw + angle)
+            if not self.inside(px, py, CLEARANCE_M + 0.45):  # the robot's half-length
+                return False
+        return self.inside(gx, gy, CLEARANCE_M + 0.45)
+
+    def blocked(self, x: float, y: float, radius: float) -> bool:
+        """Whether a footprint of ``radius`` at (x, y) would stand on the chair, its goal or its starts."""
+        tx, ty, _ = self.target_pose
+        gx, gy, _ = self.goal_pose
+        return (math.hypot(x - tx, y - ty) < radius + 0.45 + CLEARANCE_M
+                or math.hypot(x - gx, y - gy) < radius + START_RADIUS_M + 0.45 + CLEARANCE_M)
+
+    def _sample_chair(self, rng: np.random.Generator) -> None:
+        sx, sy = float(rng.uniform(0.17, 0.28)), float(rng.uniform(0.17, 0.28))
+        seat_h, seat_t = float(rng.uniform(0.38, 0.52)), float(rng.uniform(0.02, 0.05))
+        back_h, back_t = float(rng.uniform(0.15, 0.42)), float(rng.uniform(0.02, 0.05))
+        back_w = sy * float(rng.uniform(0.7, 1.0))
+        colour = _colour(rng, (0.35, 1.0), (0.3, 0.95))
+        back_colour = colour if rng.random() < 0.8 else _colour(rng, (0.35, 1.0), (0.3, 0.95))
+        frame = _colour(rng, (0.0, 0.3), (0.05, 0.7))
+        top = seat_h + seat_t
+        self.geoms["seat"] = {"pos": [0, 0, seat_h], "size": [sx, sy, seat_t], "rgba": colour}
+        self.geoms["back"] = {"pos": [-sx + back_t, 0, top + back_h], "size": [back_t, back_w, back_h], "rgba": back_colour}
+        pedestal = rng.random() < 0.35
+        radius = float(rng.uniform(0.012, 0.03))
+        inset = float(rng.uniform(0.0, 0.04))
+        for i, (ix, iy) in enumerate(((1, 1), (1, -1), (-1, 1), (-1, -1)), 1):
+            self.geoms[f"leg{i}"] = {"pos": [ix * (sx - radius - inset), iy * (sy - radius - inset), seat_h / 2],
+                                     "size": [radius, seat_h / 2], "rgba": frame, "hidden": pedestal}
+        self.geoms["pedestal"] = {"pos": [0, 0, seat_h / 2], "size": [float(rng.uniform(0.025, 0.05)), seat_h / 2],
+                                  "rgba": frame, "hidden": not pedestal}
+        self.geoms["foot"] = {"pos": [0, 0, 0.02], "size": [float(rng.uniform(0.18, 0.3)), 0.02], "rgba": frame,
+                              "hidden": not pedestal}
+        arms = rng.random() < 0.3
+        arm_h = top + float(rng.uniform(0.12, 0.22))
+        for i, side in ((1, 1), (2, -1)):
+            self.geoms[f"arm{i}"] = {"pos": [0, side * (sy - 0.02), arm_h], "size": [sx * 0.8, 0.02, 0.02],
+                                     "rgba": back_colour, "hidden": not arms}
+
+    def _sample_room(self, rng: np.random.Generator) -> None:
+        hx, hy = self.room
+        height = float(rng.uniform(1.0, 1.5))
+        walls = {"wall_n": ([hx, 0, height], [0.05, hy, height]), "wall_s": ([-hx, 0, height], [0.05, hy, height]),
+                 "wall_e": ([0, -hy, height], [hx, 0.05, height]), "wall_w": ([0, hy, height], [hx, 0.05, height])}
+        for name, (pos, size) in walls.items():
+            self.geoms[name] = {"pos": pos, "size": size, "rgba": _colour(rng, (0.0, 0.45), (0.45, 0.95))}
+        self.floor_rgba = _colour(rng, (0.0, 0.5), (0.3, 0.85))
+        self.lights = [([float(rng.uniform(-hx, hx)), float(rng.uniform(-hy, hy)), 3.0], [float(rng.uniform(0.2, 0.7))] * 3)
+                       for _ in range(2)]
+        self.headlight = (float(rng.uniform(0.25, 0.6)), float(rng.uniform(0.3, 0.6)))
+
+    def _sample_distractors(self, rng: np.random.Generator) -> None:
+        for i in range(DISTRACTORS):
+            names = [n for n in (f"d{i}", f"d{i}_top", f"d{i}_base")]
+            colour = _colour(rng, (0.0, 1.0), (0.2, 0.95))
+            radius = 0.75 if i < 2 else 0.4
+            placed = None
+            if rng.random() < 0.8:
+                for _ in range(50):
+                    x, y = float(rng.uniform(-self.room[0], self.room[0])), float(rng.uniform(-self.room[1], self.room[1]))
+                    if self.inside(x, y, radius) and not self.blocked(x, y, radius):
+                        placed = (x, y, float(rng.uniform(-math.pi, math.pi)))
+                        break
+            self.bodies[f"distractor{i}"] = placed or (0.0, 0.0, 0.0)
+            for name in names:
+                self.geoms[name] = {"rgba": colour, "hidden": placed is None}
+
+    def apply(self, renderer) -> None:
+        """Write this world into the renderer's model (``sim/scenes/procedural.xml``)."""
+        mujoco, model = renderer._mujoco, renderer.model
+        for name, values in self.geoms.items():
+            geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
+            if geom < 0:
+                continue
+            if "pos" in values:
+                model.geom_pos[geom] = values["pos"]
+            if "size" in values:
+                size = list(values["size"]) + [0.0] * (3 - len(values["size"]))
+                model.geom_size[geom] = size
+                model.geom_rbound[geom] = float(np.linalg.norm(size))
+            model.geom_rgba[geom] = values["rgba"]
+            model.geom_group[geom] = HIDDEN_GROUP if values.get("hidden") else 0
+        for name, (x, y, yaw) in self.bodies.items():
+            body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
+            model.body_pos[body] = (x, y, 0.0)
+            model.body_quat[body] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        floor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, "floor")
+        model.mat_rgba[floor] = self.floor_rgba
+        for i, (pos, diffuse) in enumerate(self.lights):
+            model.light_pos[i] = pos
+            model.light_diffuse[i] = diffuse
+        model.vis.headlight.ambient[:] = [self.headlight[0]] * 3
+        model.vis.headlight.diffuse[:] = [self.headlight[1]] * 3
+        mujoco.mj_kinematics(model, renderer.data)
+
+
+def random_start(goal: tuple[float, float, float], rng: np.random.Generator, max_radius_m: float = START_RADIUS_M) -> Start:
+    """A start around ``goal`` in the thesis' parametrisation, drawn instead of taken from a grid:
+    radius up to ``max_radius_m`` (uniform over the area), approach angle within 90 degrees of the
+    target's front, any heading."""
+    gx, gy, gyaw = goal
+    radius = max_radius_m * math.sqrt(rng.uniform(0.005, 1.0))
+    approach, heading = float(rng.uniform(-90, 90)), float(rng.uniform(-180, 180))
+    angle = gyaw + math.pi + math.radians(approach)
+    yaw = gyaw + math.radians(heading)
+    pose = (gx + radius * math.cos(angle), gy + radius * math.sin(angle), math.atan2(math.sin(yaw), math.cos(yaw)))
+    return Start(round(radius, 3), round(approach, 1), round(heading, 1), pose)

@@ -1,0 +1,29 @@
+"""lm-train --recipe object-centric, tiny: randomised collection, one DAgger round, selection."""
+
+import json
+
+from policy.checkpoint import load_checkpoint
+from training.cli import main
+
+TINY = ["recipe.episodes=16", "recipe.dagger_rounds=1", "recipe.dagger_episodes=6", "recipe.holdout_worlds=4",
+        "recipe.workers=1", "recipe.epochs=8", "recipe.round_epochs=2", "recipe.max_steps=60",
+        "recipe.image_size=[64, 64]"]
+
+
+def test_a_tiny_recipe_run_learns_above_chance_and_writes_a_geometry_checkpoint(tmp_path, capsys):
+    out = tmp_path / "oc.pt"
+    assert main(["--recipe", "object-centric", "-o", str(out), *[f"--set={o}" for o in TINY]]) == 0
+    result = json.loads(out.with_suffix(".json").read_text())
+    assert [r["round"] for r in result["history"]] == [0, 1]
+    assert result["history"][1]["samples"] > result["history"][0]["samples"]  # DAgger aggregated its states
+    chosen = result["history"][result["selected_round"]]
+    assert chosen["held_out_step_accuracy"] > 1 / 27  # all three heads right, above chance
+    model, config = load_checkpoint(out)
+    assert config.encoder == "geometry" and config.geometry.views == ("front", "left", "right", "back")
+    assert "selected round" in capsys.readouterr().out
+
+
+def test_the_recipe_takes_no_data_arguments(tmp_path, capsys):
+    assert main(["data", "--recipe", "object-centric", "-o", str(tmp_path / "x.pt")]) == 2
+    err = capsys.readouterr().err
+    assert "drop the DATA" in err and "Traceback" not in err
