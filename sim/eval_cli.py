@@ -77,8 +77,10 @@ def evaluate_share(args: argparse.Namespace, worker: int = 0, workers: int = 1) 
         goal = tuple(info["goal_pose"])
         if policy is None:
             policy = ExpertPolicy(goal, link.pose, config.expert)
-        goal_frames = driver.goal_frames()
-        policy.set_goal({v: f.image for v, f in goal_frames.frames.items()}, world.prompt)
+        def set_goal() -> None:
+            policy.set_goal({v: f.image for v, f in driver.goal_frames().frames.items()}, world.prompt)
+
+        set_goal()
         if not args.expert:  # a bundle too slow for the rate would only collect too_many_misses
             rate_check = startup_check(policy, driver, config, say)
             policy.reset_counts()
@@ -87,6 +89,8 @@ def evaluate_share(args: argparse.Namespace, worker: int = 0, workers: int = 1) 
         say(f"{world.name}: {len(mine)} of {len(starts)} starts, goal {tuple(round(v, 2) for v in goal)}, model {model_name}")
         for done, index in enumerate(mine, 1):
             start = starts[index]
+            if args.mask_noise and done > 1:
+                set_goal()  # the goal's masks get their own noise each episode, as its views would from a segmenter
             record = run_episode(policy, driver, link, config, start, goal)
             records.append((index, record))
             ok = sum(r.score.relaxed for _, r in records)

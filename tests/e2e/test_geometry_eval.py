@@ -30,12 +30,12 @@ def geometry_bundle(tmp_path_factory):
 @pytest.mark.parametrize("noise", [False, True])
 def test_lm_eval_runs_a_geometry_bundle_on_the_mocks_masks(geometry_bundle, tmp_path, noise):
     result = subprocess.run(
-        [sys.executable, "-m", "sim.eval_cli", "--world", "map3", "--model", geometry_bundle, "--episodes", "1",
+        [sys.executable, "-m", "sim.eval_cli", "--world", "map3", "--model", geometry_bundle, "--episodes", "2",
          "--out", tmp_path, "--set", "grounding.source=oracle", "--set", "safety.max_episode_s=3",
          *(["--mask-noise"] if noise else [])], cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert result.returncode == 0, result.stderr
+    assert result.returncode == 0, result.stderr  # with noise, the second episode draws its goal afresh
     report = json.loads((tmp_path / "report.json").read_text())
-    assert report["summary"]["episodes"] == 1 and report["mask_noise"] is noise
+    assert report["summary"]["episodes"] == 2 and report["mask_noise"] is noise
     assert "object geometry" in result.stderr
     assert report["episodes"][0]["outcome"] in ("reached", "aborted", "max_steps", "timeout"), report["episodes"][0]
 

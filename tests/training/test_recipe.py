@@ -2,6 +2,8 @@
 
 import json
 
+import torch
+
 from policy.checkpoint import load_checkpoint
 from training.cli import main
 
@@ -21,6 +23,10 @@ def test_a_tiny_recipe_run_learns_above_chance_and_writes_a_geometry_checkpoint(
     model, config = load_checkpoint(out)
     assert config.encoder == "geometry" and config.geometry.views == ("front", "left", "right", "back")
     assert "selected round" in capsys.readouterr().out
+    again = tmp_path / "again.pt"  # the same settings and seed: the same checkpoint
+    assert main(["--recipe", "object-centric", "-o", str(again), *[f"--set={o}" for o in TINY]]) == 0
+    twin, _ = load_checkpoint(again)
+    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), twin.state_dict().values()))
 
 
 def test_the_recipe_takes_no_data_arguments(tmp_path, capsys):
