@@ -20,7 +20,7 @@ from drivers.base import target_stream
 from runtime.geometry import GEOMETRY_VERSION, GeometrySpec, any_found, geometry_features
 from runtime.manifest import Manifest, verify_bundle
 from runtime.policy import BundleRunner
-from runtime.preprocess import require_views
+from runtime.preprocess import oracle_masks, require_views
 from runtime.sessions import open_sessions
 from runtime.settings import GroundingConfig, InferenceConfig
 
@@ -82,12 +82,7 @@ class GeometryPolicy(BundleRunner):
     def prepare(self, images: Mapping[str, np.ndarray]) -> dict[str, np.ndarray | None]:
         """The camera streams -> each view's boolean target mask (None where it is empty)."""
         require_views(images, self.streams)
-        masks = {}
-        for view in self.views:
-            mask = np.asarray(images[target_stream(view)])
-            mask = (mask[..., 0] if mask.ndim == 3 else mask) > 127
-            masks[view] = mask if mask.any() else None
-        return masks
+        return oracle_masks(images, self.views)
 
     def features(self, masks: Mapping[str, np.ndarray | None]) -> np.ndarray:
         return geometry_features(masks, self.spec)

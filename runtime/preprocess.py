@@ -62,6 +62,19 @@ def require_views(images: Mapping[str, np.ndarray], order: Sequence[str]) -> Non
         raise KeyError(f"missing views: {', '.join(missing)}")
 
 
+def oracle_masks(images: Mapping[str, np.ndarray], views: Sequence[str]) -> dict[str, np.ndarray | None]:
+    """The simulator's target mask streams (``<view>_target``, uint8 0/255) -> a boolean mask per
+    view, None where it is empty (the target not seen there)."""
+    from drivers.base import target_stream
+
+    masks: dict[str, np.ndarray | None] = {}
+    for view in views:
+        mask = np.asarray(images[target_stream(view)])
+        mask = (mask[..., 0] if mask.ndim == 3 else mask) > 127
+        masks[view] = mask if mask.any() else None
+    return masks
+
+
 def stack_views(images: Mapping[str, np.ndarray], order: Sequence[str], size: tuple[int, int],
                 pool: Executor | None = None) -> np.ndarray:
     """The views in the bundle's order as one (V, H, W, 3) uint8 array (the encoder's input).

@@ -28,10 +28,10 @@ def collect_episode(task) -> dict:
     from sim.world import load_world
 
     if world_file.startswith(RANDOM_PREFIX):  # a randomised world, made from its seed
-        from sim.procedural import RandomWorld
+        from sim.procedural import RandomWorld, procedural_renderer
 
         seed = int(world_file[len(RANDOM_PREFIX):])
-        renderer = _procedural_renderer(image_size)
+        renderer = procedural_renderer(image_size)
         RandomWorld.sample(seed).apply(renderer)
         name = f"random world {seed}"
     else:
@@ -73,15 +73,6 @@ _RENDERERS: dict = {}
 RANDOM_PREFIX = "random:"
 
 
-def _procedural_renderer(image_size):
-    key = ("procedural", image_size)
-    if key not in _RENDERERS:
-        from sim.procedural import scene_path
-        from sim.scene import SceneRenderer
-
-        _RENDERERS[key] = SceneRenderer(scene_path(), image_size, VIEWS)
-    return _RENDERERS[key]
-
 
 def _renderer(world, image_size):
     # One renderer per worker process and world: building the GL context is the slow part.
@@ -96,7 +87,7 @@ def _renderer(world, image_size):
 
 def main(argv: list[str] | None = None) -> int:
     from sim.settings import load_sim_config
-    from sim.world import load_world, spread
+    from sim.world import EVALUATION_WORLDS, load_world, spread
 
     parser = argparse.ArgumentParser(prog="lm-collect", description=__doc__.splitlines()[0])
     parser.add_argument("--world", default="map1",
@@ -155,10 +146,6 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     return run_reporting_errors("lm-collect", action)
-
-
-#: Worlds held out for evaluation: never collected on.
-EVALUATION_WORLDS = ("map2", "map3", "map4", "map5", "map5-same-room")
 
 
 def random_world_tasks(args, config, image_size, out: Path) -> list[tuple]:

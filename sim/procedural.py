@@ -37,6 +37,20 @@ def scene_path() -> Path:
     return Path(str(resources.files("sim") / "scenes" / "procedural.xml"))
 
 
+_RENDERERS: dict = {}
+
+
+def procedural_renderer(image_size: tuple[int, int]):
+    """This process's renderer of the procedural scene at ``image_size`` (building the GL context is
+    the slow part, so collection and rollouts keep one per process and re-make the world in it)."""
+    key = tuple(image_size)
+    if key not in _RENDERERS:
+        from sim.scene import SceneRenderer
+
+        _RENDERERS[key] = SceneRenderer(scene_path(), key)
+    return _RENDERERS[key]
+
+
 def _colour(rng: np.random.Generator, saturation: tuple[float, float], value: tuple[float, float]) -> list[float]:
     r, g, b = colorsys.hsv_to_rgb(rng.random(), rng.uniform(*saturation), rng.uniform(*value))
     return [r, g, b, 1.0]

@@ -23,6 +23,8 @@ from configs.errors import UserError
 TRAIN_GRID = {"R": (0.3, 0.45, 0.6, 0.9, 1.2), "A": tuple(range(-90, 91, 15)), "O": tuple(range(-150, 151, 30))}
 TEST_GRID = {"R": (0.5, 1.0), "A": (-80, -50, -25, 0, 25, 50, 80), "O": (-135, -90, -45, 0, 45, 90, 135)}
 WORLD_NAMES = ("map1", "map2", "map3", "map4", "map5", "map5-same-room")
+#: Worlds held out for evaluation: never collected on, measured for statistics or selected on.
+EVALUATION_WORLDS = WORLD_NAMES[1:]
 
 
 def goal_in_front(target: tuple[float, float, float], distance_m: float) -> tuple[float, float, float]:

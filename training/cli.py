@@ -21,6 +21,7 @@ from configs import default_config_path
 from configs.errors import UserError, run_reporting_errors
 from configs.loader import load_config, parse_image_size
 from export.settings import CALIBRATION_METHODS, STATIC_ENCODERS
+from training.recipe import RECIPES
 from training.settings import TrainConfig
 
 #: Flags that override a key of configs/train.yaml, and that key.
@@ -31,7 +32,7 @@ TRAIN_FLAGS = {"epochs": "epochs", "batch_size": "batch_size", "lr": "lr", "hold
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="lm-train", description=__doc__.splitlines()[0])
     parser.add_argument("data", nargs="*", help="directories of .mcap episodes (or files)")
-    parser.add_argument("--recipe", choices=["object-centric"],
+    parser.add_argument("--recipe", choices=RECIPES,
                         help="object-centric: collect in randomised worlds, train the geometry head, DAgger, select "
                              "on held-out worlds (recipe: in configs/train.yaml); takes no DATA")
     parser.add_argument("-o", "--output", default="checkpoints/policy.pt")

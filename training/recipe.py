@@ -31,25 +31,24 @@ from training.settings import RecipeConfig
 #: Seeds of the held-out selection worlds start here; collection seeds stay below it.
 HOLDOUT_SEED_BASE = 1_000_000
 RECIPES = ("object-centric",)
+FIELDS = ("current", "goal", "labels")
 
 
 @dataclass
 class Episodes:
-    """Aggregated samples: current and goal features (N, F), expert classes (N, 3), episode ids."""
+    """Aggregated samples: current and goal features (N, F), expert classes (N, 3)."""
 
     current: np.ndarray
     goal: np.ndarray
     labels: np.ndarray
-    episode: np.ndarray
 
     @classmethod
     def join(cls, parts: list[dict]) -> "Episodes":
         parts = [p for p in parts if len(p["labels"])]
-        return cls(*(np.concatenate([p[k] for p in parts]) for k in ("current", "goal", "labels", "episode")))
+        return cls(*(np.concatenate([p[k] for p in parts]) for k in FIELDS))
 
     def __add__(self, other: "Episodes") -> "Episodes":
-        return Episodes(*(np.concatenate([getattr(self, k), getattr(other, k)]) for k in
-                          ("current", "goal", "labels", "episode")))
+        return Episodes(*(np.concatenate([getattr(self, k), getattr(other, k)]) for k in FIELDS))
 
     def __len__(self) -> int:
         return len(self.labels)
@@ -74,19 +73,18 @@ def _init_worker(sim_config, recipe: RecipeConfig, spec, policy_bytes: bytes | N
 
 
 def _renderer(kind: str):
-    from sim.scene import SceneRenderer
+    """(renderer, world) for ``map1`` or ``random`` episodes, one per worker process."""
+    size = tuple(_WORKER["recipe"].image_size)
+    if kind != "map1":
+        from sim.procedural import procedural_renderer
 
+        return procedural_renderer(size), None
     if kind not in _WORKER["renderers"]:
-        size = tuple(_WORKER["recipe"].image_size)
-        if kind == "map1":
-            from sim.world import load_world
+        from sim.scene import SceneRenderer
+        from sim.world import load_world
 
-            world = load_world("map1")
-            _WORKER["renderers"][kind] = (SceneRenderer(world.scene, size, target_body=world.target_body), world)
-        else:
-            from sim.procedural import scene_path
-
-            _WORKER["renderers"][kind] = (SceneRenderer(scene_path(), size), None)
+        world = load_world("map1")
+        _WORKER["renderers"][kind] = (SceneRenderer(world.scene, size, target_body=world.target_body), world)
     return _WORKER["renderers"][kind]
 
 
@@ -161,7 +159,7 @@ def run_episode(task: tuple) -> dict:
     count = len(labels)
     return {"current": np.asarray(current, np.float32).reshape(count, spec.size),
             "goal": np.repeat(goal_features[None], count, 0).astype(np.float32),
-            "labels": np.asarray(labels, np.int64).reshape(count, 3), "episode": np.full(count, episode, np.int64),
+            "labels": np.asarray(labels, np.int64).reshape(count, 3),
             "translation_m": error.translation_m, "rotation_deg": error.rotation_deg}
 
 

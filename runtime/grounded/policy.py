@@ -27,7 +27,7 @@ from runtime.manifest import Manifest, sha256_file, verify_bundle
 from runtime.grounded.owlv2 import Owlv2Detector, load_json_tokenizer
 from runtime.policy import BundleRunner
 from runtime.sessions import open_sessions
-from runtime.preprocess import require_views
+from runtime.preprocess import oracle_masks, require_views
 from runtime.grounded.sam2 import Sam2Runner
 from runtime.settings import GroundingConfig, InferenceConfig
 
@@ -125,8 +125,7 @@ class GroundedPolicy(BundleRunner):
     def _ground_oracle(self, views: Mapping[str, np.ndarray], names: list[str]) -> Grounding:
         """The simulator's target masks in place of detector + SAM2 decoder; SAM2 still embeds the views."""
         frame = self.sam2.embed([views[n] for n in names])
-        masks = {n: np.asarray(views[target_stream(n)]) > 127 for n in names}
-        masks = {n: (m if m.any() else None) for n, m in masks.items()}
+        masks = oracle_masks(views, names)
         boxes = {n: None if m is None else mask_detection(m, n) for n, m in masks.items()}
         features = object_features(list(frame.embeddings), [masks[n] for n in names], self.grid)
         return Grounding(boxes, masks, features, {n: [b] if b else [] for n, b in boxes.items()})
