@@ -4,8 +4,9 @@
 
 Masks are the simulator's, rendered at MAP 2's test starts (224x224, the mock's rig); without
 ``--model`` a random-weight head of the full size (hidden 1024, 5 layers) is exported first: the
-latency does not depend on the weights. Prints the median and p99 of the features, of the head
-(onnxruntime, CPU provider) and of the whole step, in milliseconds.
+latency does not depend on the weights. Prints the median and p99 of the mask tracking
+(``runtime.target_track``), the features, the head (onnxruntime, CPU provider) and the whole
+step, in milliseconds.
 """
 
 from __future__ import annotations
@@ -54,20 +55,24 @@ def main() -> int:
 
         policy.set_goal(streams(goal))
         frames = [streams(starts[i % len(starts)].pose) for i in range(min(args.steps, len(starts)))]
-        features_ms, head_ms, step_ms = [], [], []
+        track_ms, features_ms, head_ms, step_ms = [], [], [], []
         for i in range(args.steps):
             masks = policy.prepare(frames[i % len(frames)])
             began = time.perf_counter()
-            current = policy.features(masks)
+            followed = policy.tracker.update(masks)
+            tracked = time.perf_counter()
+            current = policy.features(followed)
             middle = time.perf_counter()
             policy.run_head(current, policy.goal)
             end = time.perf_counter()
-            features_ms.append((middle - began) * 1e3)
+            track_ms.append((tracked - began) * 1e3)
+            features_ms.append((middle - tracked) * 1e3)
             head_ms.append((end - middle) * 1e3)
             step_ms.append((end - began) * 1e3)
+            policy.tracker.reset()  # the frames jump from start to start: each is a first step
         renderer.close()
     print(f"geometry step, 4 views at 224x224, {args.steps} steps ({'bundle ' + str(args.model) if args.model else 'random full-size head'}):")
-    for name, values in (("features", features_ms), ("head", head_ms), ("step", step_ms)):
+    for name, values in (("tracking", track_ms), ("features", features_ms), ("head", head_ms), ("step", step_ms)):
         print(f"  {name:9s} p50 {np.percentile(values, 50):6.2f} ms   p99 {np.percentile(values, 99):6.2f} ms")
     return 0
 

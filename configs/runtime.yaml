@@ -156,5 +156,20 @@ grounding:
   goal_iou: 0.6
   goal_centre_dx_px: 25.0
 
+# Geometry bundles follow the target's masks over steps (runtime/target_track.py); lm-train
+# --recipe trains with the same settings, so change them before training, not only on the robot.
+tracking:
+  enabled: true
+  # With no target followed yet (first step, goal views), a mask component further than gate_deg
+  # from the largest one and smaller than this share of its area is dropped as a false positive.
+  min_component_share: 0.2
+  # A component is the target's when its body-bearing span comes within this of the last step's (deg).
+  gate_deg: 20.0
+  # Steps a view's vanished mask is held at its last one (0 = never); held steps count as seen, so
+  # target_lost ends the episode after hold_steps + safety.max_lost_steps steps without the target.
+  hold_steps: 2
+  # A mask within this share of the image width of a side edge is leaving the view: not held.
+  edge_share: 0.04
+
 # Seconds to wait for the robot's link at start.
 connect_timeout_s: 10.0

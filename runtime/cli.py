@@ -112,7 +112,7 @@ def load_policy(args: argparse.Namespace, config, say):
     if manifest.encoder == "geometry":
         from runtime.geometry_policy import GeometryPolicy
 
-        policy = GeometryPolicy.load(model, config.inference, config.grounding)
+        policy = GeometryPolicy.load(model, config.inference, config.grounding, config.tracking)
         say(f"loaded {model} (object geometry, {policy.spec.size} features a side, masks from "
             f"grounding.source={config.grounding.source}) on {policy.provider}")
         return model, policy

@@ -101,16 +101,22 @@ class GeometrySpec:
         return build_dataclass(cls, dict(data), "geometry")
 
 
-def _column_rays(spec: GeometrySpec, cam: CameraGeometry, width: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per image column: its ray's tangent (right of the axis) and the histogram bin of its body bearing."""
+def _column_rays(spec: GeometrySpec, cam: CameraGeometry, width: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per image column: its ray's tangent (right of the axis), its body bearing (rad, falling from
+    left to right, not wrapped) and the histogram bin of that bearing."""
     key = (cam.view, width)
     if key not in spec._columns_cache:
         focal = (width / 2) / math.tan(math.radians(cam.hfov_deg) / 2)
         right = (np.arange(width) + 0.5 - width / 2) / focal
         bearing = math.radians(cam.yaw_deg) - np.arctan(right)
         bins = np.floor(np.mod(bearing, 2 * math.pi) / (2 * math.pi) * spec.bearing_bins).astype(np.int64)
-        spec._columns_cache[key] = (right, np.minimum(bins, spec.bearing_bins - 1))
+        spec._columns_cache[key] = (right, bearing, np.minimum(bins, spec.bearing_bins - 1))
     return spec._columns_cache[key]
+
+
+def column_bearings(spec: GeometrySpec, cam: CameraGeometry, width: int) -> np.ndarray:
+    """Each image column's body-frame bearing (rad, counter-clockwise from forward)."""
+    return _column_rays(spec, cam, width)[1]
 
 
 def ground_point(cam: CameraGeometry, right: float, down: float, max_range_m: float) -> tuple[float, float, bool]:
@@ -144,7 +150,7 @@ def view_features(mask: np.ndarray | None, cam: CameraGeometry, spec: GeometrySp
     area = float(col_counts.sum())
     if area == 0:
         return out, hist, 0.0
-    right, bins = _column_rays(spec, cam, width)
+    bins = _column_rays(spec, cam, width)[2]
     hist += np.bincount(bins, weights=col_counts, minlength=spec.bearing_bins)
     cols = np.flatnonzero(col_counts)
     rows_any = np.flatnonzero(mask.any(1))

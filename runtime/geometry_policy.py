@@ -3,8 +3,10 @@
 The same interface as ``Policy`` (``prepare``, ``set_goal``, ``infer``), so the control loop and
 its supervisor run it unchanged. The masks come from ``grounding.source``: ``oracle`` takes the
 mock's segmentation streams (``<view>_target``); a bundle with no mask stage of its own refuses
-``detector`` at load with a one-line reason. ``found`` says whether the step saw the target, for
-the supervisor's ``target_lost`` check.
+``detector`` at load with a one-line reason. The masks are followed over steps
+(``runtime.target_track``: stray blobs dropped, a view's brief miss held) before the features.
+``found`` says whether the step saw the target (a held view counts), for the supervisor's
+``target_lost`` check.
 """
 
 from __future__ import annotations
@@ -17,12 +19,18 @@ import onnxruntime as ort
 
 from configs.errors import UserError
 from drivers.base import target_stream
-from runtime.geometry import GEOMETRY_VERSION, GeometrySpec, any_found, geometry_features
+from runtime.geometry import (
+    GEOMETRY_VERSION,
+    GeometrySpec,
+    any_found,
+    geometry_features,
+)
 from runtime.manifest import Manifest, verify_bundle
 from runtime.policy import BundleRunner
 from runtime.preprocess import oracle_masks, require_views
 from runtime.sessions import open_sessions
 from runtime.settings import GroundingConfig, InferenceConfig
+from runtime.target_track import TargetTracker, TrackingConfig
 
 
 def read_geometry_spec(manifest: Manifest, bundle: Path) -> GeometrySpec:
@@ -41,8 +49,9 @@ def read_geometry_spec(manifest: Manifest, bundle: Path) -> GeometrySpec:
 
 class GeometryPolicy(BundleRunner):
     def __init__(self, bundle: Path, manifest: Manifest, sessions: dict[str, ort.InferenceSession],
-                 spec: GeometrySpec, grounding: GroundingConfig) -> None:
+                 spec: GeometrySpec, grounding: GroundingConfig, tracking: TrackingConfig | None = None) -> None:
         self.bundle, self.manifest, self._sessions, self.spec, self.config = bundle, manifest, sessions, spec, grounding
+        self.tracker = TargetTracker(spec, tracking)
         self._inputs = tuple(manifest.raw["io_names"]["head"]["inputs"])
         self.prompt: str | None = None
         self.goal: np.ndarray | None = None
@@ -51,7 +60,7 @@ class GeometryPolicy(BundleRunner):
 
     @classmethod
     def load(cls, bundle: str | Path, config: InferenceConfig | None = None,
-             grounding: GroundingConfig | None = None) -> "GeometryPolicy":
+             grounding: GroundingConfig | None = None, tracking: TrackingConfig | None = None) -> "GeometryPolicy":
         config, grounding, bundle = config or InferenceConfig(), grounding or GroundingConfig(), Path(bundle)
         manifest = verify_bundle(bundle)
         if manifest.encoder != "geometry" or "head" not in manifest.graphs:
@@ -60,7 +69,7 @@ class GeometryPolicy(BundleRunner):
         if grounding.source != "oracle":
             raise UserError(f"{bundle} has no mask stage of its own, so grounding.source={grounding.source} has no "
                             "masks to give it: on the mock run it with --set grounding.source=oracle")
-        return cls(bundle, manifest, open_sessions(bundle, manifest, ("head",), config), spec, grounding)
+        return cls(bundle, manifest, open_sessions(bundle, manifest, ("head",), config), spec, grounding, tracking)
 
     @property
     def oracle(self) -> bool:
@@ -88,22 +97,23 @@ class GeometryPolicy(BundleRunner):
         return geometry_features(masks, self.spec)
 
     def set_goal(self, goal_views: Mapping[str, np.ndarray], prompt: str | None = None) -> None:
-        """The goal views' features, once per episode."""
+        """The goal views' features, once per episode (their masks' stray blobs dropped, as each step's)."""
         self.prompt = prompt
-        self.goal = self.features(self.prepare(goal_views))
+        self.goal = self.features(self.tracker.select(self.prepare(goal_views)))
         if not any_found(self.goal):
             raise UserError("the goal views do not show the target: pick goal views in which it is visible")
         self.restart()
 
     def restart(self) -> None:
         self.last_features = None
+        self.tracker.reset()
 
     def infer(self, masks: Mapping[str, np.ndarray | None]) -> np.ndarray:
         if self.goal is None:
             raise RuntimeError("set_goal() must be called before infer()")
         self.last_features = None
-        self.masks = dict(masks)
-        current = self.features(masks)
+        self.masks = self.tracker.update(masks)
+        current = self.features(self.masks)
         self.last_features = current
         return self.run_head(current, self.goal)
 

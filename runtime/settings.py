@@ -14,6 +14,7 @@ from drivers.mock import MockConfig
 from drivers.spot import SpotConfig
 from drivers.zenoh_link import ZenohConfig
 from runtime import int8_kernels
+from runtime.target_track import TrackingConfig
 
 
 @dataclass(frozen=True)
@@ -187,5 +188,6 @@ class RuntimeConfig:
     mock: MockConfig = field(default_factory=MockConfig)
     spot: SpotConfig = field(default_factory=SpotConfig)
     grounding: GroundingConfig = field(default_factory=GroundingConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
     # Seconds to wait for the robot's link (Zenoh liveliness) at start.
     connect_timeout_s: float = 10.0

@@ -10,7 +10,11 @@
    expert takes over with probability ``dagger_beta`` a step, perturbations as before), label every
    visited state with the expert, aggregate, retrain.
 4. Select: each round's head is driven closed loop in ``holdout_worlds`` held-out randomised
-   worlds (seeds no collection uses); the best by relaxed, then strict success is written.
+   worlds (seeds no collection uses), once with exact masks and once with mask noise; the best by
+   relaxed, then strict success over both is written.
+
+Masks are followed over steps (``runtime.target_track``, the ``tracking:`` settings of
+configs/runtime.yaml) exactly as ``GeometryPolicy`` does on the robot.
 
 MAPs 2-5 are never touched: not for collection, statistics or selection.
 """
@@ -21,7 +25,7 @@ import multiprocessing
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -105,12 +109,14 @@ def run_episode(task: tuple) -> dict:
 
     ``mode``: ``expert`` (the expert acts, with perturbations), ``dagger`` (the worker's policy
     acts, the expert with probability ``dagger_beta``), ``policy`` (the policy alone, no noise or
-    perturbation: the held-out closed-loop check).
+    perturbation: the held-out closed-loop check), ``policy-noise`` (the same with mask noise).
+    The masks are followed over steps as on the robot (``runtime.target_track``).
     """
     import torch
 
     from runtime.geometry import geometry_features
     from runtime.manifest import STOP_ACTION
+    from runtime.target_track import TargetTracker
     from sim.expert import expert_classes, rollout
     from sim.mask_noise import noisy_masks
     from sim.metrics import pose_error
@@ -120,15 +126,20 @@ def run_episode(task: tuple) -> dict:
     config, recipe, spec, policy = _WORKER["config"], _WORKER["recipe"], _WORKER["spec"], _WORKER["policy"]
     rng = np.random.default_rng([seed, episode, 17])
     renderer, goal = _world(kind, seed)
-    noise = mode != "policy" and rng.random() < recipe.noise_share
+    noise = mode == "policy-noise" or (mode != "policy" and rng.random() < recipe.noise_share)
+    tracker = TargetTracker(spec, config.tracking)
+    acting = mode.startswith("policy")
+
+    def masks_at(pose, goal_views: bool = False) -> dict:
+        masks = {view: renderer.target_mask(view, *pose) for view in spec.views}
+        if noise:  # as lm-eval --mask-noise: the goal views' masks are never dropped
+            masks = noisy_masks(masks, replace(config.mask_noise, drop_view_p=0.0) if goal_views else config.mask_noise, rng)
+        return {v: m if m.any() else None for v, m in masks.items()}
 
     def features(pose) -> np.ndarray:
-        masks = {view: renderer.target_mask(view, *pose) for view in spec.views}
-        if noise:
-            masks = noisy_masks(masks, config.mask_noise, rng)
-        return geometry_features({v: m if m.any() else None for v, m in masks.items()}, spec)
+        return geometry_features(tracker.update(masks_at(pose)), spec)
 
-    goal_features = features(goal)
+    goal_features = geometry_features(tracker.select(masks_at(goal, goal_views=True)), spec)
     start = random_start(goal, rng, recipe.start_radius_m).pose
     current, labels = [], []
     burst = [0, STOP_ACTION]
@@ -138,10 +149,10 @@ def run_episode(task: tuple) -> dict:
         label = expert_classes(pose, goal, config.expert)
         current.append(feats)
         labels.append(label)
-        if mode != "policy" and burst[0] > 0:
+        if not acting and burst[0] > 0:
             burst[0] -= 1
             return burst[1]
-        if mode != "policy" and rng.random() < recipe.perturb_p:
+        if not acting and rng.random() < recipe.perturb_p:
             burst[0], burst[1] = int(rng.integers(1, recipe.perturb_steps + 1)) - 1, tuple(int(c) for c in rng.integers(0, 3, 3))
             return burst[1]
         if mode == "expert" or (mode == "dagger" and rng.random() < recipe.dagger_beta):
@@ -258,6 +269,7 @@ def object_centric(out: Path, recipe: RecipeConfig, sim_config, say: Callable[[s
 
     holdout = [("random", HOLDOUT_SEED_BASE + recipe.seed * 1000 + i, HOLDOUT_SEED_BASE + i, "policy")
                for i in range(recipe.holdout_worlds)]
+    noisy_holdout = [(k, s, e, "policy-noise") for k, s, e, _ in holdout]
     held_out_steps = Episodes.join(_episodes([(k, s, e, "expert") for k, s, e, _ in holdout], sim_config, recipe, spec,
                                              None, say, "held-out expert steps"))
     data = Episodes.join(_episodes(tasks(recipe.episodes, "expert"), sim_config, recipe, spec, None, say,
@@ -267,14 +279,20 @@ def object_centric(out: Path, recipe: RecipeConfig, sim_config, say: Callable[[s
     for round_index in range(recipe.dagger_rounds + 1):
         loss = fit(model, data, recipe.epochs if round_index == 0 else recipe.round_epochs, recipe, rng)
         policy_bytes = _policy_bytes(model)
-        check = closed_loop(_episodes(holdout, sim_config, recipe, spec, policy_bytes, say, f"round {round_index} held-out closed loop"))
+        driven = _episodes(holdout + noisy_holdout, sim_config, recipe, spec, policy_bytes, say,
+                           f"round {round_index} held-out closed loop")
+        check = closed_loop(driven)
+        clean, noisy = closed_loop(driven[:len(holdout)]), closed_loop(driven[len(holdout):])
         entry = {"round": round_index, "samples": len(data), "loss": loss,
                  "held_out_step_accuracy": step_accuracy(model, held_out_steps), **{f"held_out_{k}": v for k, v in check.items()},
+                 **{f"held_out_clean_{k}": clean[k] for k in ("relaxed", "strict")},
+                 **{f"held_out_noisy_{k}": noisy[k] for k in ("relaxed", "strict")},
                  "elapsed_s": time.monotonic() - began}
         history.append(entry)
         say(f"round {round_index}: {len(data)} samples, loss {loss:.3f}, held-out step accuracy "
             f"{entry['held_out_step_accuracy']:.3f}, held-out closed loop relaxed {check['relaxed']:.1%} "
-            f"strict {check['strict']:.1%}")
+            f"strict {check['strict']:.1%} (exact masks {clean['relaxed']:.1%} / {clean['strict']:.1%}, "
+            f"with mask noise {noisy['relaxed']:.1%} / {noisy['strict']:.1%})")
         if best is None or (check["relaxed"], check["strict"]) >= best[0]:  # ties: the later, larger-data round
             best = ((check["relaxed"], check["strict"]), round_index, {k: v.clone() for k, v in model.state_dict().items()})
         if round_index == recipe.dagger_rounds:

@@ -31,6 +31,14 @@ def masks(seed):
     return out
 
 
+def as_streams(view_masks):
+    """Masks as the mock publishes them: blank camera images and ``<view>_target`` streams."""
+    from drivers.base import target_stream
+
+    return {**{v: np.zeros((48, 48, 3), np.uint8) for v in SPEC.views},
+            **{target_stream(v): (view_masks[v] * 255).astype(np.uint8) for v in SPEC.views}}
+
+
 @pytest.fixture(scope="module")
 def geometry_bundle(tmp_path_factory):
     torch.manual_seed(0)
@@ -55,15 +63,13 @@ def test_the_bundle_carries_the_feature_specification_and_one_head_graph(geometr
 
 
 def test_the_runtime_steps_the_bundle_like_torch(geometry_bundle):
-    from drivers.base import target_stream
     from runtime.geometry_policy import GeometryPolicy
 
     model, bundle = geometry_bundle
     policy = GeometryPolicy.load(bundle, grounding=GroundingConfig(source="oracle"))
-    as_streams = lambda m: {**{v: np.zeros((48, 48, 3), np.uint8) for v in SPEC.views},
-                            **{target_stream(v): (m[v] * 255).astype(np.uint8) for v in SPEC.views}}
     policy.set_goal(as_streams(masks(100)))
     for seed in range(5):
+        policy.restart()  # the masks jump across the views from seed to seed: each is a first step
         logits = policy.infer(policy.prepare(as_streams(masks(seed))))
         with torch.no_grad():
             reference = model(torch.from_numpy(geometry_features(masks(seed), SPEC)[None]),
@@ -80,12 +86,10 @@ def test_a_geometry_bundle_without_a_mask_stage_refuses_the_detector_source(geom
 
 
 def test_the_goal_must_show_the_target(geometry_bundle):
-    from drivers.base import target_stream
     from runtime.geometry_policy import GeometryPolicy
 
     policy = GeometryPolicy.load(geometry_bundle[1], grounding=GroundingConfig(source="oracle"))
-    blank = {**{v: np.zeros((48, 48, 3), np.uint8) for v in SPEC.views},
-             **{target_stream(v): np.zeros((48, 48), np.uint8) for v in SPEC.views}}
+    blank = as_streams({v: np.zeros((48, 48), bool) for v in SPEC.views})
     with pytest.raises(UserError, match="do not show the target"):
         policy.set_goal(blank)
 
@@ -99,3 +103,21 @@ def test_loading_and_stepping_the_bundle_leaves_torch_unloaded(geometry_bundle):
             "p.run_head(f, f)\n"
             "sys.exit(1 if 'torch' in sys.modules else 0)\n")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_the_runtime_holds_a_briefly_missed_target_and_then_reports_it_lost(geometry_bundle):
+    from runtime.geometry_policy import GeometryPolicy
+    from runtime.target_track import TrackingConfig
+
+    _, bundle = geometry_bundle
+    policy = GeometryPolicy.load(bundle, grounding=GroundingConfig(source="oracle"), tracking=TrackingConfig(hold_steps=1))
+    policy.set_goal(as_streams(masks(100)))
+    seen = policy.infer(policy.prepare(as_streams(masks(1))))
+    empty = {v: np.zeros((48, 48), bool) for v in SPEC.views}
+    held = policy.infer(policy.prepare(as_streams(empty)))
+    assert policy.found and np.array_equal(held, seen)  # the step before's masks, so the same decision
+    policy.infer(policy.prepare(as_streams(empty)))
+    assert not policy.found
+    policy.restart()
+    policy.infer(policy.prepare(as_streams(empty)))
+    assert not policy.found
