@@ -9,6 +9,7 @@ one-line error instead of deep inside a running loop.
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 import types
 import typing
@@ -128,6 +129,9 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise UserError(f"{where} must be a number, not {value!r}")
+        if not math.isfinite(value):
+            # nan and inf pass every range check (``age > nan`` is never true): refused outright.
+            raise UserError(f"{where} must be a finite number, not {value!r}: nan and inf would turn its checks off")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):

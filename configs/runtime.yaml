@@ -62,6 +62,9 @@ loop:
   # Before the robot moves, time this many steps on its first frames; refuse to start when the
   # median step misses the budget, and say what rate the bundle can hold here (0 = no check).
   startup_check_steps: 3
+  # Step records an episode keeps in memory, the newest (for its report and latency figures):
+  # a run of any length stays bounded. 20,000 is 66 min at 5 Hz.
+  keep_steps: 20000
 
 safety:
   # A frame older than this (s), or a missing camera, stops the robot.
@@ -76,6 +79,9 @@ safety:
   max_episode_s: 100.0
   # Grounded encoders: consecutive steps without the target that end the episode (target_lost).
   max_lost_steps: 3
+  # A frame stamped further than this ahead of the runtime's clock (s) is invalid (a clock or
+  # time-sync fault: its age would look fresh).
+  max_frame_ahead_s: 0.25
 
 zenoh:
   # Key prefix of the robot's topics.
@@ -92,6 +98,22 @@ zenoh:
   jpeg_quality: 80
   # Lifetime (s) of the zero-velocity command a stop sends.
   stop_ttl_s: 1.0
+  # Security for a link over a network (docs/zenoh-security.md); off on loopback.
+  # TLS (tls/HOST:PORT endpoints): the CA that signed the peers' certificates, and this side's
+  # certificate and key (the listening side always; the connecting side too with tls_mutual).
+  tls_root_ca: ""
+  tls_certificate: ""
+  tls_private_key: ""
+  tls_mutual: false
+  # User/password authentication: the user this side connects as (its password from the
+  # environment variable password_env, never a file); the listening side accepts users_file's
+  # "user:password" lines.
+  user: ""
+  password_env: LASTMETER_ZENOH_PASSWORD
+  users_file: ""
+  # On the listening (robot) side: only runtime_user may command, subscribe and query.
+  access_control: false
+  runtime_user: runtime
   # Seconds to wait for a simulated robot's goal views.
   goal_timeout_s: 10.0
 

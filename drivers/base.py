@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import abc
 import enum
+import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
-
 
 #: The four views every driver delivers and every bundle names, in the order they are stacked into
 #: the policy's panorama: the front view (Spot's two front cameras stitched), left, right, back.
@@ -89,6 +89,40 @@ class Command:
         return cls(CommandMode.VELOCITY, 0.0, 0.0, 0.0, ttl_s)
 
 
+#: Hard ceilings on every motion command, whatever the settings say: a last-meter approach never
+#: needs more (the defaults are 0.25 m/s and 0.35 rad/s; Spot itself walks at up to 1.6 m/s).
+#: ``action:`` settings above them are refused; a command above them is scaled down to them.
+MAX_LINEAR_SPEED = 0.5  # m/s
+MAX_ANGULAR_SPEED = 1.0  # rad/s
+MAX_STEP_M = 1.0  # one displacement move (m)
+MAX_STEP_RAD = 1.0  # one displacement turn (rad)
+MAX_COMMAND_TTL_S = 10.0
+
+
+class UnsafeCommand(PersistentDriverError):
+    """A command that no robot may be sent (a nan, an inf, a lifetime out of range)."""
+
+
+def guard_command(command: Command) -> Command:
+    """The last check before a command leaves for a robot: finite, a lifetime in (0, 10] s, and
+    within the hard ceilings (a vector above them is scaled down as a whole, so it keeps its
+    direction). Raises ``UnsafeCommand``; the loop and every driver call it."""
+    values = (command.x, command.y, command.yaw, command.ttl_s)
+    if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
+        raise UnsafeCommand(f"refused a command that is not finite: x={command.x!r} y={command.y!r} "
+                            f"yaw={command.yaw!r} ttl={command.ttl_s!r}")
+    if not 0 < command.ttl_s <= MAX_COMMAND_TTL_S:
+        raise UnsafeCommand(f"refused a command with a lifetime of {command.ttl_s!r} s (allowed: (0, {MAX_COMMAND_TTL_S:g}] s)")
+    linear_cap, angular_cap = ((MAX_LINEAR_SPEED, MAX_ANGULAR_SPEED) if command.mode == CommandMode.VELOCITY
+                               else (MAX_STEP_M, MAX_STEP_RAD))
+    linear = math.hypot(command.x, command.y)
+    scale = min(1.0, linear_cap / linear if linear > 0 else 1.0,
+                angular_cap / abs(command.yaw) if command.yaw else 1.0)
+    if scale >= 1.0:
+        return command
+    return Command(command.mode, command.x * scale, command.y * scale, command.yaw * scale, command.ttl_s)
+
+
 class RobotDriver(abc.ABC):
     """Lifecycle: ``with driver: ...`` connects and always stops and closes on the way out."""
 
@@ -118,6 +152,10 @@ class RobotDriver(abc.ABC):
     @abc.abstractmethod
     def close(self) -> None:
         """Release every resource (sessions, leases); never raises."""
+
+    def loop_started(self) -> None:
+        """The control loop's first step is about to run: from now on it asks for frames every
+        period, and a driver may treat a silence as a hung runtime (Spot: its e-stop lapses)."""
 
     def wait_for_frames(self, timeout_s: float) -> bool:
         """Wait until every camera has delivered a frame (before the first step); False on timeout."""

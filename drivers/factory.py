@@ -39,7 +39,7 @@ def make_driver(robot: str, settings: DriverSettings, cameras: tuple[str, ...], 
                 world: str = "map1", target_masks: bool = False, connect_timeout_s: float | None = None,
                 credentials: Callable[[], tuple[str, str] | None] | None = None,
                 say: Callable[[str], None] = lambda text: None, cameras_only: bool = False,
-                mock_args: tuple[str, ...] = ()) -> RobotDriver:
+                mock_args: tuple[str, ...] = (), loop_period_s: float | None = None) -> RobotDriver:
     """The driver for ``robot``, not yet connected (``with driver:`` or ``driver.connect()``).
 
     - ``mock``: with ``connect`` endpoints, a running ``lm-mock-robot`` reached there; without,
@@ -47,7 +47,8 @@ def make_driver(robot: str, settings: DriverSettings, cameras: tuple[str, ...], 
       stopped when the driver closes; ``mock_args`` are more ``lm-mock-robot`` arguments.
     - ``spot``: a Spot through bosdyn-client (``cameras_only``: no e-stop, lease or power).
 
-    ``connect_timeout_s`` (the mock's link) defaults to ``mock.start_timeout_s``.
+    ``connect_timeout_s`` (the mock's link) defaults to ``mock.start_timeout_s``; ``loop_period_s``,
+    the control loop's period, makes Spot's heartbeat timeout at least three periods long.
     """
     if robot == "mock":
         timeout = settings.mock.start_timeout_s if connect_timeout_s is None else connect_timeout_s
@@ -58,5 +59,6 @@ def make_driver(robot: str, settings: DriverSettings, cameras: tuple[str, ...], 
         return MockRobot(settings.zenoh, mock, cameras, world=world, target_masks=target_masks, say=say,
                          extra_args=mock_args)
     if robot == "spot":
-        return SpotRobot(settings.spot, credentials=credentials, say=say, cameras_only=cameras_only)
+        return SpotRobot(settings.spot, credentials=credentials, say=say, cameras_only=cameras_only,
+                         loop_period_s=loop_period_s)
     raise UserError(f"unknown robot {robot!r}: choose one of {', '.join(ROBOTS)}")

@@ -1,11 +1,15 @@
 """Spot through bosdyn-client: start-up in a fixed order, TTL'd commands, polled cameras.
 
 Start-up: authenticate (``BOSDYN_CLIENT_USERNAME`` / ``BOSDYN_CLIENT_PASSWORD``), time sync,
-our own e-stop endpoint kept alive by ``EstopKeepAlive`` (a dead or hung runtime cuts power),
-the lease acquired (not taken) with ``LeaseKeepAlive(must_acquire=True, return_at_exit=True)``
-whose keep-running callback is the control loop's heartbeat, then power on and stand. Every
-velocity command carries ``end_time_secs = now + ttl``, so the robot stops by itself; every RPC
-error becomes a stop of the loop with the reason. A background thread polls the five body
+our own e-stop endpoint kept alive by ``EstopKeepAlive``, the lease acquired (not taken) with
+``LeaseKeepAlive(must_acquire=True, return_at_exit=True)``, then power on and stand. Both
+keep-alives' keep-running callback is the control loop's heartbeat (it asks for frames every
+period): a dead runtime stops checking in, and so does a hung one, so the robot's e-stop timeout
+cuts motor power either way. Before the loop starts (``loop_started``) and during shut-down, the
+runtime's own calls (each with a timeout, none moving the robot) stand in for it. Every velocity command carries ``end_time_secs = now + ttl``, so
+the robot stops by itself; a retryable RPC error is retried within the command's period and
+then held as a stop (``RetryableDriverError``), any other error stops the loop with the reason.
+A failed stop is counted and ends the run (``link_ok``). A background thread polls the five body
 cameras in one ``get_image`` request, so frames are fetched while the loop infers.
 """
 
@@ -19,9 +23,28 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.base import VIEWS, Command, CommandMode, Frame, FrameSet, PersistentDriverError, RobotDriver
-from drivers.spot_images import (FRONT_LEFT, FRONT_RIGHT, SOURCES, UPRIGHT_DEG, FrontStitcher, PinholeCamera,
-                                 decode_raw, rotate_upright, side_by_side)
+from drivers.base import (
+    VIEWS,
+    Command,
+    CommandMode,
+    Frame,
+    FrameSet,
+    PersistentDriverError,
+    RetryableDriverError,
+    RobotDriver,
+    guard_command,
+)
+from drivers.spot_images import (
+    FRONT_LEFT,
+    FRONT_RIGHT,
+    SOURCES,
+    UPRIGHT_DEG,
+    FrontStitcher,
+    PinholeCamera,
+    decode_raw,
+    rotate_upright,
+    side_by_side,
+)
 
 log = logging.getLogger(__name__)
 
@@ -87,7 +110,7 @@ class SpotRobot(RobotDriver):
 
     def __init__(self, config: SpotConfig, credentials: Callable[[], tuple[str, str]] | None = None,
                  say: Callable[[str], None] = lambda text: None, poll_period_s: float | None = None,
-                 cameras_only: bool = False) -> None:
+                 cameras_only: bool = False, loop_period_s: float | None = None) -> None:
         if not config.hostname:
             raise PersistentDriverError("no robot hostname: pass --hostname HOST (or set spot.hostname)")
         self.config = config
@@ -112,6 +135,14 @@ class SpotRobot(RobotDriver):
         self._poller: threading.Thread | None = None
         self._running = False
         self._heartbeat = time.monotonic()
+        # The loop asks for frames once a period: at a slow rate its heartbeat needs longer.
+        self.heartbeat_timeout_s = max(config.heartbeat_timeout_s, 3 * loop_period_s if loop_period_s else 0.0)
+        # True while the driver's own start-up or shut-down calls run (they time out by themselves);
+        # the heartbeat counts only once the control loop has started (``loop_started``).
+        self._in_driver_call = False
+        self._armed = False
+        self._estop_lapsed = ""
+        self.stop_failures = 0
         self._fatal = ""
         self.powered_by_us = False
         self.rgb_supported: bool | None = None
@@ -121,6 +152,14 @@ class SpotRobot(RobotDriver):
 
     # -- start-up ---------------------------------------------------------------------------
     def connect(self) -> None:
+        self._in_driver_call = True
+        try:
+            self._connect()
+        finally:
+            self._heartbeat = time.monotonic()
+            self._in_driver_call = False
+
+    def _connect(self) -> None:
         import bosdyn.client
         from bosdyn.client.auth import InvalidLoginError
         from bosdyn.client.exceptions import Error as BosdynError
@@ -179,7 +218,7 @@ class SpotRobot(RobotDriver):
             self.say(f"registering our e-stop endpoint (timeout {self.config.estop_timeout_s:g} s)")
             self._estop_endpoint = EstopEndpoint(client, "lastmeter", self.config.estop_timeout_s)
             self._estop_endpoint.force_simple_setup()
-            self._estop_keepalive = EstopKeepAlive(self._estop_endpoint)
+            self._estop_keepalive = EstopKeepAlive(self._estop_endpoint, keep_running_cb=self._estop_keep_running)
         else:
             endpoints = client.get_config().endpoints
             if not endpoints:
@@ -192,7 +231,11 @@ class SpotRobot(RobotDriver):
             raise PersistentDriverError("the robot is e-stopped: release the e-stop, then start again")
 
     def _setup_lease(self) -> None:
-        from bosdyn.client.lease import LeaseClient, LeaseKeepAlive, ResourceAlreadyClaimedError
+        from bosdyn.client.lease import (
+            LeaseClient,
+            LeaseKeepAlive,
+            ResourceAlreadyClaimedError,
+        )
 
         client = self.robot.ensure_client(LeaseClient.default_service_name)
         try:
@@ -232,7 +275,22 @@ class SpotRobot(RobotDriver):
         self.say("cameras: " + ("RGB" if self._rgb else "greyscale only (turned into three channels)"))
 
     def _loop_alive(self) -> bool:
-        return time.monotonic() - self._heartbeat < self.config.heartbeat_timeout_s
+        if self._in_driver_call or not self._armed:
+            return True
+        return time.monotonic() - self._heartbeat < self.heartbeat_timeout_s
+
+    def loop_started(self) -> None:
+        self._heartbeat = time.monotonic()
+        self._armed = True
+
+    def _estop_keep_running(self) -> bool:
+        """The e-stop keep-alive's callback: once the loop stops asking for frames it stops checking
+        in for good, and the robot's e-stop timeout cuts power."""
+        alive = self._loop_alive()
+        if not alive and not self._estop_lapsed:
+            self._estop_lapsed = (f"e-stop check-ins stopped: the control loop asked for no frames for "
+                                  f"{self.heartbeat_timeout_s:g} s (hung?), so the robot cuts motor power")
+        return alive
 
     # -- images -----------------------------------------------------------------------------
     def _request(self, rgb: bool):
@@ -321,7 +379,7 @@ class SpotRobot(RobotDriver):
             except BosdynError as exc:
                 reason = f"get_image failed: {type(exc).__name__}: {_first_line(exc)}"
                 frames = FrameSet(frames={}, invalid={view: reason for view in self.cameras})
-            except Exception as exc:  # noqa: BLE001 - the thread must report, never die silently
+            except Exception as exc:
                 reason = f"image thread error: {type(exc).__name__}: {exc}"
                 frames = FrameSet(frames={}, invalid={view: reason for view in self.cameras})
             with self._frames_lock:
@@ -338,22 +396,39 @@ class SpotRobot(RobotDriver):
         from bosdyn.client.exceptions import Error as BosdynError
         from bosdyn.client.robot_command import RobotCommandBuilder
 
+        command = guard_command(command)
         if self._command_client is None:
             raise PersistentDriverError("not connected for motion")
-        try:
-            if command.mode == CommandMode.DISPLACEMENT:
-                cmd = self._displacement(command)
-            else:
-                cmd = RobotCommandBuilder.synchro_velocity_command(v_x=command.x, v_y=command.y, v_rot=command.yaw)
-            self._command_client.robot_command(cmd, end_time_secs=time.time() + command.ttl_s,
-                                               timeout=self.config.rpc_timeout_s)
-        except BosdynError as exc:
-            self._fatal = f"robot_command failed: {type(exc).__name__}: {_first_line(exc)}"
-            raise PersistentDriverError(self._fatal) from None
+        from bosdyn.client.exceptions import RetryableRpcError
+
+        deadline = time.monotonic() + min(command.ttl_s, self.config.rpc_timeout_s)
+        while True:
+            try:
+                if command.mode == CommandMode.DISPLACEMENT:
+                    cmd = self._displacement(command)
+                else:
+                    cmd = RobotCommandBuilder.synchro_velocity_command(v_x=command.x, v_y=command.y, v_rot=command.yaw)
+                self._command_client.robot_command(cmd, end_time_secs=time.time() + command.ttl_s,
+                                                   timeout=self.config.rpc_timeout_s)
+                return
+            except RetryableRpcError as exc:
+                if time.monotonic() < deadline:
+                    continue  # a transient transport error: try again within the command's period
+                raise RetryableDriverError(f"robot_command failed, retryable: {type(exc).__name__}: {_first_line(exc)}") from None
+            except BosdynError as exc:
+                self._fatal = f"robot_command failed: {type(exc).__name__}: {_first_line(exc)}"
+                raise PersistentDriverError(self._fatal) from None
+            except Exception as exc:
+                self._fatal = f"robot_command failed: {type(exc).__name__}: {_first_line(exc)} (lease lost?)"
+                raise PersistentDriverError(self._fatal) from None
 
     def _displacement(self, command: Command):
         """A relative SE2 move in the odom frame, as the thesis authors' robot code sends it."""
-        from bosdyn.client.frame_helpers import BODY_FRAME_NAME, ODOM_FRAME_NAME, get_se2_a_tform_b
+        from bosdyn.client.frame_helpers import (
+            BODY_FRAME_NAME,
+            ODOM_FRAME_NAME,
+            get_se2_a_tform_b,
+        )
         from bosdyn.client.math_helpers import SE2Pose
         from bosdyn.client.robot_command import RobotCommandBuilder
 
@@ -370,7 +445,9 @@ class SpotRobot(RobotDriver):
             from bosdyn.client.robot_command import RobotCommandBuilder
 
             self._command_client.robot_command(RobotCommandBuilder.stop_command(), timeout=self.config.rpc_timeout_s)
-        except Exception as exc:  # noqa: BLE001 - stop never raises
+        except Exception as exc:
+            self.stop_failures += 1
+            self._fatal = self._fatal or f"stop command failed: {type(exc).__name__}: {_first_line(exc)}"
             log.warning("stop command failed: %s", _first_line(exc))
 
     def link_ok(self) -> tuple[bool, str]:
@@ -378,12 +455,21 @@ class SpotRobot(RobotDriver):
             return False, "not connected"
         if self._fatal:
             return False, self._fatal
+        if self._estop_lapsed:
+            return False, self._estop_lapsed
         if self._lease_keepalive is not None and not self._lease_keepalive.is_alive():
             return False, "the lease keep-alive stopped (lease lost or revoked)"
         return True, ""
 
     # -- shutdown ---------------------------------------------------------------------------
     def close(self) -> None:
+        self._in_driver_call = True
+        try:
+            self._close()
+        finally:
+            self._in_driver_call = False
+
+    def _close(self) -> None:
         self._running = False
         if self._poller is not None:
             self._poller.join(timeout=2)
@@ -395,20 +481,20 @@ class SpotRobot(RobotDriver):
                 self.say("sitting and powering off")
                 blocking_sit(self._command_client, timeout_sec=self.config.stand_timeout_s)
                 self.robot.power_off(cut_immediately=False, timeout_sec=self.config.power_timeout_s)
-            except Exception as exc:  # noqa: BLE001 - shutdown goes on
+            except Exception as exc:
                 log.warning("sit / power off failed: %s", _first_line(exc))
         if self._lease_keepalive is not None:
             try:
                 self._lease_keepalive.shutdown()  # returns the lease (return_at_exit)
                 self.say("lease returned")
-            except Exception as exc:  # noqa: BLE001
+            except Exception as exc:
                 log.warning("returning the lease failed: %s", _first_line(exc))
             self._lease_keepalive = None
         if self._estop_keepalive is not None:
             try:
                 self._estop_keepalive.shutdown()
                 self._estop_endpoint.deregister()
-            except Exception as exc:  # noqa: BLE001
+            except Exception as exc:
                 log.warning("e-stop shutdown failed: %s", _first_line(exc))
             self._estop_keepalive = None
         self._command_client = None

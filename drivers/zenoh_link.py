@@ -9,6 +9,7 @@ stays the raw image or nothing.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -41,6 +42,24 @@ class ZenohConfig:
     stop_ttl_s: float = 1.0
     # Seconds to wait for a simulated robot's goal views (``goal_frames``).
     goal_timeout_s: float = 10.0
+    # -- security, for a link over a network (docs/zenoh-security.md); off on loopback.
+    # TLS (tls/HOST:PORT endpoints): the CA that signed the peers' certificates, and this side's
+    # certificate and key (the listening side always; the connecting side too with tls_mutual).
+    tls_root_ca: str = ""
+    tls_certificate: str = ""
+    tls_private_key: str = ""
+    # Mutual TLS: the listening side also checks the connecting side's certificate.
+    tls_mutual: bool = False
+    # User/password authentication: the user this side connects as, its password from the
+    # environment variable password_env (never a config file); the listening side accepts the
+    # "user:password" lines of users_file.
+    user: str = ""
+    password_env: str = "LASTMETER_ZENOH_PASSWORD"
+    users_file: str = ""
+    # Access control on the listening (robot) side: only runtime_user may send commands (cmd_vel,
+    # sim/fault), subscribe and query; every other peer, authenticated or not, is denied all.
+    access_control: bool = False
+    runtime_user: str = "runtime"
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client"):
@@ -49,6 +68,15 @@ class ZenohConfig:
             raise ValueError(f"zenoh.encoding must be raw or jpeg, not {self.encoding!r}")
         if not self.listen and not self.connect:
             raise ValueError("zenoh needs at least one listen or connect endpoint")
+        endpoints = (*self.listen, *self.connect)
+        if any(e.startswith("tls/") for e in endpoints) and not self.tls_root_ca:
+            raise ValueError("zenoh: tls/ endpoints need zenoh.tls_root_ca (the CA certificate that signed the peers')")
+        if self.listen and any(e.startswith("tls/") for e in self.listen) and not (self.tls_certificate and self.tls_private_key):
+            raise ValueError("zenoh: listening on tls/ needs zenoh.tls_certificate and zenoh.tls_private_key")
+        if self.tls_mutual and not (self.tls_certificate and self.tls_private_key):
+            raise ValueError("zenoh.tls_mutual needs this side's zenoh.tls_certificate and zenoh.tls_private_key")
+        if self.access_control and not self.users_file:
+            raise ValueError("zenoh.access_control tells peers apart by user: it needs zenoh.users_file (authentication)")
 
 
 def session_config(config: ZenohConfig, listen: tuple[str, ...] | None = None):
@@ -64,7 +92,61 @@ def session_config(config: ZenohConfig, listen: tuple[str, ...] | None = None):
     zconf.insert_json5("transport/link/tx/lease", str(int(config.link_lease_ms)))
     # Retry a not-yet-listening peer quickly: the mock robot takes a second or two to start.
     zconf.insert_json5("connect/retry", '{"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}')
+    for key, value in security_settings(config, listen).items():
+        zconf.insert_json5(key, json.dumps(value))
     return zconf
+
+
+def security_settings(config: ZenohConfig, listen: tuple[str, ...] | None = None) -> dict[str, Any]:
+    """The Zenoh config entries (path -> value) of ``config``'s TLS, authentication and access control."""
+    import os
+
+    out: dict[str, Any] = {}
+    listening = bool(config.listen if listen is None else listen)
+    if config.tls_root_ca:
+        out["transport/link/tls/root_ca_certificate"] = config.tls_root_ca
+        out["transport/link/tls/verify_name_on_connect"] = True
+        out["transport/link/tls/enable_mtls"] = config.tls_mutual
+        if config.tls_certificate:
+            if listening:
+                out["transport/link/tls/listen_certificate"] = config.tls_certificate
+                out["transport/link/tls/listen_private_key"] = config.tls_private_key
+            if config.tls_mutual:
+                out["transport/link/tls/connect_certificate"] = config.tls_certificate
+                out["transport/link/tls/connect_private_key"] = config.tls_private_key
+    if config.user:
+        password = os.environ.get(config.password_env, "")
+        if not password:
+            raise UserError(f"zenoh.user is {config.user!r} but ${config.password_env} is empty: export the password")
+        out["transport/auth/usrpwd/user"] = config.user
+        out["transport/auth/usrpwd/password"] = password
+    if config.users_file:
+        out["transport/auth/usrpwd/dictionary_file"] = config.users_file
+    if config.access_control and listening:  # the robot side's rules; the runtime's link is TLS-verified
+        out["access_control"] = robot_access_control(Keys(config.robot), config.runtime_user)
+    return out
+
+
+def robot_access_control(keys: "Keys", runtime_user: str) -> dict[str, Any]:
+    """The robot side's rules: ``runtime_user`` may command, subscribe and query under the robot's
+    prefix; the robot may answer and publish; everything else, from anyone else, is denied."""
+    everything = [f"{keys.robot}/**"]
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": [
+            {"id": "runtime-commands", "messages": ["put"], "flows": ["ingress"], "permission": "allow",
+             "key_exprs": [keys.cmd_vel, keys.fault]},
+            {"id": "runtime-reads", "messages": ["declare_subscriber", "query", "liveliness_token",
+                                                  "declare_liveliness_subscriber", "liveliness_query"],
+             "flows": ["ingress"], "permission": "allow", "key_exprs": everything},
+            {"id": "robot-answers", "messages": ["put", "reply", "declare_subscriber", "declare_queryable",
+                                                 "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"],
+             "flows": ["egress"], "permission": "allow", "key_exprs": everything},
+        ],
+        "subjects": [{"id": "runtime", "usernames": [runtime_user]}],
+        "policies": [{"rules": ["runtime-commands", "runtime-reads", "robot-answers"], "subjects": ["runtime"]}],
+    }
 
 
 def open_session(config: ZenohConfig, listen: tuple[str, ...] | None = None):
@@ -187,9 +269,22 @@ class CommandMessage:
 
     @classmethod
     def decode(cls, payload: bytes) -> "CommandMessage":
-        data = json.loads(payload)
+        """A received message; ``ValueError`` naming what is wrong for anything but a well-formed one
+        (not JSON, not an object, a field missing or of the wrong type, a number that is not finite)."""
+        try:
+            data = json.loads(payload)
+            if not isinstance(data, dict):
+                raise ValueError("not a JSON object")
+            numbers = {key: data[key] for key in ("x", "y", "yaw", "ttl", "stamp")}
+            for key, value in {**numbers, "seq": data["seq"]}.items():
+                if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                    raise ValueError(f"{key} is {value!r}, not a finite number")
+            if not isinstance(data["mode"], str) or not isinstance(data["seq"], int):
+                raise ValueError("mode must be a string and seq an integer")
+        except (UnicodeDecodeError, json.JSONDecodeError, KeyError, ValueError) as exc:
+            raise ValueError(f"bad command message: {type(exc).__name__}: {exc}") from None
         return cls(
-            mode=str(data["mode"]), x=float(data["x"]), y=float(data["y"]), yaw=float(data["yaw"]),
-            ttl_s=float(data["ttl"]), seq=int(data["seq"]), stamp_s=float(data["stamp"]),
+            mode=data["mode"], x=float(numbers["x"]), y=float(numbers["y"]), yaw=float(numbers["yaw"]),
+            ttl_s=float(numbers["ttl"]), seq=data["seq"], stamp_s=float(numbers["stamp"]),
             extra={k: v for k, v in data.items() if k not in {"mode", "x", "y", "yaw", "ttl", "seq", "stamp"}},
         )

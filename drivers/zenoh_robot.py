@@ -2,8 +2,10 @@
 
 Each camera has its own ``RingChannel(1)`` subscriber: Zenoh's threads keep overwriting it with
 the newest frame while the loop infers, so the loop never reads a queue of stale frames.
-Commands go out express at ``INTERACTIVE_HIGH`` priority. The robot's liveliness token tells,
-within milliseconds of its process dying, that the link is gone.
+Commands go out express at ``INTERACTIVE_HIGH`` priority: motion commands with congestion
+control DROP (a dropped one expires on the robot after its TTL), stops through a publisher of
+their own with BLOCK, so that a stop is never dropped under load. The robot's liveliness token
+tells, within milliseconds of its process dying, that the link is gone.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import logging
 import threading
 import time
 
-from drivers.base import Command, Frame, FrameSet, PersistentDriverError, RobotDriver
+from drivers.base import Command, Frame, FrameSet, PersistentDriverError, RobotDriver, guard_command
 from drivers.zenoh_link import CommandMessage, Keys, ZenohConfig, decode_frame, open_session
 
 log = logging.getLogger(__name__)
@@ -34,6 +36,7 @@ class ZenohRobot(RobotDriver):
         self._latest: dict[str, Frame] = {}
         self._invalid: dict[str, str] = {}
         self._publisher = None
+        self._stop_publisher = None
         self._token = None
         self._alive_sub = None
         self._robot_alive = False
@@ -54,7 +57,12 @@ class ZenohRobot(RobotDriver):
                 self.keys.image(view), zenoh.handlers.RingChannel(1)
             )
         self._publisher = self._session.declare_publisher(
-            self.keys.cmd_vel, express=True, priority=zenoh.Priority.INTERACTIVE_HIGH
+            self.keys.cmd_vel, express=True, priority=zenoh.Priority.INTERACTIVE_HIGH,
+            congestion_control=zenoh.CongestionControl.DROP,
+        )
+        self._stop_publisher = self._session.declare_publisher(
+            self.keys.cmd_vel, express=True, priority=zenoh.Priority.INTERACTIVE_HIGH,
+            congestion_control=zenoh.CongestionControl.BLOCK,
         )
         self._token = self._session.liveliness().declare_token(self.keys.alive(self.node))
         # Ask until the robot's token answers; only then subscribe to its changes (a liveliness
@@ -109,23 +117,24 @@ class ZenohRobot(RobotDriver):
             self.frames_received[view] += 1
         return FrameSet(frames=dict(self._latest), invalid=dict(self._invalid))
 
-    def _put(self, command: Command) -> None:
-        if self._publisher is None:
+    def _put(self, command: Command, publisher=None) -> None:
+        publisher = publisher or self._publisher
+        if publisher is None:
             raise PersistentDriverError("not connected")
         with self._lock:
             self._seq += 1
             message = CommandMessage.of(command, self._seq, time.time())
             try:
-                self._publisher.put(message.encode())
+                publisher.put(message.encode())
             except Exception as exc:  # zenoh.ZError on a closed session
                 raise PersistentDriverError(f"sending {self.keys.cmd_vel} failed: {exc}") from None
 
     def send(self, command: Command) -> None:
-        self._put(command)
+        self._put(guard_command(command))
 
     def stop(self) -> None:
         try:
-            self._put(Command.zero(ttl_s=self.config.stop_ttl_s))
+            self._put(Command.zero(ttl_s=self.config.stop_ttl_s), self._stop_publisher)
         except Exception as exc:  # noqa: BLE001 - stop never raises
             log.warning("stop command not sent: %s", exc)
 
@@ -153,7 +162,7 @@ class ZenohRobot(RobotDriver):
 
     def close(self) -> None:
         # Undeclare everything before closing: a session with live declarations can hang at exit.
-        for entity in [*self._subscribers.values(), self._alive_sub, self._publisher, self._token]:
+        for entity in [*self._subscribers.values(), self._alive_sub, self._publisher, self._stop_publisher, self._token]:
             if entity is None:
                 continue
             try:
@@ -161,7 +170,7 @@ class ZenohRobot(RobotDriver):
             except Exception:  # noqa: BLE001 - closing never raises
                 pass
         self._subscribers = {}
-        self._alive_sub = self._publisher = self._token = None
+        self._alive_sub = self._publisher = self._stop_publisher = self._token = None
         if self._session is not None:
             try:
                 self._session.close()

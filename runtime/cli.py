@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import os
 import signal
 import sys
 import time
@@ -33,7 +34,9 @@ def build_parser() -> argparse.ArgumentParser:
     target = parser.add_mutually_exclusive_group(required=True)
     target.add_argument("--mock", action="store_true", help="drive the mock robot over Zenoh")
     target.add_argument("--robot", choices=["spot"], help="drive a real robot")
-    parser.add_argument("--model", metavar="BUNDLE", help="bundle directory from lm-export (default: the built-in model)")
+    parser.add_argument("--model", metavar="BUNDLE", help="bundle directory from lm-export (default with --mock: the built-in model)")
+    parser.add_argument("--default-model", action="store_true",
+                        help="with --robot: drive with the built-in model, which is random and untrained (bring-up tests only)")
     parser.add_argument("--connect", metavar="ENDPOINT", action="append",
                         help="with --mock: use a running lm-mock-robot at ENDPOINT (repeatable)")
     parser.add_argument("--goal", metavar="DIR", help="goal views as images named by view (default with --mock: rendered by the mock)")
@@ -138,7 +141,10 @@ def prompt_credentials() -> tuple[str, str] | None:
 
     if not sys.stdin.isatty():
         return None
-    return input("Spot username: "), getpass.getpass("Spot password: ")
+    try:
+        return input("Spot username: "), getpass.getpass("Spot password: ")
+    except EOFError:
+        return None  # input ended at the prompt: the driver names the environment variables to set
 
 
 def with_spot_args(args: argparse.Namespace, config):
@@ -150,7 +156,27 @@ def with_spot_args(args: argparse.Namespace, config):
         changes["take_lease"] = True
     if args.no_estop:
         changes["use_estop"] = False
-    return dataclasses.replace(config, spot=dataclasses.replace(spot, **changes))
+    try:
+        spot = dataclasses.replace(spot, **changes)
+    except ValueError as exc:
+        raise UserError(f"{exc} (from --hostname, --port or --cert)") from None
+    if spot.cert and not Path(spot.cert).is_file():
+        raise UserError(f"spot.cert {spot.cert!r} is not a file: pass the robot's CA certificate with --cert FILE")
+    return dataclasses.replace(config, spot=spot)
+
+
+def require_writable(path: str | None, flag: str) -> None:
+    """Refuse an output path that cannot be written before anything connects or moves."""
+    if not path:
+        return
+    target = Path(path)
+    parent = target.parent if str(target.parent) else Path(".")
+    if target.is_dir():
+        raise UserError(f"{flag} {path} is a directory: name a file")
+    if not parent.is_dir():
+        raise UserError(f"{flag} {path}: the directory {parent} does not exist: create it or pick another path")
+    if not os.access(parent, os.W_OK) or (target.exists() and not os.access(target, os.W_OK)):
+        raise UserError(f"{flag} {path} cannot be written here: pick a writable path")
 
 
 def record_goal(args: argparse.Namespace, config) -> int:
@@ -202,6 +228,11 @@ def run(args: argparse.Namespace, config) -> int:
     from runtime.report import build_report, fallback_counts, format_report, write_report
 
     say = _say(args)
+    require_writable(args.report, "--report")
+    require_writable(args.record, "--record")
+    if not args.mock and not args.model and not args.default_model:
+        raise UserError(f"--robot {args.robot} needs --model BUNDLE: the built-in model is random and untrained "
+                        "(pass --default-model to drive a robot with it anyway, for a bring-up test)")
     model, policy = load_policy(args, config, say)
     if not args.mock:
         if policy.oracle:
@@ -210,7 +241,7 @@ def run(args: argparse.Namespace, config) -> int:
             raise UserError("--robot spot needs --goal DIR (record one with --record-goal DIR at the goal pose)")
     driver = make_driver("mock" if args.mock else args.robot, with_spot_args(args, config), policy.streams,
                          connect=tuple(args.connect or ()), target_masks=policy.oracle,
-                         credentials=prompt_credentials, say=say)
+                         credentials=prompt_credentials, say=say, loop_period_s=config.loop.period_s)
     goal = load_goal_dir(args.goal, policy.streams) if args.goal else None
     loop = None
     recorder = None

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from configs.errors import UserError
+
 log = logging.getLogger(__name__)
 
 CHOICES = ("auto", "gemm", "indirect")
@@ -113,7 +115,11 @@ def session_source(path: Path, choice: str, min_depth: int) -> tuple[str | bytes
         return str(path), None
     import onnx
 
-    model = onnx.load(str(path))
+    try:
+        model = onnx.load(str(path))
+    except Exception as exc:  # noqa: BLE001 - protobuf's DecodeError and friends: a damaged file
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise UserError(f"{path} is not a readable ONNX graph ({reason}): re-export the bundle") from None
     routing = route_to_qgemm(model, min_depth)
     if not routing.routed:
         return str(path), routing

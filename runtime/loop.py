@@ -10,17 +10,32 @@ thing it does is send a zero-velocity command.
 from __future__ import annotations
 
 import logging
+import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from drivers.base import Command, DriverError, RobotDriver
+from drivers.base import (
+    Command,
+    DriverError,
+    RetryableDriverError,
+    RobotDriver,
+    guard_command,
+)
 from runtime.actions import command_for
 from runtime.policy import Decision, Policy
 from runtime.rate import RateKeeper
-from runtime.safety import EVENTS, Consequence, Event, InputSnapshot, Supervisor, Verdict
+from runtime.safety import (
+    EVENTS,
+    Consequence,
+    Event,
+    InputSnapshot,
+    Supervisor,
+    Verdict,
+)
 from runtime.settings import RuntimeConfig
 
 log = logging.getLogger(__name__)
@@ -46,11 +61,13 @@ class StepRecord:
 
 @dataclass
 class EpisodeResult:
-    """How the episode ended and every step on the way."""
+    """How the episode ended, and its steps: the newest ``loop.keep_steps`` of them (memory stays
+    bounded however long a run is), ``step_count`` in all."""
 
     outcome: str = "running"
     reason: str = ""
-    steps: list[StepRecord] = field(default_factory=list)
+    steps: deque[StepRecord] = field(default_factory=deque)
+    step_count: int = 0
     safety_stops: dict[str, int] = field(default_factory=dict)
     duration_s: float = 0.0
     deadline_misses: int = 0
@@ -58,6 +75,19 @@ class EpisodeResult:
     @property
     def reached(self) -> bool:
         return self.outcome == "reached"
+
+
+def stamp_problem(age_s: float, max_ahead_s: float) -> str:
+    """Why a frame's age (receiver's clock minus its stamp) cannot be trusted, or "".
+
+    A stamp of nan or inf gives an age that every "older than" check passes; a stamp from the
+    future (a wrong clock, a bad time sync) gives a negative age that looks fresher than fresh.
+    """
+    if not math.isfinite(age_s):
+        return "frame stamp is not a finite time"
+    if age_s < -max_ahead_s:
+        return f"frame stamped {-age_s * 1e3:.0f} ms ahead of this computer's clock (limit {max_ahead_s * 1e3:.0f} ms): check the clocks' sync"
+    return ""
 
 
 class ControlLoop:
@@ -79,6 +109,7 @@ class ControlLoop:
         self.wall = wall
         self.sleep = sleep
         self.stop_requested: str | None = None
+        self.failed_sends = 0
         self._last_reasons: tuple[str, ...] = ()
 
     def request_stop(self, reason: str) -> None:
@@ -91,15 +122,21 @@ class ControlLoop:
             frames = self.driver.latest_frames()
             link_ok, link_reason = self.driver.link_ok()
         now = self.wall()
+        invalid = {v: r for v, r in frames.invalid.items() if v in self.policy.views}
         ages = {view: (now - frames.frames[view].stamp_s) if view in frames.frames else None
                 for view in self.policy.views}
-        snapshot = InputSnapshot(elapsed_s=elapsed_s, step=step, frame_ages_s=ages,
-                                 invalid={v: r for v, r in frames.invalid.items() if v in self.policy.views},
+        for view, age in ages.items():
+            if view in invalid or age is None:
+                continue
+            reason = stamp_problem(age, self.config.safety.max_frame_ahead_s)
+            if reason:
+                invalid[view] = reason
+        snapshot = InputSnapshot(elapsed_s=elapsed_s, step=step, frame_ages_s=ages, invalid=invalid,
                                  link_ok=link_ok, link_reason=link_reason)
         verdict = self.supervisor.review_inputs(snapshot)
         if self.stop_requested:
             verdict = verdict + Verdict(((Event.SIGNAL, self.stop_requested),))
-        known = [a for a in ages.values() if a is not None]
+        known = [a for v, a in ages.items() if a is not None and v not in invalid]
         frame_age = max(known) if known else None
         return frames, verdict, frame_age
 
@@ -111,7 +148,7 @@ class ControlLoop:
                 logits = np.asarray(self.policy.infer(views))
         except (ValueError, KeyError) as exc:
             return None, f"preprocessing failed: {exc}"
-        except Exception as exc:  # noqa: BLE001 - onnxruntime errors must stop, not crash
+        except Exception as exc:
             return None, f"inference failed: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
         return (logits[0] if logits.ndim == 3 and logits.shape[0] == 1 else logits), ""
 
@@ -130,10 +167,17 @@ class ControlLoop:
     def publish(self, rate: RateKeeper, verdict: Verdict, decision: Decision | None) -> tuple[Command | None, Verdict]:
         with rate.section("command"):
             if verdict.allows_motion and decision is not None:
-                command = command_for(decision.classes, self.config.action)
                 try:
+                    command = guard_command(command_for(decision.classes, self.config.action))
                     self.driver.send(command)
+                    self.failed_sends = 0
                     return command, verdict
+                except RetryableDriverError as exc:
+                    # a transient link error the driver already retried: hold the robot this step;
+                    # max_consecutive_misses of them in a row end the episode
+                    self.failed_sends += 1
+                    event = Event.SEND_RETRY if self.failed_sends < self.config.safety.max_consecutive_misses else Event.SEND_FAILED
+                    verdict = verdict + Verdict(((event, f"{exc} ({self.failed_sends} in a row)"),))
                 except DriverError as exc:
                     verdict = verdict + Verdict(((Event.SEND_FAILED, str(exc)),))
             self.driver.stop()
@@ -143,11 +187,12 @@ class ControlLoop:
     def run(self) -> EpisodeResult:
         if not self.policy.has_goal:
             raise RuntimeError("set the goal before running the loop")
-        result = EpisodeResult()
+        result = EpisodeResult(steps=deque(maxlen=self.config.loop.keep_steps))
         rate = RateKeeper(self.config.loop.rate_hz, clock=self.clock, sleep=self.sleep)
         start = self.clock()
         step = 0
         try:
+            self.driver.loop_started()
             while True:
                 rate.start_step()
                 step_start = self.clock()
@@ -165,6 +210,7 @@ class ControlLoop:
                 rate.sections["total"] = self.clock() - step_start
                 record = self._record(step, rate, frame_age, decision, command, verdict, over_budget)
                 result.steps.append(record)
+                result.step_count += 1
                 result.deadline_misses += int(over_budget)
                 for reason in record.reasons:
                     result.safety_stops[reason] = result.safety_stops.get(reason, 0) + 1

@@ -96,6 +96,8 @@ class Manifest:
                 "re-export the checkpoint with this version's lm-export"
             )
         try:
+            if not isinstance(data["graphs"], dict) or not all(isinstance(v, dict) for v in data["graphs"].values()):
+                raise TypeError("graphs must map each graph's name to its file and sha256")
             graphs = {name: GraphSpec(**spec) for name, spec in data["graphs"].items()}
             return cls(
                 format=fmt,
@@ -135,7 +137,11 @@ def verify_bundle(bundle_dir: str | Path) -> Manifest:
     bundle_dir = Path(bundle_dir)
     manifest = read_manifest(bundle_dir)
     for name, spec in manifest.graphs.items():
-        path = bundle_dir / spec.file
+        relative = Path(str(spec.file))
+        if relative.is_absolute() or ".." in relative.parts or not relative.parts:
+            raise UserError(f"{bundle_dir}'s manifest names its {name} graph {spec.file!r}, outside the bundle: "
+                            "a bundle's graphs lie in its own directory; re-export the bundle")
+        path = bundle_dir / relative
         if not path.is_file():
             raise UserError(f"bundle {bundle_dir} lacks its {name} graph {spec.file}: re-export the bundle")
         actual = sha256_file(path)

@@ -47,10 +47,12 @@ def build_report(result: EpisodeResult, model: str, providers: dict[str, str], e
             values = [s.timings_ms[key] for s in steps if key in s.timings_ms]
         latency[key] = percentiles(values)
     span = steps[-1].stamp_s - steps[0].stamp_s if len(steps) > 1 else 0.0
-    loop_hz = (len(steps) - 1) / span if span > 0 else 0.0
+    loop_hz = (len(steps) - 1) / span if span > 0 else 0.0  # over the kept steps
     overhead = [s.timings_ms["total"] - s.timings_ms["infer"] for s in steps if "infer" in s.timings_ms]
     report = {
-        "steps": len(steps),
+        "steps": result.step_count,
+        # the latency figures are over the newest kept steps (loop.keep_steps)
+        "kept_steps": len(steps),
         "duration_s": result.duration_s,
         "loop_hz": loop_hz,
         # The rate the step's p95 would allow: what this bundle can hold on this machine.

@@ -38,6 +38,7 @@ class Event(str, enum.Enum):
     MAX_STEPS = "max_steps"
     LINK_LOST = "link_lost"
     SEND_FAILED = "send_failed"
+    SEND_RETRY = "send_retry"
     SIGNAL = "signal"
     TARGET_LOST = "target_lost"
 
@@ -55,6 +56,7 @@ EVENTS: dict[Event, Consequence] = {
     Event.MAX_STEPS: Consequence.END,
     Event.LINK_LOST: Consequence.ABORT,
     Event.SEND_FAILED: Consequence.ABORT,
+    Event.SEND_RETRY: Consequence.HOLD,
     Event.SIGNAL: Consequence.ABORT,
     Event.TARGET_LOST: Consequence.ABORT,
 }

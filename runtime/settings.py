@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from drivers.base import MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED, MAX_STEP_M, MAX_STEP_RAD
 from drivers.mock import MockConfig
 from drivers.spot import SpotConfig
 from drivers.zenoh_link import ZenohConfig
@@ -90,6 +91,10 @@ class ActionConfig:
         for name in ("vx", "vy", "wz", "max_linear_speed", "max_angular_speed", "step_x", "step_y", "step_yaw"):
             if getattr(self, name) < 0:
                 raise ValueError(f"action.{name} must be >= 0")
+        for name, ceiling, unit in (("max_linear_speed", MAX_LINEAR_SPEED, "m/s"), ("max_angular_speed", MAX_ANGULAR_SPEED, "rad/s"),
+                                    ("step_x", MAX_STEP_M, "m"), ("step_y", MAX_STEP_M, "m"), ("step_yaw", MAX_STEP_RAD, "rad")):
+            if getattr(self, name) > ceiling:
+                raise ValueError(f"action.{name} must be <= {ceiling:g} {unit}, the hard ceiling of drivers/base.py")
         if not 0 < self.ttl_s <= 5 or not 0 < self.step_time_s <= 10:
             raise ValueError("action.ttl_s must be in (0, 5] s and action.step_time_s in (0, 10] s")
 
@@ -105,12 +110,17 @@ class LoopConfig:
     # Before the robot moves, time this many steps on its first frames and refuse to start when
     # the median misses the budget, naming the rate the bundle can hold (0 = no check).
     startup_check_steps: int = 3
+    # Step records an episode keeps in memory, the newest (for its report and latency figures):
+    # a run of any length stays bounded. 20,000 is 66 min at 5 Hz.
+    keep_steps: int = 20_000
 
     def __post_init__(self) -> None:
         if not 0 < self.rate_hz <= 100:
             raise ValueError("loop.rate_hz must be in (0, 100]")
         if self.budget_ms < 0 or self.max_steps < 0 or self.startup_check_steps < 0:
             raise ValueError("loop.budget_ms, loop.max_steps and loop.startup_check_steps must be >= 0")
+        if self.keep_steps < 1:
+            raise ValueError("loop.keep_steps must be >= 1")
 
     @property
     def period_s(self) -> float:
@@ -135,6 +145,9 @@ class SafetyConfig:
     max_episode_s: float = 100.0
     # Grounded encoders: consecutive steps without the target that end the episode (target_lost).
     max_lost_steps: int = 3
+    # A frame stamped further than this ahead of the runtime's clock (s) is invalid (a clock or
+    # time-sync fault: its age would look fresh).
+    max_frame_ahead_s: float = 0.25
 
     def __post_init__(self) -> None:
         if self.max_frame_age_s <= 0:
@@ -147,6 +160,8 @@ class SafetyConfig:
             raise ValueError("safety.max_episode_s must be positive")
         if self.max_lost_steps < 1:
             raise ValueError("safety.max_lost_steps must be >= 1")
+        if not 0 <= self.max_frame_ahead_s <= 5:
+            raise ValueError("safety.max_frame_ahead_s must be in [0, 5] s")
 
 
 @dataclass(frozen=True)

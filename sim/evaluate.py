@@ -134,7 +134,7 @@ def run_episode(policy, driver, link: SimLink, config: SimConfig, start: Start,
     score = score_episode(path, goal, config.eval.success_radius_m, reference=reference, com=com)
     scale = COM_REFERENCE_WIDTH_PX / info["front_width_px"]
     scaled = {key: [v * scale for v in info[key]] if info[key] else None for key in ("front_com_px", "goal_front_com_px")}
-    return EpisodeRecord(start, result.outcome, result.reason, len(result.steps), result.duration_s, path, final,
+    return EpisodeRecord(start, result.outcome, result.reason, result.step_count, result.duration_s, path, final,
                          score, dict(result.safety_stops), scaled)
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from drivers.base import Command, CommandMode
+from drivers.base import Command, CommandMode, UnsafeCommand, guard_command
 
 #: Commands whose end time is further away than this are refused (Spot refuses distant ones).
 MAX_COMMAND_HORIZON_S = 5.0
@@ -40,6 +40,7 @@ class PlanarBody:
         self._remaining = (0.0, 0.0, 0.0)
         self._frame_yaw = 0.0
         self.last_seq = -1
+        self.last_sent_s = -math.inf
         self.rejected = 0
         self.expiries = 0
         self._last_t: float | None = None
@@ -50,13 +51,21 @@ class PlanarBody:
 
     def command(self, command: Command, sent_s: float, now_s: float, seq: int = 0) -> bool:
         """Accept ``command``, stamped ``sent_s`` by its sender and received at ``now_s`` (wall
-        clock); it ends at ``sent_s + ttl``. False when rejected; ``seq`` is the sender's number."""
+        clock); it ends at ``sent_s + ttl``. False when rejected: not finite or above the hard
+        ceilings (``drivers.base.guard_command``), stamped no later than the last accepted command,
+        expired or ending too far ahead. ``seq`` is the sender's number."""
         self.advance(now_s)
-        end = sent_s + command.ttl_s
-        if end <= now_s or command.ttl_s > MAX_COMMAND_HORIZON_S or end - now_s > MAX_COMMAND_HORIZON_S:
+        try:
+            command = guard_command(command)
+        except UnsafeCommand:
             self.rejected += 1
             return False
-        self.last_seq = seq
+        end = sent_s + command.ttl_s
+        if (not math.isfinite(sent_s) or sent_s <= self.last_sent_s or end <= now_s
+                or command.ttl_s > MAX_COMMAND_HORIZON_S or end - now_s > MAX_COMMAND_HORIZON_S):
+            self.rejected += 1  # not finite, not newer than the last one (a replay or reordering), expired or too far
+            return False
+        self.last_seq, self.last_sent_s = seq, sent_s
         self.end_time_s = end
         self.mode = command.mode
         if command.mode == CommandMode.DISPLACEMENT:

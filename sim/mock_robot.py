@@ -23,6 +23,7 @@ import argparse
 import dataclasses
 import json
 import logging
+import math
 import os
 import signal
 import sys
@@ -76,6 +77,8 @@ def parse_pose(text: str) -> tuple[float, float, float]:
         x, y, yaw = (float(v) for v in text.split(","))
     except ValueError:
         raise UserError(f"pose {text!r} is not x,y,yaw (metres, metres, radians)") from None
+    if not all(math.isfinite(v) for v in (x, y, yaw)):
+        raise UserError(f"pose {text!r} has a value that is not a finite number: give x,y,yaw as numbers")
     return x, y, yaw
 
 
@@ -136,7 +139,7 @@ class SimulatedRobot:
                     if not self._fault(self.scheduled.pop(0)[1]):
                         os._exit(3)
                 while (sample := faults.try_recv()) is not None:
-                    if not self._fault(sample.payload.to_bytes().decode()):
+                    if not self._fault(sample.payload.to_bytes().decode("utf-8", errors="replace")):
                         os._exit(3)  # die: no cleanup, like a crashed robot process
                 while (sample := commands.try_recv()) is not None:
                     try:

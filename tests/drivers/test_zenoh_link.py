@@ -45,3 +45,15 @@ def test_the_session_stays_on_loopback_without_multicast():
     conf = json.loads(session_config(ZenohConfig()).get_json("scouting/multicast/enabled"))
     assert conf is False
     assert json.loads(session_config(ZenohConfig()).get_json("connect/endpoints")) == ["tcp/127.0.0.1:7448"]
+
+
+@pytest.mark.parametrize("payload", [
+    b"\xff\xfe not utf-8", b"not json", b"[1, 2, 3]", b'{"mode": "velocity"}',
+    b'{"mode": "velocity", "x": "0.2", "y": 0, "yaw": 0, "ttl": 0.6, "seq": 1, "stamp": 1.0}',
+    b'{"mode": "velocity", "x": NaN, "y": 0, "yaw": 0, "ttl": 0.6, "seq": 1, "stamp": 1.0}',
+    b'{"mode": "velocity", "x": 0.2, "y": 0, "yaw": 0, "ttl": 0.6, "seq": 1, "stamp": Infinity}',
+    b'{"mode": 3, "x": 0.2, "y": 0, "yaw": 0, "ttl": 0.6, "seq": 1.5, "stamp": 1.0}',
+], ids=["bytes", "text", "list", "fields-missing", "string-number", "nan", "inf-stamp", "wrong-types"])
+def test_a_malformed_command_message_is_a_value_error_naming_it(payload):
+    with pytest.raises(ValueError, match="bad command message"):
+        CommandMessage.decode(payload)

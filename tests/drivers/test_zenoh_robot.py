@@ -103,6 +103,14 @@ def test_commands_go_out_numbered_with_their_ttl_and_stop_is_a_zero_command(link
     assert abs(first.stamp_s - time.time()) < 5
 
 
+def test_stops_are_never_dropped_under_congestion_and_motion_commands_may_be(linked):
+    import zenoh
+
+    _, driver = linked
+    assert driver._stop_publisher.congestion_control == zenoh.CongestionControl.BLOCK
+    assert driver._publisher.congestion_control == zenoh.CongestionControl.DROP  # a dropped one expires by its TTL
+
+
 def test_the_link_is_lost_when_the_robots_token_goes(linked):
     peer, driver = linked
     assert driver.link_ok() == (True, "")

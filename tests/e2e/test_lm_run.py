@@ -48,18 +48,22 @@ def test_lm_run_mock_starts_its_mock_drives_it_and_reports_every_key(tiny_bundle
     assert data["max_rss_mb"] > 50 and "peak memory" in result.stdout  # the runtime process's own peak
 
 
-def test_a_killed_runtime_leaves_the_mock_stopped_within_the_ttl(mock_robot, observer, tiny_bundle):
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGSTOP], ids=["killed", "stopped"])
+def test_a_dead_or_frozen_runtime_leaves_the_mock_stopped_within_the_ttl(mock_robot, observer, tiny_bundle, sig):
     process = start_lm_run("--mock", "--connect", mock_robot.endpoint, "--connect", observer.endpoint,
                            "--model", tiny_bundle, "--steps", 500, "--set", f"zenoh.robot={mock_robot.robot}")
     try:
         assert wait_until(lambda: observer.state()["moving"], 30), "the mock never moved"
-        process.send_signal(signal.SIGKILL)
+        process.send_signal(sig)
         killed = time.time()
-        process.wait(5)
+        if sig == signal.SIGKILL:
+            process.wait(5)
         assert wait_until(lambda: not observer.state()["moving"], 2.0)
         stopped = time.time()
+        assert process.poll() is None or sig == signal.SIGKILL  # a frozen one is still there, just silent
     finally:
         process.kill()
+        process.wait(5)
     # The last command's TTL (0.6 s) plus one mock tick and the pose message's trip.
     assert stopped - killed <= 0.6 + 1 / 15 + 0.1
 

@@ -8,7 +8,7 @@ from runtime.settings import ActionConfig
 
 
 def test_classes_map_to_signed_speeds_per_axis():
-    config = ActionConfig(vx=0.2, vy=0.1, wz=0.3, max_linear_speed=1, max_angular_speed=1)
+    config = ActionConfig(vx=0.2, vy=0.1, wz=0.3, max_linear_speed=0.5, max_angular_speed=1)
     command = command_for((2, 0, 1), config)
     assert (command.x, command.y, command.yaw) == (0.2, -0.1, 0.0)
     assert command.mode == CommandMode.VELOCITY and command.ttl_s == config.ttl_s

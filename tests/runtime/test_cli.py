@@ -31,6 +31,23 @@ def test_spot_needs_a_goal_and_a_recorded_goal_with_the_mock_needs_a_running_moc
     one_line_error(capsys, main(["--mock", "--record-goal", str(tmp_path / "g"), "-q"]), "pass --connect ENDPOINT")
 
 
+def test_spot_refuses_to_drive_the_untrained_default_model_unless_asked(capsys, monkeypatch, tmp_path):
+    monkeypatch.setenv("LASTMETER_CACHE", str(tmp_path))
+    one_line_error(capsys, main(["--robot", "spot", "--hostname", "h", "--goal", str(tmp_path), "-q"]),
+                   "needs --model BUNDLE")
+    assert not (tmp_path / DEFAULT_NAME).exists()  # refused before the default was even built
+    # asked for explicitly, it goes on to load the default model
+    import runtime.cli
+    from configs.errors import UserError
+
+    def load_policy(args, config, say):
+        raise UserError("loading the default model")
+
+    monkeypatch.setattr(runtime.cli, "load_policy", load_policy)
+    one_line_error(capsys, main(["--robot", "spot", "--hostname", "h", "--goal", str(tmp_path), "--default-model", "-q"]),
+                   "loading the default model")
+
+
 def test_a_goal_set_round_trips_through_its_directory_and_names_a_missing_view(tmp_path):
     rng = np.random.default_rng(0)
     images = {v: rng.integers(0, 256, (8, 12, 3), dtype=np.uint8) for v in ("front", "left")}

@@ -147,6 +147,9 @@ def test_a_clean_step_sends_the_decided_velocity_with_its_ttl():
     (lambda d: setattr(d, "frame_age_s", 0.8), "frame_stale"),
     (lambda d: d.missing.add("left"), "camera_missing"),
     (lambda d: d.invalid.update(back="truncated"), "frame_invalid"),
+    (lambda d: setattr(d, "frame_age_s", float("nan")), "frame_invalid"),
+    (lambda d: setattr(d, "frame_age_s", float("-inf")), "frame_invalid"),
+    (lambda d: setattr(d, "frame_age_s", -0.5), "frame_invalid"),  # stamped half a second in the future
 ])
 def test_a_bad_input_holds_the_robot_without_inferring_and_the_episode_goes_on(fault, reason):
     def on_step(record, driver, clock, loop):
@@ -301,3 +304,42 @@ def test_every_step_is_recorded_with_its_stage_timings():
     for step in result.steps:
         assert set(step.timings_ms) == {"acquire", "preprocess", "infer", "command", "total"}
         assert step.timings_ms["infer"] == pytest.approx(10.0) and step.frame_age_ms == pytest.approx(50.0)
+
+
+def test_a_non_finite_command_is_never_sent_and_aborts_with_a_stop(monkeypatch):
+    import runtime.loop
+
+    monkeypatch.setattr(runtime.loop, "command_for", lambda classes, action: Command(CommandMode.VELOCITY, float("nan"), 0.0, 0.0, 0.6))
+    result, driver, _, _ = run(loop={"max_steps": 3})
+    assert driver.sent == []
+    assert result.outcome == "aborted" and "not finite" in result.reason
+    assert_ends_in_a_stop(driver)
+
+
+def test_a_retryable_send_error_holds_the_robot_and_three_in_a_row_abort():
+    from drivers.base import RetryableDriverError
+
+    def on_step(record, driver, clock, loop):
+        driver.send_error = RetryableDriverError("robot_command failed, retryable: TimedOutError") if record.index in (0, 2, 3, 4) else None
+
+    result, driver, _, _ = run(on_step=on_step, loop={"max_steps": 10})
+    assert [s.reasons for s in result.steps] == [[], ["send_retry"], [], ["send_retry"], ["send_retry"], ["send_failed"]]
+    assert result.outcome == "aborted" and "3 in a row" in result.reason
+    assert_ends_in_a_stop(driver)
+
+
+def test_the_driver_is_told_when_the_loop_starts_asking_for_frames():
+    class Watching(FakeDriver):
+        def loop_started(self):
+            self.events.append(("loop_started", None))
+
+    clock = FakeClock()
+    driver = Watching(clock)
+    ControlLoop(ScriptedPolicy(clock), driver, config(loop={"max_steps": 1}), clock=clock, wall=clock.wall, sleep=clock.sleep).run()
+    assert driver.events[0] == ("loop_started", None)
+
+
+def test_a_long_run_keeps_only_the_newest_steps_in_memory_and_counts_them_all():
+    result, _, _, _ = run(loop={"max_steps": 12, "keep_steps": 5})
+    assert result.step_count == 12 and len(result.steps) == 5
+    assert [s.index for s in result.steps] == [7, 8, 9, 10, 11]

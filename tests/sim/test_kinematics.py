@@ -51,3 +51,18 @@ def test_a_displacement_moves_by_the_step_in_the_body_frame():
     assert body.pose.x == pytest.approx(-0.2) and body.pose.y == pytest.approx(0.0, abs=1e-9)
     assert body.pose.yaw == pytest.approx(-math.pi + 0.1)
     assert not body.moving
+
+
+def test_a_command_not_newer_than_the_last_accepted_one_is_dropped():
+    body = PlanarBody(Pose())
+    assert body.command(velocity(x=0.2), sent_s=1.0, now_s=1.0, seq=5)
+    assert not body.command(velocity(x=-0.2), sent_s=1.0, now_s=1.05, seq=6)  # a replay of the same instant
+    assert not body.command(velocity(x=-0.2), sent_s=0.9, now_s=1.05, seq=4)  # an older one, late
+    assert body.velocity[0] == 0.2 and body.last_seq == 5 and body.rejected == 2
+
+
+def test_a_non_finite_command_or_stamp_is_rejected():
+    body = PlanarBody(Pose())
+    assert not body.command(velocity(x=float("nan")), sent_s=0.0, now_s=0.0)
+    assert not body.command(velocity(x=0.2), sent_s=float("nan"), now_s=0.0)
+    assert body.rejected == 2 and not body.moving

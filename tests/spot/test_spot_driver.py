@@ -5,8 +5,8 @@ import time
 import numpy as np
 import pytest
 
-from drivers.base import Command, CommandMode, PersistentDriverError
-from drivers.spot import SpotRobot
+from drivers.base import Command, CommandMode, PersistentDriverError, UnsafeCommand
+from drivers.spot import SpotConfig, SpotRobot
 from tests.spot.conftest import spot_config
 
 
@@ -140,8 +140,12 @@ def test_the_fake_rejects_a_too_distant_command_and_the_driver_stops_the_loop(fa
     robot = SpotRobot(spot_config(fake_spot, certs))
     robot.connect()
     try:
-        with pytest.raises(PersistentDriverError, match="robot_command failed"):
+        sent = len(fake_spot.state.commands)
+        with pytest.raises(UnsafeCommand, match="lifetime"):  # beyond the hard ceiling: never sent
             robot.send(Command(CommandMode.VELOCITY, 0.3, 0.0, 0.0, ttl_s=30.0))
+        assert len(fake_spot.state.commands) == sent
+        with pytest.raises(PersistentDriverError, match="robot_command failed"):  # the robot's own 5 s horizon
+            robot.send(Command(CommandMode.VELOCITY, 0.3, 0.0, 0.0, ttl_s=8.0))
         assert fake_spot.state.commands[-1].accepted is False
         assert robot.link_ok()[0] is False  # the loop ends with the reason
     finally:
@@ -163,3 +167,77 @@ def test_displacement_mode_sends_a_relative_move_in_the_odom_frame(fake_spot, ce
     assert any(c.kind == "trajectory" and c.accepted for c in fake_spot.state.commands)
     pose = fake_spot.state.body.pose
     assert abs(pose.x) < 0.02 and abs(pose.y - 0.2) < 0.02  # forward in the body frame = +y in odom
+
+
+def test_a_hung_loop_stops_the_estop_check_ins_so_the_robot_cuts_power(fake_spot, certs, credentials):
+    robot = SpotRobot(spot_config(fake_spot, certs, heartbeat_timeout_s=0.5))
+    robot.connect()
+    try:
+        time.sleep(1.5)  # before the loop starts, the runtime's own set-up time does not count
+        assert robot.link_ok() == (True, "") and fake_spot.state.powered
+        robot.loop_started()
+        for _ in range(5):  # the loop asks for frames each period: check-ins go on
+            robot.latest_frames()
+            time.sleep(0.2)
+        assert fake_spot.state.powered and not fake_spot.state.estop_cut
+        # the loop hangs: no frames asked for; heartbeat 0.5 s, then the fake's e-stop timeout of 1 s
+        deadline = time.monotonic() + 5.0
+        while not fake_spot.state.estop_cut and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert fake_spot.state.estop_cut and not fake_spot.state.powered
+        ok, reason = robot.link_ok()
+        assert not ok and "e-stop check-ins stopped" in reason
+    finally:
+        robot.stop()
+        robot.close()
+
+
+def test_the_heartbeat_timeout_is_at_least_three_loop_periods():
+    assert SpotRobot(SpotConfig(hostname="h", heartbeat_timeout_s=2.0), loop_period_s=2.0).heartbeat_timeout_s == 6.0
+    assert SpotRobot(SpotConfig(hostname="h", heartbeat_timeout_s=2.0), loop_period_s=0.2).heartbeat_timeout_s == 2.0
+
+
+class FailingCommands:
+    """A command client whose every RPC raises ``error``; counts the attempts."""
+
+    def __init__(self, error: Exception) -> None:
+        self.error, self.calls = error, 0
+
+    def robot_command(self, *args, **kwargs):
+        self.calls += 1
+        raise self.error
+
+
+def driver_with(commands: FailingCommands) -> SpotRobot:
+    robot = SpotRobot(SpotConfig(hostname="h", rpc_timeout_s=0.05))
+    robot.robot, robot._command_client = object(), commands
+    return robot
+
+
+def test_a_lease_wallet_error_is_a_persistent_driver_error_that_ends_the_run():
+    from bosdyn.client.lease import LeaseNotOwnedByWallet
+
+    robot = driver_with(FailingCommands(LeaseNotOwnedByWallet("body", None)))
+    with pytest.raises(PersistentDriverError, match="LeaseNotOwnedByWallet"):
+        robot.send(Command(CommandMode.VELOCITY, 0.2, 0.0, 0.0, 0.6))
+    assert not robot.link_ok()[0]
+
+
+def test_a_retryable_rpc_error_is_retried_within_the_period_then_reported_as_retryable():
+    from bosdyn.client.exceptions import TimedOutError
+
+    from drivers.base import RetryableDriverError
+
+    commands = FailingCommands(TimedOutError(None, "timed out"))
+    robot = driver_with(commands)
+    with pytest.raises(RetryableDriverError, match="TimedOutError"):
+        robot.send(Command(CommandMode.VELOCITY, 0.2, 0.0, 0.0, 0.6))
+    assert commands.calls >= 2 and robot.link_ok() == (True, "")  # retried; the link itself is not given up
+
+
+def test_a_failed_stop_is_counted_and_ends_the_run():
+    robot = driver_with(FailingCommands(RuntimeError("channel closed")))
+    robot.stop()  # never raises
+    assert robot.stop_failures == 1
+    ok, reason = robot.link_ok()
+    assert not ok and "stop command failed" in reason
