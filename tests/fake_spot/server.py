@@ -82,6 +82,8 @@ class FakeSpotState:
     image_error: bool = False
     intrinsics: bool = True
     stale_images_s: float = 0.0
+    # A robot that stops answering: command and image RPCs hang this long (s) before they answer.
+    silent_s: float = 0.0
     commands: list[RecordedCommand] = field(default_factory=list)
     body: PlanarBody = field(default_factory=lambda: PlanarBody(Pose(-0.6, 0.3, 0.4)))
 
@@ -321,6 +323,8 @@ class _Servicers(auth_service_pb2_grpc.AuthServiceServicer, directory_service_pb
 
     # -- commands -------------------------------------------------------------------------
     def RobotCommand(self, request, context):
+        if self.state.silent_s:
+            time.sleep(self.state.silent_s)
         with self.lock:
             now_robot = self.state.robot_now()
             self.state.body.advance(now_robot)
@@ -397,6 +401,8 @@ class _Servicers(auth_service_pb2_grpc.AuthServiceServicer, directory_service_pb
         return response
 
     def GetImage(self, request, context):
+        if self.state.silent_s:
+            time.sleep(self.state.silent_s)
         response = image_pb2.GetImageResponse()
         if self.state.image_error:
             populate_response_header(response, request, error_code=2, error_msg="image service fault")  # CODE_INTERNAL_SERVER_ERROR

@@ -140,3 +140,50 @@ def test_a_lease_held_elsewhere_is_a_one_line_error(fake_spot, certs, tiny_bundl
     errors = [line for line in err.splitlines() if "error" in line]
     assert len(errors) == 1 and "--take-lease" in errors[0] and "Traceback" not in err
     assert not any(c.kind == "velocity" for c in fake_spot.state.commands)
+
+
+def press_estop(spot):
+    spot.state.estop_cut, spot.state.powered = True, False
+
+
+def revoke_lease(spot):
+    with spot.servicers.lock:
+        spot.state.lease_holder = "tablet"  # another client took the lease: ours is now an older one
+        spot.state.lease_sequence += 1
+
+
+def go_silent(spot):
+    spot.state.silent_s = 3.0
+
+
+@pytest.mark.parametrize("fault, says", [
+    (press_estop, "robot_command failed"),
+    (revoke_lease, "robot_command failed"),
+    (go_silent, "TimedOutError"),
+], ids=["estop-pressed", "lease-revoked", "robot-silent"])
+def test_a_fault_mid_run_ends_it_with_a_one_line_reason_and_a_written_report(fake_spot, certs, tiny_bundle, tmp_path, fault, says):
+    import json
+
+    from runtime.goal import save_goal_dir
+    import numpy as np
+
+    save_goal_dir({v: np.zeros((64, 64, 3), np.uint8) for v in ("front", "left", "right", "back")}, tmp_path / "goal")
+    report = tmp_path / "report.json"
+    process = lm_run_spot(fake_spot, certs, "--goal", tmp_path / "goal", "--model", tiny_bundle, "--steps", 1000,
+                          "--report", report)
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline and not any(c.kind == "velocity" for c in fake_spot.state.commands):
+            time.sleep(0.05)
+        fault(fake_spot)
+        faulted = len(fake_spot.state.commands)
+        out, err = process.communicate(timeout=90)
+    finally:
+        process.kill()
+    assert process.returncode == 1, err
+    assert "Traceback" not in err
+    data = json.loads(report.read_text())
+    assert data["outcome"] == "aborted" and says in data["reason"], data["reason"]
+    assert data["reason"] in out  # the report printed names why it ended
+    # nothing moved the robot after the fault
+    assert not any(c.kind == "velocity" and c.accepted for c in fake_spot.state.commands[faulted + 1:])
