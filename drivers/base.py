@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+
 #: The four views every driver delivers and every bundle names, in the order they are stacked into
 #: the policy's panorama: the front view (Spot's two front cameras stitched), left, right, back.
 VIEWS = ("front", "left", "right", "back")

@@ -6,11 +6,12 @@ our own e-stop endpoint kept alive by ``EstopKeepAlive``, the lease acquired (no
 keep-alives' keep-running callback is the control loop's heartbeat (it asks for frames every
 period): a dead runtime stops checking in, and so does a hung one, so the robot's e-stop timeout
 cuts motor power either way. Before the loop starts (``loop_started``) and during shut-down, the
-runtime's own calls (each with a timeout, none moving the robot) stand in for it. Every velocity command carries ``end_time_secs = now + ttl``, so
-the robot stops by itself; a retryable RPC error is retried within the command's period and
-then held as a stop (``RetryableDriverError``), any other error stops the loop with the reason.
-A failed stop is counted and ends the run (``link_ok``). A background thread polls the five body
-cameras in one ``get_image`` request, so frames are fetched while the loop infers.
+runtime's own calls (each with a timeout, none moving the robot) stand in for it. Every velocity
+command carries ``end_time_secs = now + ttl``, so the robot stops by itself; a retryable RPC error
+is retried within the command's lifetime and then held as a stop (``RetryableDriverError``), any
+other error stops the loop with the reason. A failed stop is counted and ends the run
+(``link_ok``). A background thread polls the five body cameras in one ``get_image`` request, so
+frames are fetched while the loop infers.
 """
 
 from __future__ import annotations
@@ -23,28 +24,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.base import (
-    VIEWS,
-    Command,
-    CommandMode,
-    Frame,
-    FrameSet,
-    PersistentDriverError,
-    RetryableDriverError,
-    RobotDriver,
-    guard_command,
-)
-from drivers.spot_images import (
-    FRONT_LEFT,
-    FRONT_RIGHT,
-    SOURCES,
-    UPRIGHT_DEG,
-    FrontStitcher,
-    PinholeCamera,
-    decode_raw,
-    rotate_upright,
-    side_by_side,
-)
+from drivers.base import (VIEWS, Command, CommandMode, Frame, FrameSet, PersistentDriverError, RetryableDriverError,
+                          RobotDriver, guard_command)
+from drivers.spot_images import (FRONT_LEFT, FRONT_RIGHT, SOURCES, UPRIGHT_DEG, FrontStitcher, PinholeCamera,
+                                 decode_raw, rotate_upright, side_by_side)
 
 log = logging.getLogger(__name__)
 
@@ -231,11 +214,7 @@ class SpotRobot(RobotDriver):
             raise PersistentDriverError("the robot is e-stopped: release the e-stop, then start again")
 
     def _setup_lease(self) -> None:
-        from bosdyn.client.lease import (
-            LeaseClient,
-            LeaseKeepAlive,
-            ResourceAlreadyClaimedError,
-        )
+        from bosdyn.client.lease import LeaseClient, LeaseKeepAlive, ResourceAlreadyClaimedError
 
         client = self.robot.ensure_client(LeaseClient.default_service_name)
         try:
@@ -379,7 +358,7 @@ class SpotRobot(RobotDriver):
             except BosdynError as exc:
                 reason = f"get_image failed: {type(exc).__name__}: {_first_line(exc)}"
                 frames = FrameSet(frames={}, invalid={view: reason for view in self.cameras})
-            except Exception as exc:
+            except Exception as exc:  # noqa: BLE001 - the thread must report, never die silently
                 reason = f"image thread error: {type(exc).__name__}: {exc}"
                 frames = FrameSet(frames={}, invalid={view: reason for view in self.cameras})
             with self._frames_lock:
@@ -394,13 +373,12 @@ class SpotRobot(RobotDriver):
     # -- commands ---------------------------------------------------------------------------
     def send(self, command: Command) -> None:
         from bosdyn.client.exceptions import Error as BosdynError
+        from bosdyn.client.exceptions import RetryableRpcError
         from bosdyn.client.robot_command import RobotCommandBuilder
 
         command = guard_command(command)
         if self._command_client is None:
             raise PersistentDriverError("not connected for motion")
-        from bosdyn.client.exceptions import RetryableRpcError
-
         deadline = time.monotonic() + min(command.ttl_s, self.config.rpc_timeout_s)
         while True:
             try:
@@ -418,17 +396,13 @@ class SpotRobot(RobotDriver):
             except BosdynError as exc:
                 self._fatal = f"robot_command failed: {type(exc).__name__}: {_first_line(exc)}"
                 raise PersistentDriverError(self._fatal) from None
-            except Exception as exc:
+            except Exception as exc:  # noqa: BLE001 - the lease wallet's errors are not bosdyn Errors
                 self._fatal = f"robot_command failed: {type(exc).__name__}: {_first_line(exc)} (lease lost?)"
                 raise PersistentDriverError(self._fatal) from None
 
     def _displacement(self, command: Command):
         """A relative SE2 move in the odom frame, as the thesis authors' robot code sends it."""
-        from bosdyn.client.frame_helpers import (
-            BODY_FRAME_NAME,
-            ODOM_FRAME_NAME,
-            get_se2_a_tform_b,
-        )
+        from bosdyn.client.frame_helpers import BODY_FRAME_NAME, ODOM_FRAME_NAME, get_se2_a_tform_b
         from bosdyn.client.math_helpers import SE2Pose
         from bosdyn.client.robot_command import RobotCommandBuilder
 
@@ -445,7 +419,7 @@ class SpotRobot(RobotDriver):
             from bosdyn.client.robot_command import RobotCommandBuilder
 
             self._command_client.robot_command(RobotCommandBuilder.stop_command(), timeout=self.config.rpc_timeout_s)
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - stop never raises; the next link_ok ends the run
             self.stop_failures += 1
             self._fatal = self._fatal or f"stop command failed: {type(exc).__name__}: {_first_line(exc)}"
             log.warning("stop command failed: %s", _first_line(exc))
@@ -481,20 +455,20 @@ class SpotRobot(RobotDriver):
                 self.say("sitting and powering off")
                 blocking_sit(self._command_client, timeout_sec=self.config.stand_timeout_s)
                 self.robot.power_off(cut_immediately=False, timeout_sec=self.config.power_timeout_s)
-            except Exception as exc:
+            except Exception as exc:  # noqa: BLE001 - shutdown goes on
                 log.warning("sit / power off failed: %s", _first_line(exc))
         if self._lease_keepalive is not None:
             try:
                 self._lease_keepalive.shutdown()  # returns the lease (return_at_exit)
                 self.say("lease returned")
-            except Exception as exc:
+            except Exception as exc:  # noqa: BLE001
                 log.warning("returning the lease failed: %s", _first_line(exc))
             self._lease_keepalive = None
         if self._estop_keepalive is not None:
             try:
                 self._estop_keepalive.shutdown()
                 self._estop_endpoint.deregister()
-            except Exception as exc:
+            except Exception as exc:  # noqa: BLE001
                 log.warning("e-stop shutdown failed: %s", _first_line(exc))
             self._estop_keepalive = None
         self._command_client = None

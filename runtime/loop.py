@@ -148,7 +148,7 @@ class ControlLoop:
                 logits = np.asarray(self.policy.infer(views))
         except (ValueError, KeyError) as exc:
             return None, f"preprocessing failed: {exc}"
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - onnxruntime errors must stop, not crash
             return None, f"inference failed: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
         return (logits[0] if logits.ndim == 3 and logits.shape[0] == 1 else logits), ""
 
