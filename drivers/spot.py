@@ -198,6 +198,12 @@ class SpotRobot(RobotDriver):
 
         client = self.robot.ensure_client(EstopClient.default_service_name)
         if self.config.use_estop:
+            others = [e.name or e.role for e in client.get_config().endpoints if e.name != "lastmeter"]
+            if others:
+                # SetEstopConfig replaces the whole configuration (a new config id): the API does not
+                # say that the others' registrations survive, so they are dropped, and said so.
+                self.say(f"replacing the robot's e-stop configuration: its endpoints {', '.join(others)} are "
+                         "dropped while lastmeter runs (--no-estop runs under theirs instead)")
             self.say(f"registering our e-stop endpoint (timeout {self.config.estop_timeout_s:g} s)")
             self._estop_endpoint = EstopEndpoint(client, "lastmeter", self.config.estop_timeout_s)
             self._estop_endpoint.force_simple_setup()

@@ -78,6 +78,7 @@ class FakeSpotState:
     estop_timeout_s: float | None = None
     estop_last_checkin: float | None = None
     estop_endpoint: str | None = None
+    estop_endpoint_name: str = "lastmeter"
     estop_cut: bool = False
     image_error: bool = False
     intrinsics: bool = True
@@ -168,7 +169,8 @@ class _Servicers(auth_service_pb2_grpc.AuthServiceServicer, directory_service_pb
     def GetEstopConfig(self, request, context):
         response = estop_pb2.GetEstopConfigResponse(active_config=estop_pb2.EstopConfig(unique_id="cfg-1"))
         if self.state.estop_endpoint:
-            response.active_config.endpoints.add(role="PDB_rooted", name="lastmeter", unique_id=self.state.estop_endpoint)
+            response.active_config.endpoints.add(role="PDB_rooted", name=self.state.estop_endpoint_name,
+                                                 unique_id=self.state.estop_endpoint)
         populate_response_header(response, request)
         return response
 
@@ -184,6 +186,7 @@ class _Servicers(auth_service_pb2_grpc.AuthServiceServicer, directory_service_pb
             response = estop_pb2.RegisterEstopEndpointResponse(request=request, new_endpoint=request.new_endpoint)
             response.new_endpoint.unique_id = "endpoint-1"
             self.state.estop_endpoint = "endpoint-1"
+            self.state.estop_endpoint_name = request.new_endpoint.name
             self.state.estop_timeout_s = request.new_endpoint.timeout.seconds + request.new_endpoint.timeout.nanos / 1e9
             self.state.estop_last_checkin = time.time()
             self.state.estop_cut = False

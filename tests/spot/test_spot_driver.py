@@ -241,3 +241,18 @@ def test_a_failed_stop_is_counted_and_ends_the_run():
     assert robot.stop_failures == 1
     ok, reason = robot.link_ok()
     assert not ok and "stop command failed" in reason
+
+
+def test_replacing_another_operators_estop_endpoint_is_said_at_start_up(fake_spot, certs, credentials):
+    fake_spot.state.estop_endpoint, fake_spot.state.estop_endpoint_name = "tablet-1", "tablet"
+    fake_spot.state.estop_last_checkin = time.time()
+    said = []
+    robot = SpotRobot(spot_config(fake_spot, certs), say=said.append)
+    robot.connect()
+    try:
+        notice = [line for line in said if "replacing the robot's e-stop configuration" in line]
+        assert len(notice) == 1 and "tablet" in notice[0] and "--no-estop" in notice[0]
+        assert fake_spot.state.estop_endpoint_name == "lastmeter"
+    finally:
+        robot.stop()
+        robot.close()

@@ -105,7 +105,8 @@ def test_record_goal_then_run_prints_each_start_up_step(fake_spot, certs, tiny_b
     assert fake_spot.state.lease_holder is None and not fake_spot.state.powered
 
 
-def test_a_killed_runtime_lets_the_estop_time_out_and_cut_power(fake_spot, certs, tiny_bundle, tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGSTOP], ids=["killed", "stopped"])
+def test_a_dead_or_frozen_runtime_lets_the_estop_time_out_and_cut_power(fake_spot, certs, tiny_bundle, tmp_path, sig):
     from runtime.goal import save_goal_dir
     import numpy as np
 
@@ -116,8 +117,9 @@ def test_a_killed_runtime_lets_the_estop_time_out_and_cut_power(fake_spot, certs
         while time.time() < deadline and not any(c.kind == "velocity" for c in fake_spot.state.commands):
             time.sleep(0.05)
         assert fake_spot.state.powered
-        process.send_signal(signal.SIGKILL)
-        process.wait(5)
+        process.send_signal(sig)
+        if sig == signal.SIGKILL:
+            process.wait(5)
         killed = time.time()
         while time.time() - killed < 3 and not fake_spot.estop_cut:
             time.sleep(0.05)
