@@ -1,4 +1,5 @@
-"""Every tool refuses a setting that is not a finite number with exit 2 and one line, before it does any work.
+"""Every tool refuses bad input (a setting that is not a finite number, a missing path, a held-out world)
+with exit 2 and one line, before it does any work or writes anything.
 
 A nan passes every range check (``age > nan`` is never true) and an inf lifts every limit; they
 come in through ``--set``, a config file, or a numeric flag (``--rate``, ``--lr`` take "nan").
@@ -19,13 +20,19 @@ TOOLS = [
     ("lm-collect", "sim.collect", ["--world", "map1", "--set", "expert.deadband_m=.inf"], "expert.deadband_m must be a finite number"),
     ("lm-mock-robot", "sim.mock_robot", ["--set", "mock.rate_hz=.nan"], "mock.rate_hz must be a finite number"),
     ("lm-mock-robot", "sim.mock_robot", ["--start-pose", "nan,0,0"], "has a value that is not a finite number"),
+    ("lm-train", "training.cli", ["/nonexistent/episodes"], "training data /nonexistent/episodes does not exist"),
+    ("lm-collect", "sim.collect", ["--world", "map3", "--episodes", "1"], "held out from collection"),
+    ("lm-eval", "sim.eval_cli", ["--world", "map9", "--expert"], "world 'map9' is neither one of"),
+    ("lm-export", "export.cli", ["/nonexistent/ckpt.pt"], "checkpoint /nonexistent/ckpt.pt does not exist"),
 ]
 
 
 @pytest.mark.parametrize("tool, module, argv, fragment", TOOLS, ids=[f"{t[0]}:{t[3].split()[0]}:{t[2][-1]}" for t in TOOLS])
-def test_a_non_finite_setting_is_one_line_and_exit_2(capsys, tool, module, argv, fragment):
+def test_a_bad_input_is_one_line_and_exit_2_and_writes_nothing(capsys, tmp_path, monkeypatch, tool, module, argv, fragment):
+    monkeypatch.chdir(tmp_path)  # every tool's default outputs are relative: none may appear
     code = importlib.import_module(module).main(argv)
     err = capsys.readouterr().err
     lines = [line for line in err.splitlines() if line.startswith(f"{tool}: error:")]
     assert code == 2 and len(lines) == 1 and fragment in lines[0], err
     assert "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []

@@ -131,6 +131,9 @@ def run(args: argparse.Namespace) -> int:
     if settings.int8_noise and (args.train_encoder or args.encoder not in STATIC_ENCODERS):
         raise UserError("--int8-noise models lm-export's static int8 encoder, a frozen ResNet18's: drop it with "
                         "--train-encoder or another encoder")
+    missing = [p for p in args.data if not Path(p).exists()]
+    if missing:
+        raise UserError(f"training data {missing[0]} does not exist: pass directories of .mcap episodes written by lm-collect")
     began = time.monotonic()
     data = load_episodes([Path(p) for p in args.data], config.views, config.image_size, settings.stride,
                          target_masks=config.encoder == "gsam2-head")
