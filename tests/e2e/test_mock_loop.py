@@ -123,3 +123,17 @@ def test_a_dead_robot_ends_the_episode_as_link_lost(mock_robot, observer, tiny_p
         ended = time.time()
     assert result.outcome == "aborted" and result.reason.startswith("link_lost")
     assert ended - t_dead < 3.0
+
+
+def test_garbage_on_the_fault_and_command_topics_does_not_bring_the_mock_down(mock_robot, observer):
+    observer.state()
+    observer.session.put(observer.keys.fault, b"\xff\xfe not utf-8")
+    observer.session.put(observer.keys.cmd_vel, b'{"mode": 3, "x": "fast", "seq": [1]}')
+    observer.session.put(observer.keys.cmd_vel, b"\xff not json")
+    observer.session.put(observer.keys.cmd_vel, b"[1, 2, 3]")
+    time.sleep(0.5)
+    assert mock_robot.alive
+    before = observer.state()["stamp"]
+    time.sleep(0.3)
+    after = observer.state()
+    assert after["stamp"] > before and not after["moving"]  # still publishing, never moved
