@@ -120,8 +120,8 @@ class SpotRobot(RobotDriver):
         self._heartbeat = time.monotonic()
         # The loop asks for frames once a period: at a slow rate its heartbeat needs longer.
         self.heartbeat_timeout_s = max(config.heartbeat_timeout_s, 3 * loop_period_s if loop_period_s else 0.0)
-        # True while the driver's own start-up or shut-down calls run (they time out by themselves);
-        # the heartbeat counts only once the control loop has started (``loop_started``).
+        # The heartbeat counts only once the control loop has started (``loop_started``), and not
+        # while the driver's own shut-down calls run (they time out by themselves).
         self._in_driver_call = False
         self._armed = False
         self._estop_lapsed = ""
@@ -135,14 +135,6 @@ class SpotRobot(RobotDriver):
 
     # -- start-up ---------------------------------------------------------------------------
     def connect(self) -> None:
-        self._in_driver_call = True
-        try:
-            self._connect()
-        finally:
-            self._heartbeat = time.monotonic()
-            self._in_driver_call = False
-
-    def _connect(self) -> None:
         import bosdyn.client
         from bosdyn.client.auth import InvalidLoginError
         from bosdyn.client.exceptions import Error as BosdynError

@@ -191,6 +191,7 @@ class ControlLoop:
         rate = RateKeeper(self.config.loop.rate_hz, clock=self.clock, sleep=self.sleep)
         start = self.clock()
         step = 0
+        self.failed_sends = 0
         try:
             self.driver.loop_started()
             while True:
