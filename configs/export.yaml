@@ -60,3 +60,16 @@ quantization:
   fallback_margin: 0.3
   # Steps timed for the fp32 / low-precision latency in the report (median).
   latency_runs: 20
+
+segmenter:
+  # lm-export --segmenter: views on which onnxruntime must agree with PyTorch, the largest
+  # |logit difference| allowed, and the share of pixels whose mask (logit > 0) may differ.
+  samples: 8
+  max_abs_logit_diff: 1.0e-3
+  max_pixel_disagreement: 1.0e-4
+  # Try a static-int8 segmenter, kept only when its masks' IoU with fp32's is at least
+  # min_int8_iou and it runs faster than fp32 on the exporting machine (on CPUs without VNNI it
+  # does not); views its activation ranges come from.
+  try_int8: true
+  min_int8_iou: 0.95
+  int8_calibration_views: 32

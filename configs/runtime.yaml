@@ -167,9 +167,11 @@ grounding:
   text_threshold: 0.45
   # OWLv2 bundles score each image patch's box against the prompt; keep those above this.
   owlv2_threshold: 0.1
-  # Where the target's masks come from: detector (the bundle's detector, then SAM2), or oracle:
-  # the mock's segmentation (lm-mock-robot --target-masks), for evaluating the head alone.
-  source: detector
+  # Where the target's masks come from: auto (the bundle's own stage), detector (a Grounded SAM2
+  # bundle's detector, then SAM2), segmenter (a geometry bundle's category segmenter, lm-export
+  # --segmenter), or oracle: the mock's segmentation (lm-mock-robot --target-masks), for
+  # evaluating the head alone.
+  source: auto
   # Boxes in one view overlapping by more than this IoU are merged into the largest.
   merge_iou: 0.7
   # The authors' goal check, off by default: also stop when IoU(goal box, box) > goal_iou and
@@ -177,6 +179,10 @@ grounding:
   goal_check: false
   goal_iou: 0.6
   goal_centre_dx_px: 25.0
+  # Segmenter: a pixel is the target's where the prompt's category has at least this probability;
+  # a view's mask of fewer pixels than segmenter_min_pixels counts as not found.
+  segmenter_threshold: 0.5
+  segmenter_min_pixels: 20
 
 # Geometry bundles follow the target's masks over steps (runtime/target_track.py); lm-train
 # --recipe trains with the same settings, so change them before training, not only on the robot.

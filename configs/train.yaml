@@ -50,3 +50,29 @@ recipe:
   image_size: [224, 224]
   workers: 2
   seed: 0
+
+# lm-train --recipe segmenter -o OUT.pt (training/segmenter.py): the category segmenter of
+# grounding.source=segmenter, trained on renders of randomised worlds. Never touches MAPs 2-5.
+segmenter:
+  # Randomised worlds rendered for training, the share of them that are MAP 1 (the training room),
+  # and the robot poses rendered in each (the goal pose and random ones around it).
+  worlds: 400
+  map1_share: 0.1
+  poses_per_world: 6
+  # Poses are drawn up to this far from the goal (m), on the chair's side, any heading.
+  pose_radius_m: 1.6
+  # Held-out randomised worlds whose renders select the epoch.
+  holdout_worlds: 40
+  # Size (height, width) of the renders and of the exported graph's input.
+  image_size: [224, 224]
+  # Channels of the network's five levels (policy/segmenter.py).
+  widths: [8, 24, 48, 96, 160]
+  # Epochs, views per step, AdamW's peak rate (one-cycle schedule), square training crop (px).
+  epochs: 24
+  batch_size: 24
+  lr: 4.0e-3
+  crop: 160
+  # Fine-tuning on recordings (--init SEG.pt DATA...): share of the episodes held out.
+  holdout_share: 0.2
+  workers: 2
+  seed: 0

@@ -137,13 +137,16 @@ def export_bundle(
     detector_dir: Path | None = None,
     precision: str = "fp32",
     calibration: Frames | None = None,
+    segmenter: Any = None,
+    segmenter_source: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Export ``policy`` into ``out_dir`` and return the manifest; raise ``UserError`` on any failed check.
 
     ``sam2`` (a transformers ``Sam2Model``) adds Grounded SAM2's segmentation graphs to a
     gsam2-head bundle, ``detector`` its text-prompted detector, of the kind ``policy.config.detector``
     names: ``GroundingDinoForObjectDetection`` with the ``vocab.txt`` of its text model, or
-    ``Owlv2ForObjectDetection`` with the directory holding its tokenizer files.
+    ``Owlv2ForObjectDetection`` with the directory holding its tokenizer files. ``segmenter`` (a
+    ``policy.segmenter.Segmenter``) gives a geometry bundle its own mask stage.
     """
     settings = settings or ExportConfig()
     out_dir = Path(out_dir)
@@ -155,10 +158,12 @@ def export_bundle(
     if (sam2 is not None or detector is not None) and config.encoder != "gsam2-head":
         raise UserError(f"SAM2 and the detector belong to gsam2-head policies, not to a {config.encoder} one: "
                         "drop --sam2-dir / --detector-dir")
+    if segmenter is not None and config.encoder != "geometry":
+        raise UserError(f"--segmenter gives a geometry policy its masks, not a {config.encoder} one: drop it")
     if config.encoder == "geometry":
         from export.geometry import export_geometry_bundle
 
-        return export_geometry_bundle(policy, out_dir, settings, source, progress)
+        return export_geometry_bundle(policy, out_dir, settings, source, progress, segmenter, segmenter_source)
     with staging_dir(out_dir) as staging:
         policy.eval()
         graphs: dict[str, Path] = {}

@@ -38,6 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
     weights.add_argument("--detector-dir", metavar="PATH",
                          help="gsam2-head: local Hugging Face directory of IDEA-Research/grounding-dino-tiny "
                          "or google/owlv2-base-patch16-ensemble (with --detector owlv2) to add")
+    weights.add_argument("--segmenter", metavar="SEG.pt",
+                         help="geometry policies: the category segmenter (lm-train --recipe segmenter) to add as the "
+                         "bundle's mask stage (grounding.source=segmenter)")
     weights.add_argument("--detector-vocab", metavar="FILE",
                          help="Grounding DINO's BERT vocab.txt (default: vocab.txt in --detector-dir)")
     quant = parser.add_argument_group("precision")
@@ -121,10 +124,20 @@ def run(args: argparse.Namespace) -> int:
                 detector = load_grounding_dino(args.detector_dir)
     vocab = Path(args.detector_vocab) if args.detector_vocab else (Path(args.detector_dir) / "vocab.txt" if args.detector_dir else None)
     source = {"checkpoint": str(checkpoint.resolve()), "sha256": sha256_file(checkpoint)}
+    segmenter, segmenter_source = None, None
+    if args.segmenter:
+        from policy.segmenter import load_segmenter
+
+        if config.encoder != "geometry":
+            raise UserError(f"--segmenter gives a geometry policy its masks, not a {config.encoder} one: drop it")
+        with progress.step(f"loading the segmenter {args.segmenter}"):
+            segmenter = load_segmenter(args.segmenter)
+        segmenter_source = {"checkpoint": str(Path(args.segmenter).resolve()), "sha256": sha256_file(args.segmenter)}
     manifest = export_bundle(model, out_dir, settings, source=source, progress=progress, sam2=sam2,
                              detector=detector, detector_vocab=vocab,
                              detector_dir=Path(args.detector_dir) if args.detector_dir else None,
-                             precision=args.precision, calibration=calibration)
+                             precision=args.precision, calibration=calibration, segmenter=segmenter,
+                             segmenter_source=segmenter_source)
     parity = manifest["parity"]
     quantization = manifest.get("quantization")
     if quantization:

@@ -2,7 +2,9 @@
 specification (camera rig, layout, version) in the manifest.
 
 The features themselves are numpy code in the runtime (``runtime.geometry``), so the bundle holds
-one graph, ``head.onnx``: (current_features (B, F), goal_features (B, F)) -> logits (B, 3, 3).
+one graph, ``head.onnx``: (current_features (B, F), goal_features (B, F)) -> logits (B, 3, 3);
+with ``lm-export --segmenter SEG.pt`` also ``segmenter.onnx``, the masks' own stage
+(``export.segmenter``), run on the robot as ``grounding.source=segmenter``.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ def check_geometry_parity(policy, head: Path, settings: ExportConfig) -> ParityR
 
 
 def export_geometry_bundle(policy, out_dir: Path, settings: ExportConfig, source: dict[str, Any] | None,
-                           progress: Progress) -> dict[str, Any]:
+                           progress: Progress, segmenter=None, segmenter_source: dict[str, Any] | None = None) -> dict[str, Any]:
     """Write the geometry bundle into ``out_dir`` through a staging directory; return the manifest."""
     from configs.errors import UserError
 
@@ -63,8 +65,13 @@ def export_geometry_bundle(policy, out_dir: Path, settings: ExportConfig, source
                       f"argmax agreement {parity.argmax_agreement:.0%}")
         if not parity.passed:
             raise UserError(f"onnxruntime disagrees with PyTorch, bundle not written: {parity.failure()}")
+        graphs, stage = {"head": head}, None
+        if segmenter is not None:
+            from export.segmenter import export_segmenter
+
+            graphs["segmenter"], stage = export_segmenter(segmenter, staging, settings, segmenter_source or {}, progress)
         with progress.step(f"writing {out_dir}"):
-            manifest = build_manifest(config, {"head": head}, settings.opset, parity, source)
+            manifest = build_manifest(config, graphs, settings.opset, parity, source)
             manifest["attention"] = "none"
             manifest["input"] = {"height": config.image_size[0], "width": config.image_size[1], "channels": 1,
                                  "dtype": "bool", "layout": "target masks"}
@@ -72,5 +79,7 @@ def export_geometry_bundle(policy, out_dir: Path, settings: ExportConfig, source
             manifest["tokens"] = {"shape": [spec.size], "dtype": "float32", "layout": "geometry features"}
             manifest["io_names"] = {"head": {"inputs": list(GEOMETRY_INPUTS), "output": HEAD_OUTPUT}}
             manifest["geometry"] = spec.to_dict()
+            if stage is not None:
+                manifest["segmenter"] = stage
             publish(staging, out_dir, manifest)
         return manifest

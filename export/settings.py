@@ -105,12 +105,33 @@ class QuantizationConfig:
 
 
 @dataclass(frozen=True)
+class SegmenterExportConfig:
+    # lm-export --segmenter: views on which onnxruntime must agree with PyTorch, the largest
+    # |logit difference| allowed, and the share of pixels whose mask (logit > 0) may differ.
+    samples: int = 8
+    max_abs_logit_diff: float = 1e-3
+    max_pixel_disagreement: float = 1e-4
+    # Try a static-int8 segmenter, kept only when its masks' IoU with fp32's is at least
+    # min_int8_iou and it runs faster than fp32 here; views its activation ranges come from.
+    try_int8: bool = True
+    min_int8_iou: float = 0.95
+    int8_calibration_views: int = 32
+
+    def __post_init__(self) -> None:
+        if self.samples < 1 or self.max_abs_logit_diff <= 0 or not 0 <= self.max_pixel_disagreement < 1:
+            raise ValueError("segmenter: samples >= 1, max_abs_logit_diff > 0, max_pixel_disagreement in [0, 1)")
+        if not 0 < self.min_int8_iou <= 1 or self.int8_calibration_views < 1:
+            raise ValueError("segmenter: min_int8_iou in (0, 1], int8_calibration_views >= 1")
+
+
+@dataclass(frozen=True)
 class ExportConfig:
     # ONNX opset of the exported graphs.
     opset: int = 18
     parity: ParityConfig = field(default_factory=ParityConfig)
     grounding: GroundingExportConfig = field(default_factory=GroundingExportConfig)
     quantization: QuantizationConfig = field(default_factory=QuantizationConfig)
+    segmenter: SegmenterExportConfig = field(default_factory=SegmenterExportConfig)
 
     def __post_init__(self) -> None:
         if not 17 <= self.opset <= 23:

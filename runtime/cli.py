@@ -116,8 +116,9 @@ def load_policy(args: argparse.Namespace, config, say):
         from runtime.geometry_policy import GeometryPolicy
 
         policy = GeometryPolicy.load(model, config.inference, config.grounding, config.tracking)
-        say(f"loaded {model} (object geometry, {policy.spec.size} features a side, masks from "
-            f"grounding.source={config.grounding.source}) on {policy.provider}")
+        masks = (f"the bundle's segmenter ({', '.join(policy.segmenter.categories)})" if policy.segmenter is not None
+                 else "the simulator (grounding.source=oracle)")
+        say(f"loaded {model} (object geometry, {policy.spec.size} features a side, masks from {masks}) on {policy.provider}")
         return model, policy
     if manifest.raw.get("grounding"):
         from runtime.grounded.policy import GroundedPolicy

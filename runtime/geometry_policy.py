@@ -1,9 +1,11 @@
 """The object-geometry bundle on the robot: target masks -> geometry features -> head.onnx.
 
 The same interface as ``Policy`` (``prepare``, ``set_goal``, ``infer``), so the control loop and
-its supervisor run it unchanged. The masks come from ``grounding.source``: ``oracle`` takes the
-mock's segmentation streams (``<view>_target``); a bundle with no mask stage of its own refuses
-``detector`` at load with a one-line reason. The masks are followed over steps
+its supervisor run it unchanged. The masks come from ``grounding.source``: ``segmenter`` (and
+``auto``, where the bundle has one) runs the bundle's category segmenter on the camera views
+(``runtime.segmenter``); ``oracle`` takes the mock's segmentation streams (``<view>_target``); a
+bundle without a segmenter refuses the other sources at load with a one-line reason. The
+masks, from either, are followed over steps
 (``runtime.target_track``: stray blobs dropped, a view's brief miss held) before the features.
 ``found`` says whether the step saw the target (a held view counts), for the supervisor's
 ``target_lost`` check.
@@ -12,6 +14,7 @@ mock's segmentation streams (``<view>_target``); a bundle with no mask stage of 
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +31,7 @@ from runtime.geometry import (
 from runtime.manifest import Manifest, verify_bundle
 from runtime.policy import BundleRunner
 from runtime.preprocess import oracle_masks, require_views
+from runtime.segmenter import SegmenterStage
 from runtime.sessions import open_sessions
 from runtime.settings import GroundingConfig, InferenceConfig
 from runtime.target_track import TargetTracker, TrackingConfig
@@ -52,6 +56,8 @@ class GeometryPolicy(BundleRunner):
                  spec: GeometrySpec, grounding: GroundingConfig, tracking: TrackingConfig | None = None) -> None:
         self.bundle, self.manifest, self._sessions, self.spec, self.config = bundle, manifest, sessions, spec, grounding
         self.tracker = TargetTracker(spec, tracking)
+        self.segmenter = (SegmenterStage(sessions["segmenter"], manifest.raw["segmenter"], grounding.segmenter_threshold,
+                                         grounding.segmenter_min_pixels) if "segmenter" in sessions else None)
         self._inputs = tuple(manifest.raw["io_names"]["head"]["inputs"])
         self.prompt: str | None = None
         self.goal: np.ndarray | None = None
@@ -66,10 +72,20 @@ class GeometryPolicy(BundleRunner):
         if manifest.encoder != "geometry" or "head" not in manifest.graphs:
             raise UserError(f"{bundle} is not a geometry bundle: export a geometry checkpoint with lm-export")
         spec = read_geometry_spec(manifest, bundle)
-        if grounding.source != "oracle":
-            raise UserError(f"{bundle} has no mask stage of its own, so grounding.source={grounding.source} has no "
-                            "masks to give it: on the mock run it with --set grounding.source=oracle")
-        return cls(bundle, manifest, open_sessions(bundle, manifest, ("head",), config), spec, grounding, tracking)
+        has_segmenter = "segmenter" in manifest.graphs
+        if has_segmenter and not isinstance(manifest.raw.get("segmenter"), dict):
+            raise UserError(f"{bundle} has a segmenter graph without its manifest entry: re-export it with lm-export --segmenter")
+        source = grounding.source
+        if source == "detector" or (source in ("auto", "segmenter") and not has_segmenter):
+            stage = "its segmenter" if has_segmenter else "none of its own"
+            raise UserError(f"{bundle} is a geometry bundle whose mask stage is {stage}, so grounding.source={source} "
+                            "has no masks to give it: " + ("use grounding.source=segmenter (or auto)" if has_segmenter else
+                                                           "export it with lm-export CKPT --segmenter SEG.pt, or on the "
+                                                           "mock run it with --set grounding.source=oracle"))
+        if source == "auto":
+            grounding = replace(grounding, source="segmenter")
+        graphs = ("segmenter", "head") if grounding.source == "segmenter" else ("head",)
+        return cls(bundle, manifest, open_sessions(bundle, manifest, graphs, config), spec, grounding, tracking)
 
     @property
     def oracle(self) -> bool:
@@ -77,7 +93,7 @@ class GeometryPolicy(BundleRunner):
 
     @property
     def streams(self) -> tuple[str, ...]:
-        return self.views + tuple(target_stream(v) for v in self.views)
+        return self.views + (tuple(target_stream(v) for v in self.views) if self.oracle else ())
 
     @property
     def has_goal(self) -> bool:
@@ -89,8 +105,11 @@ class GeometryPolicy(BundleRunner):
         return self.last_features is not None and any_found(self.last_features)
 
     def prepare(self, images: Mapping[str, np.ndarray]) -> dict[str, np.ndarray | None]:
-        """The camera streams -> each view's boolean target mask (None where it is empty)."""
+        """The camera streams -> each view's boolean target mask (None where it is empty): the
+        simulator's (oracle) or the bundle's segmenter's."""
         require_views(images, self.streams)
+        if self.segmenter is not None:
+            return self.segmenter.masks(images, self.views)
         return oracle_masks(images, self.views)
 
     def features(self, masks: Mapping[str, np.ndarray | None]) -> np.ndarray:
@@ -99,6 +118,8 @@ class GeometryPolicy(BundleRunner):
     def set_goal(self, goal_views: Mapping[str, np.ndarray], prompt: str | None = None) -> None:
         """The goal views' features, once per episode (their masks' stray blobs dropped, as each step's)."""
         self.prompt = prompt
+        if self.segmenter is not None:
+            self.segmenter.set_prompt(prompt)
         self.goal = self.features(self.tracker.select(self.prepare(goal_views)))
         if not any_found(self.goal):
             raise UserError("the goal views do not show the target: pick goal views in which it is visible")

@@ -164,6 +164,9 @@ class SafetyConfig:
             raise ValueError("safety.max_frame_ahead_s must be in [0, 5] s")
 
 
+GROUNDING_SOURCES = ("auto", "detector", "segmenter", "oracle")
+
+
 @dataclass(frozen=True)
 class GroundingConfig:
     # Grounded SAM2: a box is kept when its best prompt-token score exceeds this (the thesis: 0.4) ...
@@ -172,9 +175,11 @@ class GroundingConfig:
     text_threshold: float = 0.45
     # OWLv2 bundles: a patch's box is kept when its score for the prompt exceeds this.
     owlv2_threshold: float = 0.1
-    # Where the target's masks come from: "detector" (the bundle's detector and SAM2's decoder),
-    # or "oracle" (a simulator's segmentation, lm-mock-robot --target-masks: evaluation only).
-    source: str = "detector"
+    # Where the target's masks come from: "auto" (the bundle's own stage: a Grounded SAM2 bundle's
+    # detector, a geometry bundle's segmenter), "detector" (the detector and SAM2's decoder),
+    # "segmenter" (a geometry bundle's category segmenter), or "oracle" (a simulator's
+    # segmentation, lm-mock-robot --target-masks: evaluation only).
+    source: str = "auto"
     # Boxes in one view overlapping by more than this IoU are merged into the largest.
     merge_iou: float = 0.7
     # The authors' goal check: stop when IoU(goal box, box) > goal_iou and the masks' centres
@@ -182,15 +187,21 @@ class GroundingConfig:
     goal_check: bool = False
     goal_iou: float = 0.6
     goal_centre_dx_px: float = 25.0
+    # Segmenter: a pixel is the target's where the prompt's category has at least this probability;
+    # a view's mask of fewer pixels than segmenter_min_pixels counts as not found.
+    segmenter_threshold: float = 0.5
+    segmenter_min_pixels: int = 20
 
     def __post_init__(self) -> None:
+        if not 0 < self.segmenter_threshold < 1 or self.segmenter_min_pixels < 1:
+            raise ValueError("grounding.segmenter_threshold must be in (0, 1) and segmenter_min_pixels >= 1")
         for name in ("box_threshold", "text_threshold", "owlv2_threshold", "merge_iou", "goal_iou"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ValueError(f"grounding.{name} must be in [0, 1]")
         if self.goal_centre_dx_px <= 0:
             raise ValueError("grounding.goal_centre_dx_px must be positive")
-        if self.source not in ("detector", "oracle"):
-            raise ValueError(f"grounding.source must be detector or oracle, not {self.source!r}")
+        if self.source not in GROUNDING_SOURCES:
+            raise ValueError(f"grounding.source must be one of {', '.join(GROUNDING_SOURCES)}, not {self.source!r}")
 
 
 @dataclass(frozen=True)

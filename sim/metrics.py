@@ -152,3 +152,17 @@ def summarise(scores: Sequence[EpisodeScore]) -> dict[str, float]:
         "nDTW": 100.0 * mean(s.ndtw for s in scores),
         "SDTW": 100.0 * mean(s.sdtw for s in scores),
     }
+
+
+def mask_iou(predicted: np.ndarray, truth: np.ndarray) -> dict:
+    """Masks (N, H, W) against the simulator's: mean IoU over the views where either is non-empty,
+    the IoU of all pixels pooled, and how often a view's found / not-found disagrees."""
+    predicted, truth = np.asarray(predicted, bool), np.asarray(truth, bool)
+    inter = (predicted & truth).reshape(len(truth), -1).sum(1)
+    union = (predicted | truth).reshape(len(truth), -1).sum(1)
+    seen = union > 0
+    found_p, found_t = predicted.reshape(len(truth), -1).any(1), truth.reshape(len(truth), -1).any(1)
+    return {"mean_iou": float((inter[seen] / union[seen]).mean()) if seen.any() else 1.0,
+            "pooled_iou": float(inter.sum() / max(1, union.sum())),
+            "views": int(len(truth)), "views_with_target": int(found_t.sum()),
+            "missed_views": int((found_t & ~found_p).sum()), "false_views": int((found_p & ~found_t).sum())}

@@ -2,6 +2,8 @@
 
     lm-train DATA... -o OUT.pt [--encoder resnet18] [--image-size 224x224] [--epochs 30] ...
     lm-train --recipe object-centric -o OUT.pt      # the object-geometry policy from scratch
+    lm-train --recipe segmenter -o SEG.pt           # its category segmenter, from renders
+    lm-train --recipe segmenter --init SEG.pt DATA... -o SEG2.pt   # fine-tuned on recorded masks
 
 The command line of ``policy.train``. It sits above the policy package because it also reaches
 lm-export's int8 encoder: ``--int8-noise`` measures that encoder's token errors
@@ -34,7 +36,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("data", nargs="*", help="directories of .mcap episodes (or files)")
     parser.add_argument("--recipe", choices=RECIPES,
                         help="object-centric: collect in randomised worlds, train the geometry head, DAgger, select "
-                             "on held-out worlds (recipe: in configs/train.yaml); takes no DATA")
+                             "on held-out worlds (recipe: in configs/train.yaml); takes no DATA. segmenter: render "
+                             "randomised worlds, train the category segmenter (segmenter: in configs/train.yaml)")
+    parser.add_argument("--init", metavar="SEG.pt",
+                        help="--recipe segmenter: start from this segmenter and fine-tune it on DATA (recorded "
+                             "episodes with target masks) instead of renders")
     parser.add_argument("-o", "--output", default="checkpoints/policy.pt")
     parser.add_argument("--encoder", default="resnet18", choices=["resnet18", "dinov2-s", "gsam2-head"],
                         help="gsam2-head: the Grounded SAM2 head, on SAM2 embeddings masked by recorded target masks")
@@ -96,13 +102,38 @@ def int8_errors(settings: TrainConfig, method: str | None):
     return measure
 
 
+def run_segmenter_recipe(args: argparse.Namespace, settings: TrainConfig) -> int:
+    from training.segmenter import segmenter_recipe
+
+    if args.data and not args.init:
+        raise UserError("--recipe segmenter renders its own data; DATA fine-tunes an existing segmenter: add --init SEG.pt")
+    if args.init and not args.data:
+        raise UserError("--init fine-tunes on recorded episodes with target masks: pass their directories as DATA")
+    missing = [p for p in args.data if not Path(p).exists()]
+    if missing:
+        raise UserError(f"training data {missing[0]} does not exist: pass directories of .mcap episodes with target masks")
+    out = Path(args.output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    result = segmenter_recipe(out, settings.segmenter, lambda text: print(f"lm-train: {text}", file=sys.stderr),
+                              Path(args.init) if args.init else None, [Path(p) for p in args.data])
+    out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
+    best = result["history"][result["selected_epoch"] - 1]
+    print(f"selected epoch {result['selected_epoch']}: held-out mask IoU {best['held_out_mean_iou']:.3f} (a constant "
+          f"mask: {result['constant_mask_iou']:.3f}); wrote {out} in {result['wall_time_s']:.0f} s")
+    return 0
+
+
 def run_recipe(args: argparse.Namespace) -> int:
     from sim.settings import load_sim_config
     from training.recipe import object_centric
 
+    settings = load_train_config(args)
+    if args.recipe == "segmenter":
+        return run_segmenter_recipe(args, settings)
     if args.data:
         raise UserError("--recipe collects its own data: drop the DATA arguments")
-    settings = load_train_config(args)
+    if args.init:
+        raise UserError("--init is for --recipe segmenter: drop it")
     out = Path(args.output)
     out.parent.mkdir(parents=True, exist_ok=True)
     result = object_centric(out, settings.recipe, load_sim_config(), lambda text: print(f"lm-train: {text}", file=sys.stderr))
@@ -119,6 +150,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.recipe:
         return run_recipe(args)
+    if args.init:
+        raise UserError("--init fine-tunes a segmenter: use it with --recipe segmenter")
     if not args.data:
         raise UserError("no training data: pass directories of .mcap episodes (lm-collect), or --recipe object-centric")
     from policy.train import check_token_noise, load_episodes, plot_history, train

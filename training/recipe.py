@@ -34,7 +34,7 @@ from training.settings import RecipeConfig
 
 #: Seeds of the held-out selection worlds start here; collection seeds stay below it.
 HOLDOUT_SEED_BASE = 1_000_000
-RECIPES = ("object-centric",)
+RECIPES = ("object-centric", "segmenter")
 FIELDS = ("current", "goal", "labels")
 
 

@@ -52,6 +52,42 @@ class RecipeConfig:
 
 
 @dataclass(frozen=True)
+class SegmenterRecipeConfig:
+    """``segmenter:``: lm-train --recipe segmenter (training/segmenter.py)."""
+
+    # Randomised worlds rendered for training, the share of them that are MAP 1 (the training
+    # room), and the robot poses rendered in each (the goal pose and random ones around it).
+    worlds: int = 400
+    map1_share: float = 0.1
+    poses_per_world: int = 6
+    # Poses are drawn up to this far from the goal (m), on the chair's side, any heading.
+    pose_radius_m: float = 1.6
+    # Held-out randomised worlds whose renders select the epoch.
+    holdout_worlds: int = 40
+    # Size (height, width) of the renders and of the exported graph's input.
+    image_size: tuple[int, int] = (224, 224)
+    # Channels of the network's five levels (policy/segmenter.py).
+    widths: tuple[int, int, int, int, int] = (8, 24, 48, 96, 160)
+    # Training: epochs, views per step, AdamW's peak rate (one-cycle schedule), square crop (px).
+    epochs: int = 24
+    batch_size: int = 24
+    lr: float = 4.0e-3
+    crop: int = 160
+    # Fine-tuning on recordings (--init SEG.pt DATA...): share of the episodes held out.
+    holdout_share: float = 0.2
+    workers: int = 2
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if min(self.worlds, self.poses_per_world, self.holdout_worlds, self.epochs, self.batch_size, self.workers) < 1:
+            raise ValueError("segmenter: worlds, poses_per_world, holdout_worlds, epochs, batch_size and workers must be >= 1")
+        if not 0.0 <= self.map1_share <= 1.0 or not 0.0 < self.holdout_share < 1.0:
+            raise ValueError("segmenter: map1_share in [0, 1], holdout_share in (0, 1)")
+        if not 0 < self.lr < 1 or self.pose_radius_m <= 0 or self.crop < 32:
+            raise ValueError("segmenter: lr in (0, 1), pose_radius_m > 0, crop >= 32")
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     # Passes over the training samples; the best held-out epoch is kept.
     epochs: int = 30
@@ -73,6 +109,8 @@ class TrainConfig:
     int8_noise_samples: int = 300
     # lm-train --recipe object-centric.
     recipe: RecipeConfig = field(default_factory=RecipeConfig)
+    # lm-train --recipe segmenter.
+    segmenter: SegmenterRecipeConfig = field(default_factory=SegmenterRecipeConfig)
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or self.stride < 1:

@@ -85,8 +85,12 @@ class GroundedPolicy(BundleRunner):
                             "export it with lm-export --sam2-dir DIR --detector-dir DIR")
         if sha256_file(bundle / info["tokenizer"]) != info["tokenizer_sha256"]:
             raise UserError(f"{bundle / info['tokenizer']} does not match the manifest: re-export the bundle")
+        grounding = grounding or GroundingConfig()
+        if grounding.source == "segmenter":
+            raise UserError(f"{bundle} is a Grounded SAM2 bundle: its masks come from its detector and SAM2, so use "
+                            "grounding.source=auto (or detector); the segmenter belongs to geometry bundles")
         sessions = open_sessions(bundle, manifest, graphs, config)
-        return cls(bundle, manifest, sessions, grounding or GroundingConfig())
+        return cls(bundle, manifest, sessions, grounding)
 
     @property
     def has_goal(self) -> bool:

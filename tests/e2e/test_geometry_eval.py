@@ -1,4 +1,5 @@
-"""A geometry bundle through lm-eval: oracle masks from the mock, and the same with --mask-noise."""
+"""A geometry bundle through lm-eval: oracle masks from the mock, the same with --mask-noise, and a
+bundle with its own segmenter, with no oracle anywhere."""
 
 import json
 import os
@@ -25,6 +26,37 @@ def geometry_bundle(tmp_path_factory):
     out = tmp_path_factory.mktemp("geometry") / "bundle"
     export_bundle(model, out)
     return str(out)
+
+
+@pytest.fixture(scope="module")
+def segmenter_bundle(tmp_path_factory):
+    from export.bundle import export_bundle
+    from export.settings import ExportConfig, SegmenterExportConfig
+    from policy.config import PolicyConfig
+    from policy.model import build_policy
+    from policy.segmenter import Segmenter, SegmenterConfig
+    from sim.rig import mock_geometry_spec
+
+    torch.manual_seed(0)
+    spec = mock_geometry_spec()
+    model = build_policy(PolicyConfig(encoder="geometry", geometry=spec, views=spec.views, hidden_dim=32,
+                                      decoder_layers=2))
+    segmenter = Segmenter(SegmenterConfig(widths=(4, 8, 8, 8, 8))).eval()
+    with torch.no_grad():
+        segmenter.classifier.bias.fill_(0.0)  # random weights: about half of each view, so the goal "shows" it
+    out = tmp_path_factory.mktemp("geometry-seg") / "bundle"
+    export_bundle(model, out, ExportConfig(segmenter=SegmenterExportConfig(try_int8=False)), segmenter=segmenter)
+    return str(out)
+
+
+def test_lm_eval_runs_a_geometry_bundle_on_its_own_segmenters_masks(segmenter_bundle, tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "sim.eval_cli", "--world", "map5", "--model", segmenter_bundle, "--episodes", "1",
+         "--out", tmp_path, "--set", "safety.max_episode_s=3"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert "masks from the bundle's segmenter (chair)" in result.stderr
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["summary"]["episodes"] == 1 and report["mask_noise"] is False
 
 
 @pytest.mark.parametrize("noise", [False, True])

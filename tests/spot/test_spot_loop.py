@@ -57,6 +57,53 @@ def test_a_run_moves_the_robot_with_ttl_commands_then_stops_and_returns_the_leas
     assert abs(pose.x - start[0]) + abs(pose.y - start[1]) > 0.1
 
 
+@pytest.fixture(scope="module")
+def segmenter_bundle(tmp_path_factory):
+    """A geometry bundle of the mock's rig with its own (random, tiny) segmenter: masks from images."""
+    import torch
+
+    from export.bundle import export_bundle
+    from export.settings import ExportConfig, SegmenterExportConfig
+    from policy.config import PolicyConfig
+    from policy.model import build_policy
+    from policy.segmenter import Segmenter, SegmenterConfig
+    from sim.rig import mock_geometry_spec
+
+    torch.manual_seed(0)
+    spec = mock_geometry_spec()
+    head = build_policy(PolicyConfig(encoder="geometry", geometry=spec, views=spec.views, hidden_dim=32, decoder_layers=3))
+    segmenter = Segmenter(SegmenterConfig(widths=(4, 8, 8, 8, 8), input_size=(64, 64))).eval()
+    with torch.no_grad():
+        segmenter.classifier.bias.fill_(0.0)  # about half of every view is "the target": found everywhere
+    out = tmp_path_factory.mktemp("spot-segmenter") / "bundle"
+    export_bundle(head, out, ExportConfig(segmenter=SegmenterExportConfig(try_int8=False)), segmenter=segmenter)
+    return out
+
+
+def test_a_geometry_bundle_segments_spots_own_views_and_drives_it(fake_spot, certs, credentials, segmenter_bundle):
+    from runtime.geometry_policy import GeometryPolicy
+
+    policy = GeometryPolicy.load(segmenter_bundle, InferenceConfig(warmup_runs=1))
+    assert policy.config.source == "segmenter" and policy.streams == ("front", "left", "right", "back")
+    config = RuntimeConfig()
+    config = dataclasses.replace(config, loop=dataclasses.replace(config.loop, max_steps=6, budget_ms=2000.0))
+    robot = SpotRobot(spot_config(fake_spot, certs))
+    robot.connect()
+    try:
+        assert robot.wait_for_frames(5.0)
+        frames = {v: f.image for v, f in robot.latest_frames().frames.items()}
+        policy.set_goal(frames, "chair")
+        assert policy.masks == {} and all(policy.prepare(frames)[v].shape == frames[v].shape[:2] for v in policy.views)
+        result = ControlLoop(policy, robot, config).run()
+    finally:
+        robot.stop()
+        robot.close()
+    assert result.outcome in ("max_steps", "reached") and result.safety_stops == {}
+    kinds = [c.kind for c in fake_spot.state.commands]
+    assert "stop" in kinds and fake_spot.state.lease_holder is None
+    assert all(c.accepted and 0 < c.end_time_s - c.robot_time_s <= 0.61 for c in fake_spot.state.commands if c.kind == "velocity")
+
+
 @pytest.mark.parametrize("fault, reason", [("image_error", "frame_invalid"), ("stale_images_s", "frame_stale")])
 def test_an_image_fault_stops_the_robot(fake_spot, certs, credentials, tiny_bundle, fault, reason):
     def inject():

@@ -1,0 +1,190 @@
+"""``python -m sim.segmenter_iou --model BUNDLE --world map2 map3 ...``: a segmenter's mask IoU.
+
+Renders each world's four views at its goal pose and at every start of its grid (the 98 test
+starts, as lm-eval drives from), runs the bundle's segmenter exactly as the runtime does
+(``runtime.segmenter``, onnxruntime, the world's prompt) and compares its masks with the
+simulator's segmentation of the target: IoU per view, and what the geometry features make of
+each pose's four masks (``runtime.geometry``, after the tracker's one-frame choice): the fused
+floor point's distance from the oracle's and the difference of their bearings. ``random`` renders held-out randomised worlds (seeds
+that no training recipe uses) at random poses around their goals instead. Evaluation only: the
+figures select nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from configs.errors import UserError, run_reporting_errors
+
+#: Seeds of the randomised worlds measured here; the training recipes use seeds below 3,000,000.
+RANDOM_SEED_BASE = 3_000_000
+
+
+def world_renders(name: str, size: tuple[int, int], random_worlds: int, seed: int):
+    """(views (N, H, W, 3), masks (N, H, W), view names (N,), prompt) of one world."""
+    from sim.rig import MOCK_CAMERAS
+
+    views = tuple(c.view for c in MOCK_CAMERAS)
+    images, masks, names = [], [], []
+
+    def add(renderer, pose) -> None:
+        frames = renderer.render(*pose)
+        for view in views:
+            images.append(frames[view])
+            masks.append(renderer.target_mask(view, *pose))
+            names.append(view)
+
+    if name == "random":
+        from sim.procedural import RandomWorld, procedural_renderer, random_start
+
+        renderer = procedural_renderer(size)
+        rng = np.random.default_rng([seed, 31])
+        for i in range(random_worlds):
+            world = RandomWorld.sample(RANDOM_SEED_BASE + seed * 1000 + i)
+            world.apply(renderer)
+            for pose in [world.goal_pose] + [random_start(world.goal_pose, rng, 1.0).pose for _ in range(4)]:
+                add(renderer, pose)
+        return np.stack(images), np.stack(masks), names, "chair"
+    from sim.scene import SceneRenderer
+    from sim.world import load_world
+
+    world = load_world(name)
+    placed = {world.target_body: world.target_pose} if world.target_pose else None
+    renderer = SceneRenderer(world.scene, size, views, body_poses=placed, target_body=world.target_body)
+    try:
+        goal = world.goal_pose(renderer.body_pose(world.target_body))
+        for pose in [goal] + [s.pose for s in world.starts(goal)]:
+            add(renderer, pose)
+    finally:
+        renderer.close()
+    return np.stack(images), np.stack(masks), names, world.prompt
+
+
+def measure(bundle: Path, worlds: list[str], size: tuple[int, int], random_worlds: int, seed: int,
+            threshold: float, min_pixels: int) -> list[dict]:
+    from runtime.manifest import verify_bundle
+    from runtime.segmenter import SegmenterStage
+    from runtime.sessions import open_sessions
+    from runtime.settings import InferenceConfig
+    from sim.metrics import mask_iou
+
+    manifest = verify_bundle(bundle)
+    if "segmenter" not in manifest.graphs or not isinstance(manifest.raw.get("segmenter"), dict):
+        raise UserError(f"{bundle} has no segmenter: export it with lm-export CKPT --segmenter SEG.pt")
+    session = open_sessions(bundle, manifest, ("segmenter",), InferenceConfig())["segmenter"]
+    stage = SegmenterStage(session, manifest.raw["segmenter"], threshold, min_pixels)
+    rows = []
+    for name in worlds:
+        began = time.monotonic()
+        images, truth, views, prompt = world_renders(name, size, random_worlds, seed)
+        stage.set_prompt(prompt)
+        predicted = np.zeros_like(truth)
+        for start in range(0, len(images), 4):  # four views a step, as the loop runs them
+            chunk = {f"v{i}": images[start + i] for i in range(min(4, len(images) - start))}
+            masks = stage.masks(chunk, list(chunk))
+            for i, view in enumerate(chunk):
+                predicted[start + i] = masks[view] if masks[view] is not None else False
+        score = mask_iou(predicted, truth)
+        score.update(feature_agreement(predicted, truth, views))
+        per_view = {v: mask_iou(predicted[[n == v for n in views]], truth[[n == v for n in views]])["mean_iou"]
+                    for v in dict.fromkeys(views)}
+        rows.append({"world": name, "prompt": prompt, **score, "per_view_mean_iou": per_view,
+                     "seconds": time.monotonic() - began})
+    return rows
+
+
+def fused_point(features: np.ndarray) -> np.ndarray:
+    """The fused floor point (x, y) in metres from a feature vector (``runtime.geometry``'s summary)."""
+    from sim.rig import mock_geometry_spec
+
+    spec = mock_geometry_spec()
+    return features[-6:-4] * spec.max_range_m
+
+
+def feature_agreement(predicted: np.ndarray, truth: np.ndarray, views: list[str]) -> dict:
+    """Per pose (four consecutive views): the segmenter's and the oracle's fused floor point and bearing."""
+    from runtime.geometry import any_found, geometry_features
+    from runtime.target_track import TargetTracker
+    from sim.rig import mock_geometry_spec
+
+    spec = mock_geometry_spec()
+    tracker = TargetTracker(spec)
+    order = tuple(dict.fromkeys(views))
+    point_err, bearing_err, both, only_one = [], [], 0, 0
+    for start in range(0, len(truth) - len(order) + 1, len(order)):
+        sides = []
+        for masks in (predicted, truth):
+            chosen = tracker.select({v: masks[start + i] if masks[start + i].any() else None for i, v in enumerate(order)})
+            sides.append(geometry_features(chosen, spec))
+        found = [any_found(f) for f in sides]
+        if not any(found):
+            continue
+        if not all(found):
+            only_one += 1
+            continue
+        both += 1
+        ours, oracle = fused_point(sides[0]), fused_point(sides[1])
+        point_err.append(float(np.hypot(*(ours - oracle))))
+        bearing_err.append(abs(float(np.degrees(np.angle(np.exp(1j * (np.arctan2(ours[1], ours[0])
+                                                                       - np.arctan2(oracle[1], oracle[0]))))))))
+
+    def pct(values: list[float], q: float) -> float:
+        return float(np.percentile(values, q)) if values else float("nan")
+
+    return {"poses_seen": both + only_one, "poses_found_by_one_side": only_one,
+            "floor_point_error_m_p50": pct(point_err, 50), "floor_point_error_m_p90": pct(point_err, 90),
+            "bearing_error_deg_p50": pct(bearing_err, 50), "bearing_error_deg_p90": pct(bearing_err, 90)}
+
+
+def format_rows(rows: list[dict]) -> str:
+    lines = ["| world | views (with target) | mean IoU | pooled IoU | missed views | false views | floor point error p50 / p90 (m) | bearing error p50 / p90 (deg) | poses seen by one side only |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['world']} | {r['views']} ({r['views_with_target']}) | {r['mean_iou']:.3f} | "
+                     f"{r['pooled_iou']:.3f} | {r['missed_views']} | {r['false_views']} | "
+                     f"{r['floor_point_error_m_p50']:.3f} / {r['floor_point_error_m_p90']:.3f} | "
+                     f"{r['bearing_error_deg_p50']:.1f} / {r['bearing_error_deg_p90']:.1f} | "
+                     f"{r['poses_found_by_one_side']} of {r['poses_seen']} |")
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m sim.segmenter_iou", description=__doc__.splitlines()[0])
+    parser.add_argument("--model", required=True, help="a geometry bundle with a segmenter (lm-export --segmenter)")
+    parser.add_argument("--world", nargs="+", default=["random", "map2", "map3", "map4", "map5"],
+                        help="worlds to render (map1..map5, map5-same-room, random); default random and MAPs 2-5")
+    parser.add_argument("--image-size", default="224x224", help="render size, as the mock's cameras (default 224x224)")
+    parser.add_argument("--random-worlds", type=int, default=40, help="held-out randomised worlds for 'random'")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threshold", type=float, default=0.5, help="as grounding.segmenter_threshold")
+    parser.add_argument("--min-pixels", type=int, default=20, help="as grounding.segmenter_min_pixels")
+    parser.add_argument("--json", metavar="FILE", help="also write the figures here")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+
+    def run() -> int:
+        from configs.loader import parse_image_size
+
+        if args.random_worlds < 1:
+            raise UserError("--random-worlds must be at least 1")
+        rows = measure(Path(args.model), args.world, parse_image_size(args.image_size), args.random_worlds, args.seed,
+                       args.threshold, args.min_pixels)
+        print(format_rows(rows))
+        if args.json:
+            Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
+        return 0
+
+    return run_reporting_errors("segmenter-iou", run)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

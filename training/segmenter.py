@@ -1,0 +1,278 @@
+"""``lm-train --recipe segmenter``: the category segmenter (``policy.segmenter``) from renders.
+
+1. Render: in ``worlds`` randomised worlds (``sim.procedural``; ``map1_share`` of them MAP 1, the
+   training room) the robot stands at ``poses_per_world`` poses around the world's goal (the goal
+   itself, and random poses up to ``pose_radius_m`` from it, any heading); each pose gives the four
+   views' RGB images and the simulator's segmentation of the target as labels.
+2. Train: random crops, flips and colour jitter; binary cross-entropy plus soft Dice on the
+   target's channel.
+3. Select: after each epoch, the mask IoU on renders of ``holdout_worlds`` held-out randomised
+   worlds (seeds no training world uses); the best epoch is written.
+
+``lm-train --recipe segmenter --init SEG.pt DATA...`` fine-tunes an existing segmenter on recorded
+episodes with target masks instead (a robot's own recordings, ``lm-collect --target-masks`` or
+``lm-run --record`` with masks), holding out ``holdout_share`` of the episodes for the selection.
+
+MAPs 2-5 are never touched: not for rendering, statistics or selection.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sim.metrics import mask_iou
+from training.settings import SegmenterRecipeConfig
+
+#: Held-out worlds' seeds start here (the object-centric recipe's selection uses 1,000,000 on).
+HOLDOUT_SEED_BASE = 2_000_000
+
+
+@dataclass
+class Renders:
+    """Views (N, H, W, 3) uint8 and the target's masks (N, H, W) bool, one row per camera view."""
+
+    images: np.ndarray
+    masks: np.ndarray
+
+    @classmethod
+    def join(cls, parts: list[Renders]) -> Renders:
+        return cls(np.concatenate([p.images for p in parts]), np.concatenate([p.masks for p in parts]))
+
+    def __len__(self) -> int:
+        return len(self.masks)
+
+
+# -- rendering, one process per worker ---------------------------------------------------------
+_RENDER: dict = {}
+
+
+def _world_renderer(kind: str, seed: int, size: tuple[int, int]):
+    """(renderer, goal pose) of one world, ready to render."""
+    if kind == "map1":
+        if "map1" not in _RENDER:
+            from sim.scene import SceneRenderer
+            from sim.world import load_world
+
+            world = load_world("map1")
+            placed = {world.target_body: world.target_pose} if world.target_pose else None
+            renderer = SceneRenderer(world.scene, size, body_poses=placed, target_body=world.target_body)
+            _RENDER["map1"] = (renderer, world.goal_pose(renderer.body_pose(world.target_body)))
+        return _RENDER["map1"]
+    from sim.procedural import RandomWorld, procedural_renderer
+
+    renderer = procedural_renderer(size)
+    world = RandomWorld.sample(seed)
+    world.apply(renderer)
+    return renderer, world.goal_pose
+
+
+def sample_poses(goal: tuple[float, float, float], count: int, radius_m: float,
+                 rng: np.random.Generator) -> list[tuple[float, float, float]]:
+    """The goal pose, then ``count - 1`` poses up to ``radius_m`` from it on the chair's side, any heading."""
+    from sim.procedural import random_start
+
+    poses = [goal]
+    while len(poses) < count:
+        poses.append(random_start(goal, rng, radius_m).pose)
+    return poses
+
+
+def render_world(task: tuple) -> Renders:
+    """(kind, seed, poses, image size, radius) -> every view of every pose, with its target mask."""
+    from sim.rig import MOCK_CAMERAS
+
+    kind, seed, count, size, radius = task
+    renderer, goal = _world_renderer(kind, seed, tuple(size))
+    rng = np.random.default_rng([seed, 23])
+    images, masks = [], []
+    for pose in sample_poses(goal, count, radius, rng):
+        rgb = renderer.render(*pose)
+        for cam in MOCK_CAMERAS:
+            images.append(rgb[cam.view])
+            masks.append(renderer.target_mask(cam.view, *pose))
+    return Renders(np.stack(images), np.stack(masks))
+
+
+def render_worlds(tasks: list[tuple], workers: int) -> Renders:
+    if workers > 1 and len(tasks) > 1:
+        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+            return Renders.join(pool.map(render_world, tasks, chunksize=2))
+    return Renders.join([render_world(t) for t in tasks])
+
+
+def world_tasks(recipe: SegmenterRecipeConfig, holdout: bool = False) -> list[tuple]:
+    """The (kind, seed, poses, size, radius) of each training (or held-out) world."""
+    rng = np.random.default_rng([recipe.seed, 5])
+    size = tuple(recipe.image_size)
+    if holdout:
+        return [("random", HOLDOUT_SEED_BASE + recipe.seed * 1000 + i, recipe.poses_per_world, size, recipe.pose_radius_m)
+                for i in range(recipe.holdout_worlds)]
+    tasks = []
+    for i in range(recipe.worlds):
+        kind = "map1" if rng.random() < recipe.map1_share else "random"
+        tasks.append((kind, recipe.seed * 100_000 + 50_000 + i, recipe.poses_per_world, size, recipe.pose_radius_m))
+    return tasks
+
+
+# -- scoring -----------------------------------------------------------------------------------
+def predict(model, images: np.ndarray, batch: int = 32) -> np.ndarray:
+    """Target-channel masks (N, H, W) of the torch segmenter (logit > 0) on uint8 views (N, H, W, 3)."""
+    import torch
+
+    out = []
+    model.eval()
+    with torch.no_grad():
+        for start in range(0, len(images), batch):
+            logits = model(torch.from_numpy(np.ascontiguousarray(images[start:start + batch])))
+            out.append((logits[:, 0] > 0).numpy())
+    return np.concatenate(out) if out else np.zeros(images.shape[:3], bool)
+
+
+# -- training ----------------------------------------------------------------------------------
+def _augment(images, masks, crop: int, rng: np.random.Generator):
+    """A random crop (the network is fully convolutional, so crops keep the objects' scale),
+    a horizontal flip, brightness, contrast and per-channel gain, and pixel noise."""
+    import torch
+
+    n, height, width = masks.shape
+    size_h, size_w = min(crop, height), min(crop, width)
+    y, x = int(rng.integers(0, height - size_h + 1)), int(rng.integers(0, width - size_w + 1))
+    views = torch.from_numpy(np.ascontiguousarray(images[:, y:y + size_h, x:x + size_w])).float()
+    target = torch.from_numpy(np.ascontiguousarray(masks[:, y:y + size_h, x:x + size_w])).float()
+    if rng.random() < 0.5:
+        views, target = views.flip(2), target.flip(2)
+    gain = torch.from_numpy(rng.uniform(0.8, 1.2, (n, 1, 1, 3))).float()
+    contrast = torch.from_numpy(rng.uniform(0.75, 1.25, (n, 1, 1, 1))).float()
+    bias = torch.from_numpy(rng.uniform(-25, 25, (n, 1, 1, 1))).float()
+    mean = views.mean(dim=(1, 2, 3), keepdim=True)
+    views = (views - mean) * contrast + mean * gain + bias
+    views = views + torch.randn_like(views) * float(rng.uniform(0, 6))
+    return views.clamp(0, 255), target
+
+
+def _loss(logits, target):
+    import torch.nn.functional as F
+
+    logits = logits[:, 0]  # the target's pixels count twice: thin legs are few pixels but set the mask's lowest row
+    bce = F.binary_cross_entropy_with_logits(logits, target, pos_weight=logits.new_tensor(2.0))
+    probs = logits.sigmoid()  # Dice over the whole batch: a view without the target is not a 0/1 lottery
+    dice = 1 - (2 * (probs * target).sum() + 1) / (probs.sum() + target.sum() + 1)
+    return bce + dice
+
+
+def fit_segmenter(model, train: Renders, held_out: Renders, recipe: SegmenterRecipeConfig,
+                  say: Callable[[str], None]) -> list[dict]:
+    """Train ``model`` in place; it ends with the weights of the best held-out epoch. Returns the history."""
+    import torch
+
+    torch.manual_seed(recipe.seed)
+    rng = np.random.default_rng([recipe.seed, 11])
+    optimiser = torch.optim.AdamW(model.parameters(), lr=recipe.lr, weight_decay=1e-4)
+    steps = recipe.epochs * math.ceil(len(train) / recipe.batch_size)
+    schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=recipe.lr, total_steps=max(1, steps), pct_start=0.15)
+    history, best = [], None
+    began = time.monotonic()
+    for epoch in range(1, recipe.epochs + 1):
+        model.train()
+        order = rng.permutation(len(train))
+        total = 0.0
+        for start in range(0, len(order), recipe.batch_size):
+            index = np.sort(order[start:start + recipe.batch_size])
+            views, target = _augment(train.images[index], train.masks[index], recipe.crop, rng)
+            loss = _loss(model(views), target)
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+            schedule.step()
+            total += float(loss.detach()) * len(index)
+        score = mask_iou(predict(model, held_out.images), held_out.masks)
+        entry = {"epoch": epoch, "loss": total / len(train), **{f"held_out_{k}": v for k, v in score.items()},
+                 "elapsed_s": time.monotonic() - began}
+        history.append(entry)
+        say(f"epoch {epoch}: loss {entry['loss']:.3f}, held-out IoU {score['mean_iou']:.3f} (pooled "
+            f"{score['pooled_iou']:.3f}), missed {score['missed_views']} and false {score['false_views']} of "
+            f"{score['views']} views, {entry['elapsed_s']:.0f} s")
+        if best is None or score["mean_iou"] >= best[0]:
+            best = (score["mean_iou"], epoch, {k: v.clone() for k, v in model.state_dict().items()})
+    model.load_state_dict(best[2])
+    model.eval()
+    return history
+
+
+def segmenter_recipe(out: Path, recipe: SegmenterRecipeConfig, say: Callable[[str], None],
+                     init: Path | None = None, recordings: list[Path] | None = None) -> dict:
+    """Render (or read ``recordings``), train, select and write the segmenter; returns its history."""
+    from policy.segmenter import (
+        Segmenter,
+        SegmenterConfig,
+        load_segmenter,
+        save_segmenter,
+    )
+
+    began = time.monotonic()
+    model = load_segmenter(init) if init else Segmenter(SegmenterConfig(widths=tuple(recipe.widths),
+                                                                        input_size=tuple(recipe.image_size)))
+    if recordings:
+        train, held_out = recorded_renders(recordings, tuple(model.config.input_size), recipe.holdout_share, recipe.seed)
+        say(f"recorded frames: {len(train)} views to train on, {len(held_out)} held out")
+    else:
+        held_out = render_worlds(world_tasks(recipe, holdout=True), recipe.workers)
+        train = render_worlds(world_tasks(recipe), recipe.workers)
+        say(f"rendered {len(train)} training views ({train.masks.any((1, 2)).mean():.0%} show the target) and "
+            f"{len(held_out)} held-out views in {time.monotonic() - began:.0f} s")
+    constant = constant_mask_iou(train.masks, held_out.masks)
+    history = fit_segmenter(model, train, held_out, recipe, say)
+    best = max(history, key=lambda h: h["held_out_mean_iou"])
+    result = {"recipe": "segmenter", "selected_epoch": best["epoch"], "history": history,
+              "constant_mask_iou": constant, "train_views": len(train), "held_out_views": len(held_out),
+              "wall_time_s": time.monotonic() - began, "config": model.config.to_dict(),
+              "init": str(init) if init else None, "recordings": [str(p) for p in recordings or []],
+              "settings": _asdict(recipe)}
+    save_segmenter(model, out, {k: result[k] for k in ("selected_epoch", "constant_mask_iou", "wall_time_s")}
+                   | {"held_out_mean_iou": best["held_out_mean_iou"]})
+    return result
+
+
+def constant_mask_iou(train_masks: np.ndarray, held_out_masks: np.ndarray) -> float:
+    """The held-out IoU of the best constant answer: every view given the pixels that are the target
+    in at least half of the training views' masks, or, where none is, the pixels most often it
+    (a floor a trained segmenter has to beat)."""
+    frequency = train_masks.mean(0)
+    constant = frequency >= min(0.5, float(frequency.max()))
+    return mask_iou(np.broadcast_to(constant, held_out_masks.shape), held_out_masks)["mean_iou"]
+
+
+def recorded_renders(paths: list[Path], size: tuple[int, int], holdout_share: float, seed: int) -> tuple[Renders, Renders]:
+    """Recorded episodes with target masks -> (training, held-out) views, split by episode."""
+    from configs.errors import UserError
+    from policy.train import load_episodes
+    from sim.rig import MOCK_CAMERAS
+
+    views = tuple(c.view for c in MOCK_CAMERAS)
+    data = load_episodes(paths, views, size, 1, target_masks=True)
+    episodes = np.asarray(data.episode)
+    names = np.unique(episodes)
+    if len(names) < 2:
+        raise UserError("fine-tuning the segmenter needs at least two recorded episodes (one is held out to select on)")
+    rng = np.random.default_rng([seed, 3])
+    held = set(rng.choice(names, max(1, round(holdout_share * len(names))), replace=False).tolist())
+    keep = np.asarray([e in held for e in episodes])
+    images, masks = np.asarray(data.views), np.asarray(data.masks)
+
+    def flat(a: np.ndarray) -> np.ndarray:  # (N, V, ...) -> (N * V, ...)
+        return a.reshape(-1, *a.shape[2:])
+
+    return Renders(flat(images[~keep]), flat(masks[~keep])), Renders(flat(images[keep]), flat(masks[keep]))
+
+
+def _asdict(recipe: SegmenterRecipeConfig) -> dict:
+    from configs.loader import to_dict
+
+    return to_dict(recipe)
