@@ -11,6 +11,9 @@ inference:
   optimization: all
   # Spinning idle worker threads steal the cores from the other session: keep off on a shared CPU.
   spinning: false
+  # Flush denormal floats to zero in the CPU kernels (a trained network's dead channels make values
+  # below 1e-38 that x86 computes on far more slowly; no output changes beyond 1e-38).
+  denormals_as_zero: true
   # Warm-up inferences at start.
   warmup_runs: 3
   # TensorRT engine cache directory (empty = none).

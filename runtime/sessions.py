@@ -37,6 +37,8 @@ def session_options(config: InferenceConfig) -> ort.SessionOptions:
         options.intra_op_num_threads = config.threads
     options.inter_op_num_threads = 1
     options.add_session_config_entry("session.intra_op.allow_spinning", "1" if config.spinning else "0")
+    if config.denormals_as_zero:
+        options.add_session_config_entry("session.set_denormal_as_zero", "1")
     options.log_severity_level = 3
     return options
 

@@ -30,6 +30,10 @@ class InferenceConfig:
     # Let idle worker threads spin; off by default because the encoder and head sessions
     # alternate on the same cores and a spinning idle pool steals them from the busy one.
     spinning: bool = False
+    # Flush denormal floats to zero in the CPU kernels: a trained network's dead channels make
+    # values below 1e-38 that x86 computes on far more slowly (the segmenter's four views: 14.5 ->
+    # 12.4 ms on one core); they change no output beyond 1e-38.
+    denormals_as_zero: bool = True
     # Warm-up inferences at start, so the first real step is not the slow one.
     warmup_runs: int = 3
     # TensorRT engine cache directory (empty = no cache).

@@ -147,7 +147,7 @@ class RandomWorld:
                  "wall_e": ([0, -hy, height], [hx, 0.05, height]), "wall_w": ([0, hy, height], [hx, 0.05, height])}
         for name, (pos, size) in walls.items():
             self.geoms[name] = {"pos": pos, "size": size, "rgba": _colour(rng, (0.0, 0.45), (0.45, 0.95))}
-        self.floor_rgba = _colour(rng, (0.0, 0.5), (0.3, 0.85))
+        self.floor_rgba = _colour(rng, (0.0, 0.5), (0.12, 0.85))  # down to a dark carpet
         self.lights = [([float(rng.uniform(-hx, hx)), float(rng.uniform(-hy, hy)), 3.0], [float(rng.uniform(0.2, 0.7))] * 3)
                        for _ in range(2)]
         self.headlight = (float(rng.uniform(0.25, 0.6)), float(rng.uniform(0.3, 0.6)))

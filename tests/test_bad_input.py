@@ -24,6 +24,10 @@ TOOLS = [
     ("lm-collect", "sim.collect", ["--world", "map3", "--episodes", "1"], "held out from collection"),
     ("lm-eval", "sim.eval_cli", ["--world", "map9", "--expert"], "world 'map9' is neither one of"),
     ("lm-export", "export.cli", ["/nonexistent/ckpt.pt"], "checkpoint /nonexistent/ckpt.pt does not exist"),
+    ("lm-train", "training.cli", ["--recipe", "segmenter", "--set", "segmenter.lr=.nan"], "segmenter.lr must be a finite number"),
+    ("lm-train", "training.cli", ["--recipe", "segmenter", "episodes/"], "DATA fine-tunes an existing segmenter: add --init SEG.pt"),
+    ("lm-run", "runtime.cli", ["--mock", "-q", "--set", "grounding.source=magic"], "grounding.source must be one of auto, detector, segmenter, oracle"),
+    ("lm-run", "runtime.cli", ["--mock", "-q", "--set", "grounding.segmenter_threshold=1.5"], "grounding.segmenter_threshold must be in (0, 1)"),
 ]
 
 

@@ -1,8 +1,10 @@
 """``lm-train --recipe segmenter``: the category segmenter (``policy.segmenter``) from renders.
 
 1. Render: in ``worlds`` randomised worlds (``sim.procedural``; ``map1_share`` of them MAP 1, the
-   training room) the robot stands at ``poses_per_world`` poses around the world's goal (the goal
-   itself, and random poses up to ``pose_radius_m`` from it, any heading); each pose gives the four
+   training room) the robot stands at ``poses_per_world`` poses: the goal itself, then in turn a
+   start around the goal (up to ``pose_radius_m`` from it, on the side away from the chair) and a
+   pose anywhere around the chair (``near_chair_m`` from its centre, so close-ups where the chair
+   fills a view and leaves it across an edge are seen too), any heading; each pose gives the four
    views' RGB images and the simulator's segmentation of the target as labels.
 2. Train: random crops, flips and colour jitter; binary cross-entropy plus soft Dice on the
    target's channel.
@@ -54,7 +56,7 @@ _RENDER: dict = {}
 
 
 def _world_renderer(kind: str, seed: int, size: tuple[int, int]):
-    """(renderer, goal pose) of one world, ready to render."""
+    """(renderer, goal pose, target pose) of one world, ready to render."""
     if kind == "map1":
         if "map1" not in _RENDER:
             from sim.scene import SceneRenderer
@@ -63,24 +65,35 @@ def _world_renderer(kind: str, seed: int, size: tuple[int, int]):
             world = load_world("map1")
             placed = {world.target_body: world.target_pose} if world.target_pose else None
             renderer = SceneRenderer(world.scene, size, body_poses=placed, target_body=world.target_body)
-            _RENDER["map1"] = (renderer, world.goal_pose(renderer.body_pose(world.target_body)))
+            target = renderer.body_pose(world.target_body)
+            _RENDER["map1"] = (renderer, world.goal_pose(target), target)
         return _RENDER["map1"]
     from sim.procedural import RandomWorld, procedural_renderer
 
     renderer = procedural_renderer(size)
     world = RandomWorld.sample(seed)
     world.apply(renderer)
-    return renderer, world.goal_pose
+    return renderer, world.goal_pose, world.target_pose
 
 
-def sample_poses(goal: tuple[float, float, float], count: int, radius_m: float,
+#: Distances (m) from the chair's centre of the poses drawn around it.
+NEAR_CHAIR_M = (0.7, 2.8)
+
+
+def sample_poses(goal: tuple[float, float, float], target: tuple[float, float, float], count: int, radius_m: float,
                  rng: np.random.Generator) -> list[tuple[float, float, float]]:
-    """The goal pose, then ``count - 1`` poses up to ``radius_m`` from it on the chair's side, any heading."""
+    """The goal pose, then ``count - 1`` poses: starts up to ``radius_m`` from the goal (away from
+    the chair) and poses anywhere around the chair, in turn, any heading."""
     from sim.procedural import random_start
 
     poses = [goal]
     while len(poses) < count:
-        poses.append(random_start(goal, rng, radius_m).pose)
+        if len(poses) % 2:
+            poses.append(random_start(goal, rng, radius_m).pose)
+        else:
+            distance, bearing = rng.uniform(*NEAR_CHAIR_M), rng.uniform(-math.pi, math.pi)
+            poses.append((target[0] + distance * math.cos(bearing), target[1] + distance * math.sin(bearing),
+                          float(rng.uniform(-math.pi, math.pi))))
     return poses
 
 
@@ -89,10 +102,10 @@ def render_world(task: tuple) -> Renders:
     from sim.rig import MOCK_CAMERAS
 
     kind, seed, count, size, radius = task
-    renderer, goal = _world_renderer(kind, seed, tuple(size))
+    renderer, goal, target = _world_renderer(kind, seed, tuple(size))
     rng = np.random.default_rng([seed, 23])
     images, masks = [], []
-    for pose in sample_poses(goal, count, radius, rng):
+    for pose in sample_poses(goal, target, count, radius, rng):
         rgb = renderer.render(*pose)
         for cam in MOCK_CAMERAS:
             images.append(rgb[cam.view])

@@ -138,3 +138,23 @@ def test_on_clean_renders_the_segmenters_geometry_features_agree_with_the_oracle
     assert len(errors) >= 20
     assert max(errors) <= 0.25 and np.median(errors) <= 0.1
     assert max(bearings) <= 5.0 and np.median(bearings) <= 2.0
+
+
+def test_lm_train_fine_tunes_a_segmenter_on_recorded_episodes_with_masks(tmp_path, capsys):
+    from policy.segmenter import Segmenter, SegmenterConfig, load_segmenter, save_segmenter
+    from sim.collect import main as collect_main
+    from training.cli import main as train_main
+
+    demos = tmp_path / "demos"
+    assert collect_main(["--world", "map1", "--episodes", "3", "--image-size", "48x48", "--target-masks",
+                         "--max-steps", "6", "--out", str(demos)]) == 0
+    capsys.readouterr()
+    start = save_segmenter(Segmenter(SegmenterConfig(widths=(4, 8, 8, 8, 8), input_size=(48, 48))), tmp_path / "seg.pt")
+    out = tmp_path / "tuned.pt"
+    assert train_main(["--recipe", "segmenter", "--init", str(start), str(demos), "-o", str(out),
+                       "--set", "segmenter.epochs=2", "--set", "segmenter.batch_size=8", "--set", "segmenter.crop=32"]) == 0
+    result = json.loads(out.with_suffix(".json").read_text())
+    assert result["init"] == str(start) and result["recordings"] == [str(demos)]
+    assert result["train_views"] > 0 and result["held_out_views"] > 0 and len(result["history"]) == 2
+    assert load_segmenter(out).config.input_size == (48, 48)
+    assert "selected epoch" in capsys.readouterr().out
