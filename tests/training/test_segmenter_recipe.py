@@ -1,6 +1,7 @@
 """lm-train --recipe segmenter: renders with the simulator's labels, a training that learns, and its CLI."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,8 +17,8 @@ from training.segmenter import (
 )
 from training.settings import SegmenterRecipeConfig
 
-TINY = SegmenterRecipeConfig(worlds=24, poses_per_world=4, holdout_worlds=4, image_size=(64, 64),
-                             widths=(4, 8, 16, 16, 16), epochs=5, batch_size=8, lr=5e-3, crop=48, workers=1)
+TINY = SegmenterRecipeConfig(worlds=24, poses_per_world=4, holdout_worlds=4, image_size=(96, 96),
+                             widths=(8, 16, 16, 32, 32), epochs=8, batch_size=16, lr=5e-3, crop=96, workers=1)
 
 
 @pytest.fixture(scope="module")
@@ -44,8 +45,8 @@ def test_training_and_held_out_worlds_never_share_a_seed_and_never_touch_the_eva
 def test_a_short_training_run_beats_a_constant_mask(trained):
     out, result = trained
     best = max(h["held_out_mean_iou"] for h in result["history"])
-    assert result["constant_mask_iou"] < 0.05
-    assert best > max(0.1, 3 * result["constant_mask_iou"])
+    assert result["constant_mask_iou"] < 0.01
+    assert best > max(0.05, 20 * result["constant_mask_iou"])
     assert out.is_file() and json.dumps(result)  # the history is JSON as lm-train writes it
 
 
@@ -94,50 +95,45 @@ def test_fine_tuning_needs_two_recorded_episodes(tmp_path):
         recorded_renders([tmp_path], (64, 64), 0.2, 0)
 
 
-@pytest.mark.slow
-def test_on_clean_renders_the_segmenters_geometry_features_agree_with_the_oracles():
-    """A segmenter that has learnt a world's chair (trained on 40 poses of three worlds, tested at
-    other poses of them) gives the geometry features the head was trained on: every pose's fused
-    floor point within 0.25 m of the oracle's (median within 0.1 m), its bearing within 5 degrees
-    (median 2), and the same views found."""
-    import torch
+#: The segmenter of docs/results/2026-12-18-segmenter.md (``lm-train --recipe segmenter``, 100k
+#: parameters), kept here so that its masks' geometry can be checked without a half-hour training.
+TRAINED = Path(__file__).resolve().parents[1] / "data" / "segmenter.pt"
 
-    from policy.segmenter import Segmenter, SegmenterConfig
-    from runtime.geometry import geometry_features
-    from runtime.target_track import TargetTracker
-    from sim.rig import mock_geometry_spec
-    from sim.segmenter_iou import fused_point
-    from training.segmenter import Renders, fit_segmenter
 
-    size = (112, 112)
-    worlds = [("random", seed, 40, size, 1.2) for seed in (11, 12, 13)]
-    train = Renders.join([render_world(w) for w in worlds])
-    test = Renders.join([render_world(("random", seed, 48, size, 1.2)) for seed in (11, 12, 13)])
-    keep = np.ones(len(test), bool)
-    keep[[i for start in range(0, len(test), 48 * 4) for i in range(start, start + 40 * 4)]] = False  # poses 41-48
-    test = Renders(test.images[keep], test.masks[keep])
-    recipe = SegmenterRecipeConfig(image_size=size, epochs=30, batch_size=16, lr=4e-3, crop=96, workers=1)
-    torch.manual_seed(0)
-    model = Segmenter(SegmenterConfig(input_size=size))
-    fit_segmenter(model, train, test, recipe, lambda text: None)
-    predicted = predict(model, test.images)
-    spec = mock_geometry_spec()
-    tracker = TargetTracker(spec)
-    errors, bearings = [], []
-    for start in range(0, len(test), 4):
-        sides = [geometry_features(tracker.select({v: m[start + i] if m[start + i].any() else None
-                                                   for i, v in enumerate(spec.views)}), spec)
-                 for m in (predicted, test.masks)]
-        found = [s[[k * spec.view_features for k in range(4)]] for s in sides]  # each view's found flag
-        assert np.array_equal(found[0], found[1])
-        if found[1].any():
-            ours, oracle = fused_point(sides[0]), fused_point(sides[1])
-            errors.append(float(np.hypot(*(ours - oracle))))
-            turn = np.arctan2(ours[1], ours[0]) - np.arctan2(oracle[1], oracle[0])
-            bearings.append(abs(float(np.degrees(np.angle(np.exp(1j * turn))))))
-    assert len(errors) >= 20
-    assert max(errors) <= 0.25 and np.median(errors) <= 0.1
-    assert max(bearings) <= 5.0 and np.median(bearings) <= 2.0
+def test_on_clean_held_out_renders_a_trained_segmenters_geometry_agrees_with_the_oracles(tmp_path):
+    """The trained segmenter, exported and run as the runtime runs it (onnxruntime, the world's
+    prompt, four views a step), on clean renders of 20 randomised worlds that no training used
+    (the goal and four poses around it each): per pose the geometry features' fused floor point is
+    within 0.08 m of the oracle masks' at the median and 0.3 m at p90, its bearing within 1 and 3
+    degrees, and both find the target in the same poses but for at most 5% of them."""
+    from export.progress import Progress
+    from export.segmenter import export_segmenter
+    from export.settings import ExportConfig, SegmenterExportConfig
+    from policy.segmenter import load_segmenter
+    from runtime.segmenter import SegmenterStage
+    from runtime.sessions import session_options
+    from runtime.settings import InferenceConfig
+    from sim.segmenter_iou import feature_agreement, world_renders
+
+    import onnxruntime as ort
+
+    path, entry = export_segmenter(load_segmenter(TRAINED), tmp_path, ExportConfig(
+        segmenter=SegmenterExportConfig(try_int8=False)), {}, Progress(quiet=True))
+    stage = SegmenterStage(ort.InferenceSession(str(path), session_options(InferenceConfig()),
+                                                providers=["CPUExecutionProvider"]), entry)
+    images, truth, views, prompt = world_renders("random", (224, 224), 20, seed=1)
+    stage.set_prompt(prompt)
+    predicted = np.zeros_like(truth)
+    for start in range(0, len(images), 4):
+        chunk = {views[start + i]: images[start + i] for i in range(4)}
+        for i, mask in enumerate(stage.masks(chunk, list(chunk)).values()):
+            predicted[start + i] = False if mask is None else mask
+    agreement = feature_agreement(predicted, truth, views)
+    assert agreement["poses_seen"] >= 80
+    assert agreement["poses_found_by_one_side"] <= 0.05 * agreement["poses_seen"]
+    assert agreement["floor_point_error_m_p50"] <= 0.08 and agreement["floor_point_error_m_p90"] <= 0.3
+    assert agreement["bearing_error_deg_p50"] <= 1.0 and agreement["bearing_error_deg_p90"] <= 3.0
+    assert mask_iou(predicted, truth)["mean_iou"] > 0.6
 
 
 def test_lm_train_fine_tunes_a_segmenter_on_recorded_episodes_with_masks(tmp_path, capsys):
