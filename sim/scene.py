@@ -152,5 +152,10 @@ class SceneRenderer:
             self._renderer.disable_segmentation_rendering()
         return (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & np.isin(seg[..., 0], self._target_geoms)
 
+    def render_with_masks(self, x: float, y: float, yaw: float) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """Each view's RGB image and the target's boolean mask at a pose (segmenter data and scoring)."""
+        images = self.render(x, y, yaw)
+        return images, {view: self.target_mask(view, x, y, yaw) for view in self._cameras}
+
     def close(self) -> None:
         self._renderer.close()

@@ -34,11 +34,10 @@ def world_renders(name: str, size: tuple[int, int], random_worlds: int, seed: in
     images, masks, names = [], [], []
 
     def add(renderer, pose) -> None:
-        frames = renderer.render(*pose)
-        for view in views:
-            images.append(frames[view])
-            masks.append(renderer.target_mask(view, *pose))
-            names.append(view)
+        frames, target_masks = renderer.render_with_masks(*pose)
+        images.extend(frames[v] for v in views)
+        masks.extend(target_masks[v] for v in views)
+        names.extend(views)
 
     if name == "random":
         from sim.procedural import RandomWorld, procedural_renderer, random_start
@@ -99,11 +98,8 @@ def measure(bundle: Path, worlds: list[str], size: tuple[int, int], random_world
     return rows
 
 
-def fused_point(features: np.ndarray) -> np.ndarray:
+def fused_point(features: np.ndarray, spec) -> np.ndarray:
     """The fused floor point (x, y) in metres from a feature vector (``runtime.geometry``'s summary)."""
-    from sim.rig import mock_geometry_spec
-
-    spec = mock_geometry_spec()
     return features[-6:-4] * spec.max_range_m
 
 
@@ -129,7 +125,7 @@ def feature_agreement(predicted: np.ndarray, truth: np.ndarray, views: list[str]
             only_one += 1
             continue
         both += 1
-        ours, oracle = fused_point(sides[0]), fused_point(sides[1])
+        ours, oracle = fused_point(sides[0], spec), fused_point(sides[1], spec)
         point_err.append(float(np.hypot(*(ours - oracle))))
         bearing_err.append(abs(float(np.degrees(np.angle(np.exp(1j * (np.arctan2(ours[1], ours[0])
                                                                        - np.arctan2(oracle[1], oracle[0]))))))))

@@ -106,10 +106,9 @@ def render_world(task: tuple) -> Renders:
     rng = np.random.default_rng([seed, 23])
     images, masks = [], []
     for pose in sample_poses(goal, target, count, radius, rng):
-        rgb = renderer.render(*pose)
-        for cam in MOCK_CAMERAS:
-            images.append(rgb[cam.view])
-            masks.append(renderer.target_mask(cam.view, *pose))
+        rgb, target_masks = renderer.render_with_masks(*pose)
+        images += [rgb[cam.view] for cam in MOCK_CAMERAS]
+        masks += [target_masks[cam.view] for cam in MOCK_CAMERAS]
     return Renders(np.stack(images), np.stack(masks))
 
 
