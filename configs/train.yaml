@@ -68,7 +68,7 @@ segmenter:
   # Channels of the network's five levels (policy/segmenter.py).
   widths: [8, 24, 48, 96, 160]
   # Epochs, views per step, AdamW's peak rate (one-cycle schedule), square training crop (px).
-  epochs: 20
+  epochs: 24
   batch_size: 24
   lr: 4.0e-3
   crop: 160

@@ -4,7 +4,9 @@
 procedural family (seat size and height, back height and width, four legs or a pedestal, arms or
 none, colour), the chair's position and yaw over the free floor, and up to six distractors, and
 checks that the chair, its goal pose and the ring of starts in front of it stand clear of the walls
-and of every distractor. ``apply(renderer)`` writes it into ``sim/scenes/procedural.xml``'s model
+and of every distractor. Hard negatives for the segmenter come from a second random stream (so
+the rest of each seed's world is unchanged): a potted plant, a shelf, boards on the walls, and
+now and then a distractor in the chair's own colour. ``apply(renderer)`` writes it into ``sim/scenes/procedural.xml``'s model
 without recompiling, so one renderer serves every seed. The same seed gives the same world.
 
 These worlds are for collection and for selecting checkpoints on held-out seeds; the evaluation
@@ -31,6 +33,10 @@ START_RADIUS_M = 1.4
 #: Clearance (m) kept between walls or distractors and the chair, its goal and its starts.
 CLEARANCE_M = 0.35
 DISTRACTORS = 6
+#: The hard negatives drawn after the distractors: a potted plant, a shelf, boards on the walls.
+PLANT, SHELF, BOARDS = 6, 7, 3
+#: Footprint radius (m) of each floor distractor, for the clearance checks.
+DISTRACTOR_RADII_M = (0.75, 0.75, 0.4, 0.4, 0.4, 0.4, 0.4, 0.85)
 
 
 def scene_path() -> Path:
@@ -53,6 +59,11 @@ def procedural_renderer(image_size: tuple[int, int]):
 
 def _colour(rng: np.random.Generator, saturation: tuple[float, float], value: tuple[float, float]) -> list[float]:
     r, g, b = colorsys.hsv_to_rgb(rng.random(), rng.uniform(*saturation), rng.uniform(*value))
+    return [r, g, b, 1.0]
+
+
+def _green(rng: np.random.Generator) -> list[float]:
+    r, g, b = colorsys.hsv_to_rgb(rng.uniform(0.2, 0.45), rng.uniform(0.35, 0.9), rng.uniform(0.2, 0.7))
     return [r, g, b, 1.0]
 
 
@@ -93,6 +104,8 @@ class RandomWorld:
         world.bodies["target"] = world.target_pose
         world._sample_room(rng)
         world._sample_distractors(rng)
+        # A second stream, so that the chair, room and distractors of every seed stay as they were.
+        world._sample_clutter(np.random.default_rng([7002, seed]))
         return world
 
     def _chair_clear(self) -> bool:
@@ -156,17 +169,56 @@ class RandomWorld:
         for i in range(DISTRACTORS):
             names = [n for n in (f"d{i}", f"d{i}_top", f"d{i}_base")]
             colour = _colour(rng, (0.0, 1.0), (0.2, 0.95))
-            radius = 0.75 if i < 2 else 0.4
-            placed = None
-            if rng.random() < 0.8:
-                for _ in range(50):
-                    x, y = float(rng.uniform(-self.room[0], self.room[0])), float(rng.uniform(-self.room[1], self.room[1]))
-                    if self.inside(x, y, radius) and not self.blocked(x, y, radius):
-                        placed = (x, y, float(rng.uniform(-math.pi, math.pi)))
-                        break
+            placed = self._place(rng, DISTRACTOR_RADII_M[i]) if rng.random() < 0.8 else None
             self.bodies[f"distractor{i}"] = placed or (0.0, 0.0, 0.0)
             for name in names:
                 self.geoms[name] = {"rgba": colour, "hidden": placed is None}
+
+    def _place(self, rng: np.random.Generator, radius: float) -> tuple[float, float, float] | None:
+        for _ in range(50):
+            x, y = float(rng.uniform(-self.room[0], self.room[0])), float(rng.uniform(-self.room[1], self.room[1]))
+            if self.inside(x, y, radius) and not self.blocked(x, y, radius):
+                return (x, y, float(rng.uniform(-math.pi, math.pi)))
+        return None
+
+    def _sample_clutter(self, rng: np.random.Generator) -> None:
+        """Hard negatives for the segmenter: things a lab has that a chair-finder confuses with a
+        chair (a plant, a shelf, a wall cut by a board, a box in the chair's own colour)."""
+        plant = self._place(rng, DISTRACTOR_RADII_M[PLANT]) if rng.random() < 0.6 else None
+        self.bodies[f"distractor{PLANT}"] = plant or (0.0, 0.0, 0.0)
+        pot_r, pot_h = float(rng.uniform(0.1, 0.2)), float(rng.uniform(0.12, 0.25))
+        leaf_r, leaf_h = float(rng.uniform(0.18, 0.35)), float(rng.uniform(0.25, 0.55))
+        self.geoms[f"d{PLANT}_base"] = {"pos": [0, 0, pot_h], "size": [pot_r, pot_h],
+                                        "rgba": _colour(rng, (0.0, 0.6), (0.2, 0.8)), "hidden": plant is None}
+        self.geoms[f"d{PLANT}_top"] = {"pos": [0, 0, 2 * pot_h + leaf_h * 0.8], "size": [leaf_r, leaf_r, leaf_h],
+                                       "rgba": _green(rng), "hidden": plant is None}
+        shelf = self._place(rng, DISTRACTOR_RADII_M[SHELF]) if rng.random() < 0.6 else None
+        self.bodies[f"distractor{SHELF}"] = shelf or (0.0, 0.0, 0.0)
+        half = [float(rng.uniform(0.15, 0.3)), float(rng.uniform(0.3, 0.8)), float(rng.uniform(0.4, 1.0))]
+        self.geoms[f"d{SHELF}"] = {"pos": [0, 0, half[2]], "size": half, "rgba": _colour(rng, (0.0, 0.8), (0.2, 0.9)),
+                                   "hidden": shelf is None}
+        hx, hy = self.room
+        wall_top = 2 * self.geoms["wall_n"]["size"][2]
+        for i in range(BOARDS):
+            wall = int(rng.integers(4))
+            along, half_w = (hy, hx)[wall // 2], float(rng.uniform(0.2, 1.0))
+            centre = float(rng.uniform(-along + half_w, along - half_w)) if along > half_w else 0.0
+            half_h = float(rng.uniform(0.12, 0.6))
+            z = float(rng.uniform(max(0.35, half_h + 0.1), min(1.9, wall_top - half_h)))
+            inner = (hx, -hx, -hy, hy)[wall] - (0.06, -0.06, -0.06, 0.06)[wall]
+            pos, size = ([inner, centre, z], [0.01, half_w, half_h]) if wall < 2 else ([centre, inner, z], [half_w, 0.01, half_h])
+            white = rng.random() < 0.5
+            rgba = [*(float(rng.uniform(0.85, 1.0)),) * 3, 1.0] if white else _colour(rng, (0.0, 1.0), (0.15, 0.95))
+            self.geoms[f"board{i}"] = {"pos": pos, "size": size, "rgba": rgba, "hidden": rng.random() < 0.35}
+        # Shape, not colour: now and then one floor distractor takes the chair's colour.
+        if rng.random() < 0.5:
+            seen = [i for i in range(SHELF + 1) if not all(
+                g.get("hidden") for n, g in self.geoms.items() if n == f"d{i}" or n.startswith(f"d{i}_"))]
+            if seen:
+                i = int(rng.choice(seen))
+                jitter = np.clip(np.asarray(self.geoms["seat"]["rgba"][:3]) + rng.normal(0, 0.04, 3), 0, 1)
+                for name in [n for n in self.geoms if n == f"d{i}" or n.startswith(f"d{i}_")]:
+                    self.geoms[name]["rgba"] = [*map(float, jitter), 1.0]
 
     def apply(self, renderer) -> None:
         """Write this world into the renderer's model (``sim/scenes/procedural.xml``)."""

@@ -69,7 +69,7 @@ class SegmenterRecipeConfig:
     # Channels of the network's five levels (policy/segmenter.py).
     widths: tuple[int, int, int, int, int] = (8, 24, 48, 96, 160)
     # Training: epochs, views per step, AdamW's peak rate (one-cycle schedule), square crop (px).
-    epochs: int = 20
+    epochs: int = 24
     batch_size: int = 24
     lr: float = 4.0e-3
     crop: int = 160

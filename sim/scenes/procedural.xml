@@ -41,6 +41,15 @@
     <body name="distractor3" pos="-2 -2 0"><geom name="d3" type="cylinder" pos="0 0 0.3" size="0.2 0.3"/></body>
     <body name="distractor4" pos="0 -3 0"><geom name="d4" type="box" pos="0 0 0.5" size="0.3 0.2 0.5"/></body>
     <body name="distractor5" pos="0 3 0"><geom name="d5" type="cylinder" pos="0 0 0.9" size="0.04 0.9"/></body>
+    <!-- Hard negatives (sim.procedural.RandomWorld._sample_clutter): a potted plant, a shelf,
+         and boards on the walls, so that the segmenter learns that a wall cut by a board, foliage
+         or a box in the chair's colour is not a chair. -->
+    <body name="distractor6" pos="-3 0 0"><geom name="d6_base" type="cylinder" pos="0 0 0.18" size="0.16 0.18"/>
+      <geom name="d6_top" type="ellipsoid" pos="0 0 0.65" size="0.28 0.28 0.4"/></body>
+    <body name="distractor7" pos="3 0 0"><geom name="d7" type="box" pos="0 0 0.9" size="0.2 0.6 0.9"/></body>
+    <geom name="board0" type="box" pos="0 3.9 1.3" size="0.8 0.01 0.5" group="5"/>
+    <geom name="board1" type="box" pos="0 -3.9 1.3" size="0.8 0.01 0.5" group="5"/>
+    <geom name="board2" type="box" pos="3.9 0 1.3" size="0.01 0.8 0.5" group="5"/>
 
     <body name="robot" mocap="true" pos="0 0 0">
     </body>

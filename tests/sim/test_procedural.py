@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 
-from sim.procedural import CLEARANCE_M, GOAL_DISTANCE_M, RandomWorld
+from sim.procedural import CLEARANCE_M, DISTRACTOR_RADII_M, GOAL_DISTANCE_M, RandomWorld
 
 
 def test_the_same_seed_makes_the_same_world_and_another_seed_another():
@@ -21,13 +21,12 @@ def test_the_chair_its_goal_and_its_starts_stand_clear_of_walls_and_distractors(
         gx, gy, gyaw = world.goal_pose
         assert abs(math.hypot(gx - x, gy - y) - GOAL_DISTANCE_M) < 1e-9
         assert world.inside(gx, gy, 0.45 + CLEARANCE_M), seed
-        for index in range(6):
+        for index, radius in enumerate(DISTRACTOR_RADII_M):
             name = f"distractor{index}"
-            hidden = all(world.geoms[g].get("hidden") for g in world.geoms if g.startswith(f"d{index}"))
+            hidden = all(world.geoms[g].get("hidden") for g in world.geoms if g == f"d{index}" or g.startswith(f"d{index}_"))
             if hidden:
                 continue
             dx, dy, _ = world.bodies[name]
-            radius = 0.75 if index < 2 else 0.4
             assert not world.blocked(dx, dy, radius), (seed, name)
             assert world.inside(dx, dy, radius), (seed, name)
 
@@ -55,3 +54,18 @@ def test_a_world_renders_with_its_chair_in_the_goal_front_view():
             assert abs((cols[0] + cols[-1]) / 2 - 32) < 8  # the goal faces the chair
     finally:
         renderer.close()
+
+
+def test_hard_negatives_vary_from_room_to_room():
+    worlds = [RandomWorld.sample(seed) for seed in range(40)]
+    assert {w.geoms["d6_top"]["hidden"] for w in worlds} == {True, False}  # a plant in some rooms
+    assert {w.geoms["d7"]["hidden"] for w in worlds} == {True, False}  # a shelf in some
+    assert any(not w.geoms["board0"]["hidden"] for w in worlds)
+    chair_coloured = sum(any(g["rgba"][:3] != w.geoms["seat"]["rgba"][:3] and np.allclose(g["rgba"][:3], w.geoms["seat"]["rgba"][:3], atol=0.2)
+                             for n, g in w.geoms.items() if n.startswith("d") and not g.get("hidden")) for w in worlds)
+    assert chair_coloured >= 5  # shape, not colour, tells the chair
+    for w in worlds:  # boards hang on the walls, inside the room and below the walls' top
+        for i in range(3):
+            (x, y, z), (sx, sy, sz) = w.geoms[f"board{i}"]["pos"], w.geoms[f"board{i}"]["size"]
+            assert abs(x) + sx <= w.room[0] + 1e-9 and abs(y) + sy <= w.room[1] + 1e-9
+            assert z - sz > 0 and z + sz <= 2 * w.geoms["wall_n"]["size"][2] + 1e-9
