@@ -232,8 +232,10 @@ def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: 
     # export's checks are recorded, not enforced, here.
     measured = dataclasses.replace(settings, quantization=QuantizationConfig(min_feature_cosine=1e-9,
                                                                              min_action_agreement=1e-9,
+                                                                             max_fallback_rate=1.0, min_speedup=0.0,
                                                                              method=args.calibration_method,
-                                                                             finetune_epochs=args.finetune_epochs))
+                                                                             finetune_epochs=args.finetune_epochs,
+                                                                             fp32_layers=args.fp32_layers))
     int8_dir, int8_error = work / f"int8-{side}", ""
     calibration_frames = prepare(calibration, views, (side, side), "calibration half")
     try:
@@ -327,20 +329,24 @@ def export_verdict(report: dict[str, Any], required) -> dict[str, Any]:
     from export.quantize import PrecisionReport
 
     judged = dataclasses.replace(PrecisionReport.from_dict(report), min_feature_cosine_required=required.min_feature_cosine,
-                                 min_agreement_required=required.min_action_agreement)
+                                 min_agreement_required=required.min_action_agreement,
+                                 max_fallback_rate_allowed=required.max_fallback_rate,
+                                 min_speedup_required=required.min_speedup)
     return {**judged.to_dict(), "failure": judged.failure()}
 
 
 def format_table(rows: list[Row]) -> str:
     keys = max([4] + [len(row.key) + 2 for row in rows])  # "(d [OpenVINO])" is wider than "(a)"
     lines = [f"{'size':>5} {'':{keys}} {'way':<55} {'provider':<26} {'median ms':>9} {'p99 ms':>8} {'vs (a)':>7} "
-             f"{'agree x/y/yaw/all with (b)':>26}"]
+             f"{'fp32 steps':>10} {'agree x/y/yaw/all with (b)':>26}"]
     for row in rows:
         agree = "/".join(f"{row.agreement_with_b[k] * 100:.0f}" for k in ("x", "y", "yaw", "all_three")) \
             if row.agreement_with_b else "-"
         timing = (f"{row.median_ms:9.1f} {row.p99_ms:8.1f} {row.speedup_vs_a:6.1f}x" if row.median_ms is not None
                   else f"{'-':>9} {'-':>8} {'-':>7}")
-        lines.append(f"{row.size:>5} {'(' + row.key + ')':<{keys}} {row.name:<55} {row.provider:<26} {timing} {agree:>26}"
+        share = f"{row.fallback_rate:.1%}" if row.fallback_rate is not None else "-"
+        lines.append(f"{row.size:>5} {'(' + row.key + ')':<{keys}} {row.name:<55} {row.provider:<26} {timing} "
+                     f"{share:>10} {agree:>26}"
                      + (f"  {row.note}" if row.note else ""))
     return "\n".join(lines)
 
@@ -361,6 +367,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="the int8 weights' fine-tuning (lm-export's quantization.finetune_epochs; 0 = as "
                              f"rounded, for a head trained with lm-train --int8-noise; default "
                              f"{QuantizationConfig().finetune_epochs})")
+    parser.add_argument("--fp32-layers", type=int, default=QuantizationConfig().fp32_layers, metavar="N",
+                        help="keep the int8 bundle's N most sensitive convolutions in fp32 (lm-export's "
+                             f"quantization.fp32_layers; default {QuantizationConfig().fp32_layers})")
     parser.add_argument("--steps", type=int, default=20, help="timed steps per way, after the warm-up (default 20)")
     parser.add_argument("--warmup", type=int, default=3, help="untimed steps first (default 3)")
     parser.add_argument("--rounds", type=int, default=4,
@@ -393,6 +402,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--samples {args.samples}: at least 4 (half calibrate, half are stepped)")
     if args.finetune_epochs < 0:
         raise UserError(f"--finetune-epochs {args.finetune_epochs}: 0 (weights as rounded) or more")
+    if args.fp32_layers < 0:
+        raise UserError(f"--fp32-layers {args.fp32_layers}: 0 (every convolution in int8) or more")
     say = (lambda text: None) if args.quiet else (lambda text: print(f"lm-bench: {text}", file=sys.stderr, flush=True))
     import onnxruntime
     import torch

@@ -52,14 +52,27 @@ quantization:
   finetune_batch: 2
   finetune_token_weight: 0.1
   finetune_seed: 0
+  # Static int8 (ResNet18): keep this many convolutions in fp32, those whose int8 alone costs the
+  # most agreement with fp32 (each measured alone through the fp32 head on up to
+  # sensitivity_samples calibration samples, never the held-out ones); the manifest lists them
+  # with every layer's cost. 0 = all in int8 and no sensitivity pass.
+  fp32_layers: 0
+  sensitivity_samples: 32
   # int8: the bundle also carries the fp32 encoder and steps it instead where the int8 step's
   # decision is a near tie: a head's two best logits closer than this margin. A near tie is where
   # int8's token error flips decisions (ResNet18-uni at 224: 94.5% all-three agreement alone on
   # 400 MAP 2 renders, 99.5% with a margin of 0.3, 16% of those steps falling back). The checks
   # judge the bundle as it steps and report the fallback rate; 0 = int8 alone, no fp32 graphs.
   fallback_margin: 0.3
-  # Steps timed for the fp32 / low-precision latency in the report (median).
-  latency_runs: 20
+  # Gates beside the agreement: lm-export refuses an int8 bundle whose fallback ran on more than
+  # this share of the held-out samples (each such step costs an int8 and an fp32 step: a second
+  # latency mode), or whose step, fallback included, is not min_speedup times faster than the
+  # fp32 bundle's, measured side by side at export (0 = no speed gate).
+  max_fallback_rate: 0.1
+  min_speedup: 1.0
+  # Steps timed for the fp32 / low-precision latency in the report (p50 and p99), cycling over the
+  # held-out samples, each with its own goal.
+  latency_runs: 60
 
 segmenter:
   # lm-export --segmenter: views on which onnxruntime must agree with PyTorch, the largest

@@ -112,9 +112,7 @@ def _lower_precision(precision: str, policy: NavigationPolicy, graphs: dict[str,
     if report.note:
         progress.note(report.note)
     if not report.passed:
-        raise UserError(f"the {precision} bundle fails its checks, not written: {report.failure()}; calibrate on frames "
-                        "closer to the robot's or try --set quantization.method=entropy, export fp32, or accept the "
-                        "disagreement knowingly with --set quantization.min_action_agreement=X (checked in closed loop)")
+        raise UserError(f"the {precision} bundle fails its checks, not written: {report.failure()}; {report.remedy()}")
     final = {}
     for role, path in lowered.items():
         target = graphs.get(role, path)  # a new role (the int8 bundle's fp32 fallback) keeps its file

@@ -143,11 +143,10 @@ def run(args: argparse.Namespace) -> int:
     if quantization:
         from export.quantize import PrecisionReport
 
-        fallback = PrecisionReport.from_dict(quantization).fallback_clause()
-        print(f"{args.precision}: feature cosine {quantization['min_feature_cosine']:.4f}, all-three agreement "
-              f"{quantization['all_three_agreement']:.1%} on {quantization['samples']} held-out samples{fallback}, "
-              f"median step {quantization['latency_ms'][args.precision]:.1f} ms vs fp32 "
-              f"{quantization['latency_ms']['fp32']:.1f} ms")
+        report = PrecisionReport.from_dict(quantization)
+        print(f"{args.precision}: feature cosine {report.min_feature_cosine:.4f}, all-three agreement "
+              f"{report.all_three_agreement:.1%} on {report.samples} held-out samples{report.fallback_clause()}, "
+              f"step p50 / p99 {report.latency_clause()}")
     architecture = (f"object geometry ({config.geometry.size} features a side, spec version {config.geometry.version})"
                     if config.encoder == "geometry" else
                     f"{config.encoder}-{config.attention} ({config.pooling} pooling) at {config.image_size[0]}x{config.image_size[1]}")

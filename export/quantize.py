@@ -22,7 +22,7 @@ from __future__ import annotations
 import logging
 import shutil
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -155,11 +155,32 @@ class PrecisionReport:
     alone_agreement: float | None = None
     fallback_margin: float = 0.0
     fallback_rate: float = 0.0
+    # The gates beside the agreement (quantization.max_fallback_rate, min_speedup; reports from
+    # before them carry neither and are judged as they were), and each way's p99 step beside
+    # ``latency_ms``'s medians: fp32, the bundle as it steps, and with a fallback "<precision>_alone".
+    max_fallback_rate_allowed: float = 1.0
+    min_speedup_required: float = 0.0
+    latency_p99_ms: dict[str, float] = field(default_factory=dict)
+    # quantization.fp32_layers: the convolutions kept in fp32, and every convolution's cost alone.
+    fp32_layers: list[str] = field(default_factory=list)
+    layer_costs: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def speedup(self) -> float | None:
+        """fp32's median step over this bundle's, fallback included (None before it was timed)."""
+        if self.precision not in self.latency_ms or "fp32" not in self.latency_ms:
+            return None
+        return self.latency_ms["fp32"] / max(self.latency_ms[self.precision], 1e-9)
+
+    def _too_slow(self) -> bool:
+        return bool(self.min_speedup_required) and self.speedup is not None and self.speedup < self.min_speedup_required
+
+    def _falls_back_too_often(self) -> bool:
+        return bool(self.fallback_margin) and self.fallback_rate > self.max_fallback_rate_allowed
 
     @property
     def passed(self) -> bool:
-        return (self.min_feature_cosine >= self.min_feature_cosine_required
-                and self.all_three_agreement >= self.min_agreement_required)
+        return self.passed_but_speed() and not self._too_slow()
 
     def failure(self) -> str:
         problems = []
@@ -169,15 +190,55 @@ class PrecisionReport:
             problems.append(f"all-three action agreement {self.all_three_agreement:.1%} < "
                             f"{self.min_agreement_required:.0%} on {self.samples} held-out samples (median |logit "
                             f"change| {self.median_abs_logit_diff:.3f} at feature cosine {self.min_feature_cosine:.4f})")
+        if self._falls_back_too_often():
+            problems.append(f"the fp32 fallback ran on {self.fallback_rate:.1%} of {self.samples} held-out samples "
+                            f"(margin {self.fallback_margin:g}), above quantization.max_fallback_rate "
+                            f"{self.max_fallback_rate_allowed:.0%}: each such step is an int8 and an fp32 step, a second "
+                            f"latency mode ({self.precision} alone agrees on {self.alone_agreement:.1%})")
+        if self._too_slow():
+            low = self.precision
+            problems.append(f"its step, fallback included, takes {self.latency_ms[low]:.1f} ms (p99 "
+                            f"{self.latency_p99_ms.get(low, float('nan')):.1f}) against the fp32 bundle's "
+                            f"{self.latency_ms['fp32']:.1f} ms ({self.speedup:.2f}x, below quantization.min_speedup "
+                            f"{self.min_speedup_required:g}x) on {self.provider}: the fp32 bundle is the faster one here")
         return "; ".join(problems)
+
+    def remedy(self) -> str:
+        """What a user can do about the checks that failed, one clause."""
+        if self._too_slow() and self.passed_but_speed():
+            return ("export fp32 (drop --precision), which is the faster bundle on this machine, or accept it knowingly "
+                    "with --set quantization.min_speedup=0")
+        hints = ["export fp32 (drop --precision)",
+                 "calibrate on frames closer to the robot's or try --set quantization.method=entropy"]
+        if self._falls_back_too_often():
+            hints.append("or accept the fallback's share knowingly with --set quantization.max_fallback_rate=X")
+        else:
+            hints.append("or accept the disagreement knowingly with --set quantization.min_action_agreement=X "
+                         "(checked in closed loop)")
+        return ", ".join(hints)
+
+    def passed_but_speed(self) -> bool:
+        """Whether the speed gate is the only one that failed."""
+        return (self.min_feature_cosine >= self.min_feature_cosine_required
+                and self.all_three_agreement >= self.min_agreement_required and not self._falls_back_too_often())
+
+    def latency_clause(self) -> str:
+        """Each timed way's p50 / p99, e.g. "int8 24.1 / 27.0 ms, int8 alone 22.9 / 24.2 ms, fp32 31.0 / 33.9 ms"."""
+        parts = []
+        for key in (self.precision, f"{self.precision}_alone", "fp32"):
+            if key in self.latency_ms:
+                p99 = self.latency_p99_ms.get(key)
+                parts.append(f"{key.replace('_', ' ')} {self.latency_ms[key]:.1f}"
+                             + (f" / {p99:.1f}" if p99 is not None else "") + " ms")
+        return ", ".join(parts)
 
     def summary(self) -> str:
         heads = ", ".join(f"{k} {v:.1%}" for k, v in self.head_agreement.items())
-        fp32, low = self.latency_ms["fp32"], self.latency_ms[self.precision]
+        speed = f"{self.speedup:.2f}x" if self.speedup is not None else "untimed"
         return (f"{self.precision} ({self.encoder_method} encoder, {self.head_precision} head) on {self.samples} held-out "
                 f"samples: feature cosine min {self.min_feature_cosine:.4f}, agreement {heads}, all three "
-                f"{self.all_three_agreement:.1%}{self.fallback_clause()}; median step {low:.1f} ms vs fp32 {fp32:.1f} ms "
-                f"({fp32 / low:.2f}x, {self.provider})")
+                f"{self.all_three_agreement:.1%}{self.fallback_clause()}; step p50 / p99 {self.latency_clause()} "
+                f"({speed} fp32's median, {self.provider})")
 
     def fallback_clause(self) -> str:
         """What the fp32 fallback did to the held-out samples (empty without one)."""
@@ -222,17 +283,26 @@ class SessionBundle:
             logits = self.logits(self.fallback.run(None, {ENCODER_INPUT: views})[0], goal32)
         return logits
 
-    def step_ms(self, frames: Frames, runs: int) -> float:
-        goal = self.encode(frames.goals[0])
-        goal32 = None if self.fallback is None else self.fallback.run(None, {ENCODER_INPUT: frames.goals[0]})[0]
-        for k in range(min(3, runs)):
-            self.step(frames.views[k % len(frames)], goal, goal32)
-        times = []
-        for k in range(runs):
+    def goals(self, frames: Frames) -> list[tuple[np.ndarray, np.ndarray | None]]:
+        """Each sample's goal tokens (and its fp32 fallback's), encoded once as ``set_goal`` does."""
+        return [(self.encode(goal), None if self.fallback is None else self.fallback.run(None, {ENCODER_INPUT: goal})[0])
+                for goal in frames.goals]
+
+
+def time_steps(bundles: dict[str, SessionBundle], frames: Frames, runs: int) -> dict[str, np.ndarray]:
+    """Milliseconds of ``runs`` steps of each bundle, side by side: step k of every bundle in turn on
+    sample k (cycling, each with its own goal), so a shared machine's drift moves them alike and a
+    fallback runs on the samples whose decisions call for it."""
+    goals = {name: bundle.goals(frames) for name, bundle in bundles.items()}
+    times: dict[str, list[float]] = {name: [] for name in bundles}
+    for k in range(-min(3, runs), runs):  # the first three are warm-up
+        i = k % len(frames)
+        for name, bundle in bundles.items():
             start = time.perf_counter()
-            self.step(frames.views[k % len(frames)], goal, goal32)
-            times.append(time.perf_counter() - start)
-        return float(np.median(times) * 1e3)
+            bundle.step(frames.views[i], *goals[name][i])
+            if k >= 0:
+                times[name].append((time.perf_counter() - start) * 1e3)
+    return {name: np.asarray(values) for name, values in times.items()}
 
 
 @dataclass
@@ -275,8 +345,9 @@ def compare(fp32: SessionBundle, low: SessionBundle, holdout: Frames) -> Compari
 
 
 def make_report(precision: str, method: str, head_precision: str, calibration_images: int, holdout: Frames,
-                result: Comparison, latency: dict[str, float], provider: str, settings: Any,
-                note: str = "", finetune: str = "") -> PrecisionReport:
+                result: Comparison, latency: dict[str, np.ndarray], provider: str, settings: Any,
+                note: str = "", finetune: str = "", sensitivity: tuple[list[str], list[Any]] = ([], [])
+                ) -> PrecisionReport:
     cosines, agree = result.cosines, result.stepped_agree
     fallback = {} if result.fell_back is None else {
         "alone_agreement": float(result.agree.all(axis=1).mean()), "fallback_margin": settings.fallback_margin,
@@ -288,7 +359,11 @@ def make_report(precision: str, method: str, head_precision: str, calibration_im
         head_agreement={name: float(agree[:, i].mean()) for i, name in enumerate(("x", "y", "yaw"))},
         all_three_agreement=float(agree.all(axis=1).mean()), median_abs_logit_diff=float(np.median(result.logit_diff)),
         min_feature_cosine_required=settings.min_feature_cosine, min_agreement_required=settings.min_action_agreement,
-        latency_ms=latency, provider=provider, note=note, finetune=finetune, **fallback)
+        max_fallback_rate_allowed=settings.max_fallback_rate, min_speedup_required=settings.min_speedup,
+        latency_ms={k: float(np.median(v)) for k, v in latency.items()},
+        latency_p99_ms={k: float(np.percentile(v, 99)) for k, v in latency.items()},
+        provider=provider, note=note, finetune=finetune, fp32_layers=list(sensitivity[0]),
+        layer_costs=[cost.to_dict() for cost in sensitivity[1]], **fallback)
 
 
 def lower_precision(precision: str, encoder_name: str, graphs: dict[str, Path], token_shape: tuple[int, ...],
@@ -328,6 +403,16 @@ def lower_precision(precision: str, encoder_name: str, graphs: dict[str, Path], 
                         "is exported in fp32: drop --precision")
 
     reference = SessionBundle(check_session(encoder32, threads, providers), check_session(head32, threads, providers), token_shape)
+    sensitivity: tuple[list[str], list[Any]] = ([], [])
+    if precision == "int8" and encoder_name in STATIC_ENCODERS and settings.fp32_layers:
+        from export.sensitivity import keep_costliest_fp32, layer_costs
+
+        # Measured on calibration samples: the held-out ones stay for the checks.
+        subset = Frames(calibration.views[:settings.sensitivity_samples], calibration.goals[:settings.sensitivity_samples],
+                        calibration.source)
+        costs = layer_costs(out["encoder"], reference.encoder, reference.head, token_shape, subset, threads)
+        sensitivity = (keep_costliest_fp32(out["encoder"], costs, settings.fp32_layers), costs)
+        method += f", {len(sensitivity[0])} most sensitive convolutions in fp32"
     static_int8 = precision == "int8" and encoder_name in STATIC_ENCODERS
     low_encoder = check_session(out["encoder"], threads, providers, int8=static_int8)
     provider = low_encoder.get_providers()[0]
@@ -351,8 +436,10 @@ def lower_precision(precision: str, encoder_name: str, graphs: dict[str, Path], 
         else:
             note = f"head kept in fp32: with an int8 head, {trial_report.failure()}"
             int8_head.unlink()
-    runs = settings.latency_runs
-    latency = {"fp32": reference.step_ms(holdout, runs), precision: low.step_ms(holdout, runs)}
+    timed = {"fp32": reference, precision: low}
+    if low.fallback is not None:  # and the same graphs without it: the step's other mode
+        timed[f"{precision}_alone"] = SessionBundle(low.encoder, low.head, token_shape)
+    latency = time_steps(timed, holdout, settings.latency_runs)
     report = make_report(precision, method, head_precision, images, holdout, result, latency, provider, settings, note,
-                         finetune)
+                         finetune, sensitivity)
     return out, report

@@ -80,8 +80,18 @@ class QuantizationConfig:
     # near tie: one of its heads' two best logits are closer than this (0 = int8 alone, no fp32
     # graphs). The checks judge the bundle as it steps, and report how often it fell back.
     fallback_margin: float = 0.3
-    # Steps timed for the reported fp32 and low-precision latency (median).
-    latency_runs: int = 20
+    # Static int8 (ResNet18): convolutions kept in fp32, the ones whose int8 alone costs the most
+    # agreement with fp32 (each measured alone on up to sensitivity_samples calibration samples);
+    # 0 = every convolution in int8, no sensitivity pass.
+    fp32_layers: int = 0
+    sensitivity_samples: int = 32
+    # Gates beside the agreement: the largest share of held-out samples that may step the fp32
+    # fallback (above it the bundle has a second latency mode a budget must be sized for), and how
+    # many times faster than the fp32 bundle the step, fallback included, must be (0 = unchecked).
+    max_fallback_rate: float = 0.1
+    min_speedup: float = 1.0
+    # Steps timed (cycling over the held-out samples, each with its goal) for the reported p50 and p99.
+    latency_runs: int = 60
 
     def __post_init__(self) -> None:
         if not 0 < self.min_feature_cosine <= 1 or not 0 < self.min_action_agreement <= 1:
@@ -95,6 +105,12 @@ class QuantizationConfig:
             raise ValueError(f"quantization.percentile must be in (50, 100], not {self.percentile}")
         if self.batch < 1 or self.latency_runs < 1 or self.chunk_images < 1:
             raise ValueError("quantization.batch, latency_runs and chunk_images must be >= 1")
+        if not 0 <= self.max_fallback_rate <= 1 or self.min_speedup < 0:
+            raise ValueError(f"quantization.max_fallback_rate must be in [0, 1] (not {self.max_fallback_rate}) and "
+                             f"min_speedup >= 0 (not {self.min_speedup})")
+        if self.fp32_layers < 0 or self.sensitivity_samples < 1:
+            raise ValueError(f"quantization.fp32_layers must be >= 0 (not {self.fp32_layers}) and "
+                             f"sensitivity_samples >= 1 (not {self.sensitivity_samples})")
         if self.fallback_margin < 0:
             raise ValueError(f"quantization.fallback_margin must be >= 0 (0 = no fp32 fallback), not {self.fallback_margin}")
         if self.finetune_epochs < 0 or self.finetune_batch < 1:

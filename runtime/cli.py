@@ -130,6 +130,9 @@ def load_policy(args: argparse.Namespace, config, say):
     say(f"loaded {model} ({policy.manifest.encoder}-{policy.manifest.attention}, "
         f"{policy.image_size[0]}x{policy.image_size[1]}, {policy.manifest.precision}, "
         f"{'step + goal graphs' if policy.step_graph else 'encoder + head graphs'}) on {policy.provider}")
+    note = policy.manifest.precision_note(fallback_open=bool(policy.fallback_margin))
+    if note:
+        say(note)
     for graph, routing in policy.int8_routing.items():
         say(f"{graph}: {routing.routed} int8 convolutions on onnxruntime's QGEMM kernel, {routing.kept} on its "
             f"indirect kernel (inference.int8_conv={config.inference.int8_conv})")

@@ -87,6 +87,33 @@ class Manifest:
             return 0.0
         return float((self.raw.get("quantization") or {}).get("fallback_margin", 0.0))
 
+    def precision_note(self, fallback_open: bool) -> str | None:
+        """What lm-export measured of a lower-precision bundle's step, for lm-run's start-up: the share
+        of held-out samples that stepped the fp32 fallback, and each mode's p50 / p99 (None for fp32)."""
+        report = self.raw.get("quantization") or {}
+        if self.precision == "fp32" or not report:
+            return None
+        p50, p99 = report.get("latency_ms", {}), report.get("latency_p99_ms", {})
+
+        def timing(key: str, what: str) -> str:
+            if key not in p50:
+                return ""
+            return f"{what} {p50[key]:.1f}" + (f" / {p99[key]:.1f}" if key in p99 else "") + " ms"
+
+        low, samples = self.precision, report.get("samples", 0)
+        times = ", ".join(filter(None, (timing(low, f"{low} as it steps"), timing(f"{low}_alone", f"{low} alone"),
+                                        timing("fp32", "fp32"))))
+        where = f"at export on {samples} held-out samples (step p50 / p99: {times})" if times else \
+            f"at export on {samples} held-out samples"
+        if self.fallback_margin and fallback_open:
+            return (f"{low} bundle with an fp32 fallback for near ties (margin {self.fallback_margin:g}): expect about "
+                    f"{report.get('fallback_rate', 0.0):.1%} of steps to run fp32 as well, as measured {where}")
+        if self.fallback_margin:
+            alone = report.get("alone_agreement")
+            agreement = f", agreeing with fp32 on {alone:.1%} of them" if alone is not None else ""
+            return f"{low} bundle stepped alone (inference.int8_fallback=false){agreement}, measured {where}"
+        return f"{low} bundle without an fp32 fallback: no step runs fp32, measured {where}"
+
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "manifest") -> "Manifest":
         fmt = data.get("format")

@@ -31,7 +31,11 @@ def test_lm_bench_times_and_compares_the_four_ways(capsys, resnet_checkpoint, im
         assert rows[key]["provider"] == "CPUExecutionProvider"
     assert rows["d"]["agreement_with_b"]["all_three"] >= 0.75 and rows["c"]["agreement_with_b"]["all_three"] == 1.0
     assert rows["d2"]["agreement_with_b"] == rows["d"]["agreement_with_b"]  # the same int8 encoder either way
-    assert result["int8"]["64"]["int8_checks"]["passed"]
+    checks = result["int8"]["64"]["int8_checks"]  # judged by lm-export's gates, which the bench only records
+    assert checks["passed"] == (checks["failure"] == "")
+    if not checks["passed"]:
+        assert rows["d"]["note"].startswith(f"lm-export would refuse it: {checks['failure']}")
+    assert re.search(r"^   64 \(d\) .*\d+\.\d% +\d+/", captured.out, re.MULTILINE), "the share of steps in fp32 is a column"
     assert result["stepped_samples"] == 4 and result["steps"] == 20 and result["rounds"] == 4
     assert re.search(r"^   64 \(d\) +bundle int8", captured.out, re.M) and "vs (a)" in captured.out
 

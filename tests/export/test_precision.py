@@ -18,6 +18,9 @@ from tests.export.conftest import room_image
 from tests.export.test_export_cli import assert_one_line_error, run_cli
 
 VIEWS = ("front", "left", "right", "back")
+# An untrained tiny policy's decisions are near ties, so its int8 bundle steps fp32 nearly always,
+# and at 64x64 its step time is noise: the tests of other things turn the two gates off.
+NO_GATES = ("--set", "quantization.max_fallback_rate=1", "--set", "quantization.min_speedup=0")
 
 
 def write_episode(path, rng, steps=4):
@@ -30,9 +33,9 @@ def write_episode(path, rng, steps=4):
 
 def test_int8_bundle_is_quantized_checked_and_runs_like_fp32(capsys, resnet_checkpoint, images_dir, tmp_path):
     code, out, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "int8", "--precision", "int8",
-                             "--calibration", images_dir, "-q")
+                             "--calibration", images_dir, "-q", *NO_GATES)
     assert code == 0, err
-    assert "int8: feature cosine" in out
+    assert "int8: feature cosine" in out and "step p50 / p99 int8 " in out
     manifest = json.loads((tmp_path / "int8" / "manifest.json").read_text())
     assert manifest["precision"] == "int8"
     report = manifest["quantization"]
@@ -40,7 +43,9 @@ def test_int8_bundle_is_quantized_checked_and_runs_like_fp32(capsys, resnet_chec
     assert report["head_precision"] == "fp32" and report["samples"] == 6
     assert "weights fine-tuned" in report["encoder_method"]
     assert report["finetune"].startswith("int8 weights fine-tuned on 6 calibration samples")
-    assert set(report["latency_ms"]) == {"fp32", "int8"}
+    # p50 and p99 of the step as it steps, of int8 alone and of fp32, timed side by side
+    assert set(report["latency_ms"]) == set(report["latency_p99_ms"]) == {"fp32", "int8", "int8_alone"}
+    assert all(report["latency_p99_ms"][k] >= report["latency_ms"][k] > 0 for k in report["latency_ms"])
     ops = {node.op_type for node in onnx.load(str(tmp_path / "int8" / "encoder.onnx")).graph.node}
     assert {"QuantizeLinear", "DequantizeLinear"} <= ops
     assert not list((tmp_path / "int8").glob("*.int8.onnx")), "only the bundle's own graphs are shipped"
@@ -51,9 +56,22 @@ def test_int8_bundle_is_quantized_checked_and_runs_like_fp32(capsys, resnet_chec
     fp32_ops = {node.op_type for node in onnx.load(str(tmp_path / "int8" / "encoder.fp32.onnx")).graph.node}
     assert "QuantizeLinear" not in fp32_ops
 
+    # lm-run says at start-up what share of steps the bundle expects to fall back, and its timings
+    from types import SimpleNamespace
+
+    from runtime.cli import load_policy
+    from runtime.settings import RuntimeConfig
+
+    said = []
+    load_policy(SimpleNamespace(model=str(tmp_path / "int8")), RuntimeConfig(), said.append)
+    expected = f"expect about {report['fallback_rate']:.1%} of steps to run fp32 as well"
+    assert any(expected in line and "int8 alone" in line and "held-out samples" in line for line in said), said
+
     code, _, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "fp32", "-q")
     assert code == 0, err
     int8, fp32 = Policy.load(tmp_path / "int8"), Policy.load(tmp_path / "fp32")
+    assert fp32.manifest.precision_note(fallback_open=False) is None
+    assert "stepped alone (inference.int8_fallback=false)" in int8.manifest.precision_note(fallback_open=False)
     assert fp32.manifest.precision == "fp32" and int8.manifest.precision == "int8"
     rng = np.random.default_rng(5)
     goal = {v: room_image(rng) for v in VIEWS}
@@ -92,7 +110,7 @@ def test_int8_bundle_is_quantized_checked_and_runs_like_fp32(capsys, resnet_chec
                     reason="this onnxruntime is not the onnxruntime-openvino build")
 def test_an_int8_bundle_on_openvino_acts_like_on_the_cpu_provider(capsys, resnet_checkpoint, images_dir, tmp_path):
     code, _, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "int8", "--precision", "int8",
-                           "--calibration", images_dir, "-q")
+                           "--calibration", images_dir, "-q", *NO_GATES)
     assert code == 0, err
     rng = np.random.default_rng(7)
     goal, frames = {v: room_image(rng) for v in VIEWS}, {v: room_image(rng) for v in VIEWS}
@@ -112,6 +130,57 @@ def test_int8_that_fails_its_checks_is_not_written(capsys, resnet_checkpoint, im
     assert_one_line_error(code, err, "fails its checks, not written: feature cosine")
     assert not (tmp_path / "b").exists()
     assert not list(tmp_path.iterdir()), "no half-written bundle is left behind"
+
+
+def test_an_untrained_policys_int8_bundle_is_refused_for_falling_back_on_most_steps(capsys, resnet_checkpoint,
+                                                                                    images_dir, tmp_path):
+    """The case that used to ship with fallback_rate 1.0: every step an int8 step and then an fp32 one."""
+    code, _, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "b", "--precision", "int8",
+                           "--calibration", images_dir, "-q", "--set", "quantization.finetune_epochs=0")
+    assert_one_line_error(code, err, "the fp32 fallback ran on ")
+    assert "above quantization.max_fallback_rate 10%" in err and "--set quantization.max_fallback_rate=X" in err
+    assert not list(tmp_path.iterdir()), "nothing is written"
+
+
+def test_an_int8_bundle_that_is_not_faster_than_fp32_is_refused_with_the_figures(capsys, resnet_checkpoint,
+                                                                                  images_dir, tmp_path):
+    code, _, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "b", "--precision", "int8",
+                           "--calibration", images_dir, "-q", "--set", "quantization.finetune_epochs=0",
+                           "--set", "quantization.max_fallback_rate=1", "--set", "quantization.min_speedup=1000")
+    assert_one_line_error(code, err, "its step, fallback included, takes ")
+    assert "below quantization.min_speedup 1000x" in err and "the fp32 bundle is the faster one here" in err
+    assert "--set quantization.min_speedup=0" in err and "min_action_agreement" not in err
+    assert not list(tmp_path.iterdir())
+
+
+def test_the_most_sensitive_convolutions_can_be_kept_in_fp32(capsys, resnet_checkpoint, images_dir, tmp_path):
+    from export.sensitivity import quantized_convs
+
+    code, _, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "b", "--precision", "int8", "--calibration",
+                           images_dir, "-q", "--set", "quantization.finetune_epochs=0", "--set",
+                           "quantization.fp32_layers=2", "--set", "quantization.min_action_agreement=0.01", *NO_GATES)
+    assert code == 0, err
+    report = json.loads((tmp_path / "b" / "manifest.json").read_text())["quantization"]
+    costs = report["layer_costs"]
+    assert report["fp32_layers"] == [cost["node"] for cost in costs[:2]]
+    assert "2 most sensitive convolutions in fp32" in report["encoder_method"]
+    left = quantized_convs(onnx.load(str(tmp_path / "b" / "encoder.onnx")))
+    assert len(left) == len(costs) - 2 and not set(report["fp32_layers"]) & set(left)
+
+
+def test_reports_from_before_the_gates_are_judged_as_they_were():
+    from export.quantize import PrecisionReport
+
+    old = {"precision": "int8", "encoder_method": "static", "head_precision": "fp32", "samples": 10,
+           "calibration_images": 40, "frames": "f", "min_feature_cosine": 0.995, "mean_feature_cosine": 0.998,
+           "head_agreement": {"x": 1.0, "y": 1.0, "yaw": 1.0}, "all_three_agreement": 1.0,
+           "median_abs_logit_diff": 0.01, "min_feature_cosine_required": 0.99, "min_agreement_required": 0.99,
+           "latency_ms": {"fp32": 10.0, "int8": 30.0}, "provider": "CPUExecutionProvider",
+           "fallback_margin": 0.3, "fallback_rate": 1.0, "alone_agreement": 0.9}
+    report = PrecisionReport.from_dict(old)
+    assert report.passed and report.latency_clause() == "int8 30.0 ms, fp32 10.0 ms"
+    gated = PrecisionReport.from_dict({**old, "max_fallback_rate_allowed": 0.1, "min_speedup_required": 1.0})
+    assert not gated.passed and "fallback ran on 100.0%" in gated.failure() and "0.33x" in gated.failure()
 
 
 def test_int8_needs_calibration_frames_and_calibration_needs_int8(capsys, resnet_checkpoint, images_dir, tmp_path):
@@ -185,7 +254,7 @@ def test_dinov2_gets_dynamic_int8_and_the_head_int8_only_if_it_passes(tmp_path, 
     policy = tiny_policy("dinov2-s", seed=1)
     graphs = exported_graphs(policy, tmp_path)
     frames = load_frames(images_dir, VIEWS, policy.config.image_size, limit=12)
-    settings = QuantizationConfig(head=True, latency_runs=2)
+    settings = QuantizationConfig(head=True, latency_runs=2, max_fallback_rate=1.0, min_speedup=0.0)
     lowered, report = lower_precision("int8", "dinov2-s", graphs, policy.config.token_shape, frames, settings)
     assert report.encoder_method.startswith("dynamic int8")
     ops = {node.op_type for node in onnx.load(str(lowered["encoder"])).graph.node}
@@ -218,7 +287,7 @@ def test_histogram_calibration_works_when_the_batches_do_not_divide_the_images(c
     code, out, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "b", "--precision", "int8",
                              "--calibration", images_dir, "-q", "--set", f"quantization.method={method}",
                              "--set", "quantization.batch=5", "--set", "quantization.min_action_agreement=0.01",
-                             "--set", "quantization.finetune_epochs=0")
+                             "--set", "quantization.finetune_epochs=0", *NO_GATES)
     assert code == 0, err
     report = json.loads((tmp_path / "b" / "manifest.json").read_text())["quantization"]
     assert method in report["encoder_method"] and report["calibration_images"] % 5 != 0
@@ -226,7 +295,8 @@ def test_histogram_calibration_works_when_the_batches_do_not_divide_the_images(c
     if method == "entropy":  # and without a fallback margin, int8 alone: no fp32 graphs
         code, _, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "alone", "--precision", "int8",
                                "--calibration", images_dir, "-q", "--set", "quantization.min_action_agreement=0.01",
-                               "--set", "quantization.finetune_epochs=0", "--set", "quantization.fallback_margin=0")
+                               "--set", "quantization.finetune_epochs=0", "--set", "quantization.fallback_margin=0",
+                               "--set", "quantization.min_speedup=0")
         assert code == 0, err
         manifest = json.loads((tmp_path / "alone" / "manifest.json").read_text())
         assert not {"fallback_encoder", "fallback_step"} & set(manifest["graphs"])
@@ -242,7 +312,7 @@ def test_an_int8_near_tie_is_stepped_by_the_fp32_encoder(capsys, resnet_checkpoi
 
     code, out, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "int8", "--precision", "int8",
                              "--calibration", images_dir, "-q", "--set", "quantization.fallback_margin=1000",
-                             "--set", "quantization.finetune_epochs=0")
+                             "--set", "quantization.finetune_epochs=0", *NO_GATES)
     assert code == 0, err
     assert "fp32 fallback below a margin of 1000 on 100.0% of them" in out
     report = json.loads((tmp_path / "int8" / "manifest.json").read_text())["quantization"]
@@ -292,7 +362,8 @@ def test_calibrating_in_chunks_gives_the_ranges_of_one_pass(capsys, resnet_check
         out = tmp_path / f"chunk{chunk}"
         code, _, err = run_cli(capsys, resnet_checkpoint, "-o", out, "--precision", "int8", "--calibration",
                                images_dir, "-q", "--set", f"quantization.chunk_images={chunk}",
-                               "--set", "quantization.min_action_agreement=0.01", "--set", "quantization.finetune_epochs=0")
+                               "--set", "quantization.min_action_agreement=0.01", "--set", "quantization.finetune_epochs=0",
+                               *NO_GATES)
         assert code == 0, err
         model = onnx.load(str(out / "encoder.onnx"))
         initializers = {i.name: numpy_helper.to_array(i) for i in model.graph.initializer}
