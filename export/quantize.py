@@ -218,7 +218,7 @@ class PrecisionReport:
         return ", ".join(hints)
 
     def passed_but_speed(self) -> bool:
-        """Whether the speed gate is the only one that failed."""
+        """Whether every check but the speed gate passed."""
         return (self.min_feature_cosine >= self.min_feature_cosine_required
                 and self.all_three_agreement >= self.min_agreement_required and not self._falls_back_too_often())
 
@@ -403,8 +403,9 @@ def lower_precision(precision: str, encoder_name: str, graphs: dict[str, Path], 
                         "is exported in fp32: drop --precision")
 
     reference = SessionBundle(check_session(encoder32, threads, providers), check_session(head32, threads, providers), token_shape)
+    static_int8 = precision == "int8" and encoder_name in STATIC_ENCODERS
     sensitivity: tuple[list[str], list[Any]] = ([], [])
-    if precision == "int8" and encoder_name in STATIC_ENCODERS and settings.fp32_layers:
+    if static_int8 and settings.fp32_layers:
         from export.sensitivity import keep_costliest_fp32, layer_costs
 
         # Measured on calibration samples: the held-out ones stay for the checks.
@@ -413,7 +414,6 @@ def lower_precision(precision: str, encoder_name: str, graphs: dict[str, Path], 
         costs = layer_costs(out["encoder"], reference.encoder, reference.head, token_shape, subset, threads)
         sensitivity = (keep_costliest_fp32(out["encoder"], costs, settings.fp32_layers), costs)
         method += f", {len(sensitivity[0])} most sensitive convolutions in fp32"
-    static_int8 = precision == "int8" and encoder_name in STATIC_ENCODERS
     low_encoder = check_session(out["encoder"], threads, providers, int8=static_int8)
     provider = low_encoder.get_providers()[0]
     head_precision = "fp16" if precision == "fp16" else "fp32"

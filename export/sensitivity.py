@@ -14,6 +14,7 @@ are as calibrated.
 
 from __future__ import annotations
 
+import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -24,6 +25,7 @@ from onnx import numpy_helper
 
 from export.calibration import Frames
 from export.graphs import ENCODER_INPUT, HEAD_INPUTS
+from export.sessions import check_session
 
 
 @dataclass(frozen=True)
@@ -128,13 +130,6 @@ def _prune(graph: onnx.GraphProto) -> None:
         graph.initializer.remove(init)
 
 
-def _session(model: onnx.ModelProto, threads: int) -> ort.InferenceSession:
-    options = ort.SessionOptions()
-    if threads:
-        options.intra_op_num_threads = threads
-    return ort.InferenceSession(model.SerializeToString(), options, providers=["CPUExecutionProvider"])
-
-
 def layer_costs(qdq: Path, fp32_encoder: ort.InferenceSession, head: ort.InferenceSession,
                 token_shape: tuple[int, ...], frames: Frames, threads: int = 0) -> list[LayerCost]:
     """Each quantized convolution's cost alone (see the module's docstring), most costly first."""
@@ -151,11 +146,14 @@ def layer_costs(qdq: Path, fp32_encoder: ort.InferenceSession, head: ort.Inferen
 
     reference = decide(fp32_encoder)
     costs = []
-    for name in convs:
-        alone = decide(_session(keep_fp32(model, set(convs) - {name}), threads))
-        agree = (alone.argmax(-1) == reference.argmax(-1)).all(axis=1).mean()
-        diff = np.abs(alone - reference).reshape(len(alone), -1).max(axis=1).mean()
-        costs.append(LayerCost(name, float(1 - agree), float(diff)))
+    with tempfile.TemporaryDirectory(prefix="lm-sensitivity-") as tmp:
+        variant = Path(tmp) / "one-int8-convolution.onnx"
+        for name in convs:
+            onnx.save(keep_fp32(model, set(convs) - {name}), str(variant))
+            alone = decide(check_session(variant, threads, int8=True))
+            agree = (alone.argmax(-1) == reference.argmax(-1)).all(axis=1).mean()
+            diff = np.abs(alone - reference).reshape(len(alone), -1).max(axis=1).mean()
+            costs.append(LayerCost(name, float(1 - agree), float(diff)))
     return sorted(costs, key=lambda c: (-c.agreement_lost, -c.mean_logit_diff))
 
 
