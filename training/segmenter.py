@@ -228,7 +228,10 @@ def segmenter_recipe(out: Path, recipe: SegmenterRecipeConfig, say: Callable[[st
         save_segmenter,
     )
 
+    import torch
+
     began = time.monotonic()
+    torch.manual_seed(recipe.seed)  # the initial weights too, so that a run repeats
     model = load_segmenter(init) if init else Segmenter(SegmenterConfig(widths=tuple(recipe.widths),
                                                                         input_size=tuple(recipe.image_size)))
     if recordings:

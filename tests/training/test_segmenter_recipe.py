@@ -17,8 +17,8 @@ from training.segmenter import (
 )
 from training.settings import SegmenterRecipeConfig
 
-TINY = SegmenterRecipeConfig(worlds=24, poses_per_world=4, holdout_worlds=4, image_size=(96, 96),
-                             widths=(8, 16, 16, 32, 32), epochs=8, batch_size=16, lr=5e-3, crop=96, workers=1)
+TINY = SegmenterRecipeConfig(worlds=40, poses_per_world=4, holdout_worlds=4, image_size=(96, 96),
+                             widths=(8, 16, 16, 32, 32), epochs=12, batch_size=16, lr=5e-3, crop=96, workers=1)
 
 
 @pytest.fixture(scope="module")
