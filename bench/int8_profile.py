@@ -80,8 +80,9 @@ def int8_throughput(side: int = 1024, runs: int = 10, threads: int = 0) -> float
 
 
 def profile(bundle: Path, steps: int, threads: int) -> dict:
+    from runtime import int8_kernels
     from runtime.manifest import verify_bundle
-    from runtime.sessions import open_sessions
+    from runtime.sessions import open_sessions, session_options
     from runtime.settings import InferenceConfig
 
     manifest = verify_bundle(bundle)
@@ -101,13 +102,9 @@ def profile(bundle: Path, steps: int, threads: int) -> dict:
             session.run(None, {input_name: views})
             plain.append((time.perf_counter() - start) * 1e3)
         # A second session with the profiler on: its node times, summed over the same number of runs.
-        from runtime.sessions import session_options
-
         options = session_options(config)
         options.enable_profiling = True
         options.profile_file_prefix = str(Path(tmp) / "profile")
-        from runtime import int8_kernels
-
         source: str | bytes = str(bundle / manifest.graphs["encoder"].file)
         if manifest.precision == "int8":
             source, _ = int8_kernels.session_source(Path(source), config.int8_conv, config.int8_gemm_min_depth)
