@@ -107,7 +107,8 @@ def profile(bundle: Path, steps: int, threads: int) -> dict:
         options.profile_file_prefix = str(Path(tmp) / "profile")
         source: str | bytes = str(bundle / manifest.graphs["encoder"].file)
         if manifest.precision == "int8":
-            source, _ = int8_kernels.session_source(Path(source), config.int8_conv, config.int8_gemm_min_depth)
+            source, _ = int8_kernels.session_source(Path(source), config.int8_conv, config.int8_gemm_min_depth,
+                                                    config.int8_saturation_guard)
         profiled = ort.InferenceSession(source, options, providers=["CPUExecutionProvider"])
         for _ in range(3 + steps):
             profiled.run(None, {input_name: views})

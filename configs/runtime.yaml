@@ -29,6 +29,12 @@ inference:
   int8_conv: auto
   # ... for convolutions with at least this many weights per output channel (C_in * kh * kw).
   int8_gemm_min_depth: 1024
+  # int8 bundles: a convolution whose input has a nonzero zero point (a ResNet's first, on the
+  # image) runs with uint8 weights (the same numbers) on onnxruntime's exact uint8 x uint8 kernel,
+  # because on CPUs without VNNI or AMX the uint8 x int8 kernel's int16 sums saturate on such
+  # inputs (all-three agreement of a trained ResNet18-uni's int8 alone: 92% -> 95%, same speed).
+  # auto (where the CPU lacks VNNI and AMX), on or off.
+  int8_saturation_guard: auto
   # Threads that resize the camera images to the bundle's size (0 = one per core, at most one per view).
   preprocess_threads: 0
   # int8 bundles with an fp32 fallback (lm-export's quantization.fallback_margin): step the fp32

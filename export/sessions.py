@@ -23,5 +23,6 @@ def check_session(path: Path, threads: int = 0, providers: list[str] | None = No
     config = InferenceConfig(threads=threads)
     source: str | bytes = str(path)
     if int8:
-        source, _ = int8_kernels.session_source(path, config.int8_conv, config.int8_gemm_min_depth)
+        source, _ = int8_kernels.session_source(path, config.int8_conv, config.int8_gemm_min_depth,
+                                                config.int8_saturation_guard)
     return ort.InferenceSession(source, session_options(config), providers=providers or [CPU])

@@ -19,12 +19,17 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from configs import default_config_path
 from configs.errors import UserError, run_reporting_errors
 from configs.loader import load_config
 from drivers.base import VIEWS, DriverError
 from drivers.mock import MockFailed
+
+if TYPE_CHECKING:  # the runtime's modules load when a command needs them
+    from runtime.int8_kernels import Routing
+    from runtime.settings import InferenceConfig
 
 log = logging.getLogger("lm-run")
 
@@ -134,9 +139,20 @@ def load_policy(args: argparse.Namespace, config, say):
     if note:
         say(note)
     for graph, routing in policy.int8_routing.items():
-        say(f"{graph}: {routing.routed} int8 convolutions on onnxruntime's QGEMM kernel, {routing.kept} on its "
-            f"indirect kernel (inference.int8_conv={config.inference.int8_conv})")
+        say(kernel_note(graph, routing, config.inference))
     return model, policy
+
+
+def kernel_note(graph: str, routing: Routing, inference: InferenceConfig) -> str:
+    """The start-up line that says which of onnxruntime's int8 kernels a graph's convolutions run on."""
+    parts = []
+    if routing.routed or routing.kept:
+        parts.append(f"{routing.routed} int8 convolutions on onnxruntime's QGEMM kernel, {routing.kept} on its "
+                     f"indirect kernel (inference.int8_conv={inference.int8_conv})")
+    if routing.exact:
+        parts.append(f"{routing.exact} with an offset input on its exact uint8 x uint8 kernel, because this CPU's "
+                     f"uint8 x int8 sums saturate there (inference.int8_saturation_guard={inference.int8_saturation_guard})")
+    return f"{graph}: " + "; ".join(parts)
 
 
 def prompt_credentials() -> tuple[str, str] | None:

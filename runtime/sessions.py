@@ -121,8 +121,9 @@ def open_sessions(bundle: Path, manifest: Manifest, names: tuple[str, ...], conf
     A provider that silently fell back (CUDA or TensorRT libraries missing) is logged; one that
     refuses a graph outright (OpenVINO without a kernel for one of its operators) is dropped for
     that graph with a warning, and the rest of the list opens it. An int8 graph opened on
-    onnxruntime's CPU provider gets the convolution kernel ``inference.int8_conv`` picks for this
-    CPU (runtime/int8_kernels.py); ``routing``, where given, gets what was done to each graph.
+    onnxruntime's CPU provider gets the convolution kernels ``inference.int8_conv`` and
+    ``inference.int8_saturation_guard`` pick for this CPU (runtime/int8_kernels.py); ``routing``,
+    where given, gets what was done to each graph.
     """
     providers = provider_list(config, manifest.precision)
     options = session_options(config)
@@ -136,7 +137,7 @@ def open_sessions(bundle: Path, manifest: Manifest, names: tuple[str, ...], conf
             if manifest.precision == "int8" and name in ("encoder", "step") and provider_name(tried[0]) == CPU:
                 # The zero-point trick is for onnxruntime's own kernels: TensorRT wants zero points of 0.
                 source, routed = int8_kernels.session_source(bundle / spec.file, config.int8_conv,
-                                                             config.int8_gemm_min_depth)
+                                                             config.int8_gemm_min_depth, config.int8_saturation_guard)
                 if routed is not None and routing is not None:
                     routing[name] = routed
             try:

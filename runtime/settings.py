@@ -49,6 +49,11 @@ class InferenceConfig:
     int8_conv: str = "auto"
     # ... for the convolutions with at least this many weights per output channel (C_in * kh * kw).
     int8_gemm_min_depth: int = 1024
+    # int8 bundles: a convolution whose input has a nonzero zero point (a ResNet's first, on the
+    # image) gets uint8 weights, the same numbers, so onnxruntime runs its exact uint8 x uint8
+    # kernel: on CPUs without VNNI or AMX its uint8 x int8 kernel's int16 sums saturate there
+    # (runtime/int8_kernels.py). auto: where the CPU lacks them; on; off.
+    int8_saturation_guard: str = "auto"
     # Threads that resize the views (0 = one per core, at most one per view; 1 = the calling thread).
     preprocess_threads: int = 0
     # int8 bundles exported with a fallback margin: step their fp32 encoder instead where the int8
@@ -61,6 +66,7 @@ class InferenceConfig:
         if self.int8_conv not in int8_kernels.CHOICES:
             raise ValueError(f"inference.int8_conv must be one of {', '.join(int8_kernels.CHOICES)}, "
                              f"not {self.int8_conv!r}")
+        int8_kernels.guards_saturation(self.int8_saturation_guard)  # raises for another value
         if self.threads < 0 or self.warmup_runs < 0 or self.int8_gemm_min_depth < 0 or self.preprocess_threads < 0:
             raise ValueError("inference.threads, warmup_runs, int8_gemm_min_depth and preprocess_threads must be >= 0")
         if not self.providers:

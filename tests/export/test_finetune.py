@@ -14,8 +14,8 @@ from export.calibration import load_frames
 from export.finetune import QDQMirror, finetune_int8_encoder
 from export.graphs import export_encoder
 from export.quantize import quantize_static_encoder
+from export.sessions import check_session
 from export.settings import QuantizationConfig
-from runtime import int8_kernels
 from tests.conftest import tiny_policy
 
 VIEWS = ("front", "left", "right", "back")
@@ -52,14 +52,15 @@ def test_the_mirror_runs_the_fp32_graph(quantized):
     np.testing.assert_allclose(as_fp32, expected32, atol=1e-4 * np.abs(expected32).max())
 
 
-@pytest.mark.skipif(not int8_kernels.u8s8_is_exact(), reason="this CPU has neither VNNI nor AMX: onnxruntime's uint8 x "
-                    "int8 sums saturate in int16 here, so its int8 tokens are not the QDQ arithmetic the mirror does")
 def test_the_mirror_rounds_like_the_int8_graph(quantized):
     _, fp32, prepared, int8, calibration, _ = quantized
     views = calibration.views[0]
     with torch.no_grad():
         as_int8 = QDQMirror(int8, prepared)(torch.from_numpy(views)).numpy()
-    expected32, expected8 = run(fp32, views), run(int8, views)
+    # opened as lm-export's checks open it: on a CPU without VNNI or AMX the convolution on the image
+    # runs exact (inference.int8_saturation_guard), where onnxruntime's uint8 x int8 sums would saturate
+    expected32 = run(fp32, views)
+    expected8 = check_session(int8, int8=True).run(None, {"views": views})[0]
     # a value on a rounding boundary may go either way (accumulation order differs) and carry on
     # through later layers, but most int8 tokens are onnxruntime's to the bit, and the mirror's
     # are nearer onnxruntime's int8 tokens than the fp32 ones are

@@ -10,6 +10,7 @@ from export.calibration import load_frames
 from export.quantize import lower_precision
 from export.settings import QuantizationConfig
 from policy import save_checkpoint
+from runtime import int8_kernels
 from runtime.policy import Policy
 from runtime.recording import EpisodeRecorder
 from runtime.settings import InferenceConfig
@@ -81,7 +82,7 @@ def test_int8_bundle_is_quantized_checked_and_runs_like_fp32(capsys, resnet_chec
     assert int8.step(frames).classes == fp32.step(frames).classes
 
     # the same bundle with its convolutions on onnxruntime's QGEMM kernel steps to the same logits
-    cpu = {"providers": ("CPUExecutionProvider",)}
+    cpu = {"providers": ("CPUExecutionProvider",), "int8_saturation_guard": "off"}
     for graphs in (cpu, {**cpu, "step_graph": False}):
         indirect = Policy.load(tmp_path / "int8", InferenceConfig(int8_conv="indirect", **graphs))
         gemm = Policy.load(tmp_path / "int8", InferenceConfig(int8_conv="gemm", int8_gemm_min_depth=0, **graphs))
@@ -91,6 +92,17 @@ def test_int8_bundle_is_quantized_checked_and_runs_like_fp32(capsys, resnet_chec
         indirect.set_goal(goal)
         gemm.set_goal(goal)
         np.testing.assert_allclose(gemm.step(frames).logits, indirect.step(frames).logits, atol=1e-4)
+
+    # the saturation guard gives the convolution on the image (input zero point about 128) uint8
+    # weights, so that it runs the exact uint8 x uint8 kernel; lm-run says so at start-up
+    from runtime.cli import kernel_note
+
+    guarded = Policy.load(tmp_path / "int8", InferenceConfig(**{**cpu, "int8_saturation_guard": "on"}))
+    assert guarded.int8_routing["step"] == int8_kernels.Routing(routed=0, kept=0, exact=1)
+    note = kernel_note("step", guarded.int8_routing["step"], InferenceConfig(int8_saturation_guard="on"))
+    assert note.startswith("step: 1 with an offset input on its exact uint8 x uint8 kernel") and "QGEMM" not in note
+    guarded.set_goal(goal)
+    assert guarded.step(frames).logits.shape == (3, 3)
 
     # the zero-point trick is for onnxruntime's own kernels: a provider before it gets the graph as written
     import onnxruntime as ort

@@ -43,9 +43,11 @@ def test_convolutions_kept_in_fp32_leave_the_rest_of_the_int8_graph_as_calibrate
     quantize_ops = sum(n.op_type == "QuantizeLinear" for n in model.graph.node)
     assert sum(n.op_type == "QuantizeLinear" for n in first.graph.node) == quantize_ops - 1, "its input's Q/DQ pair"
 
-    views = frames.views[0]
+    # the mean over every frame: the largest single difference is set by the activations' own Q/DQ pairs,
+    # which stay, and which of the two it favours depends on the CPU's int8 kernel
+    views = np.concatenate(frames.views)
     fp32, int8, none = tokens(graphs["encoder"], views), tokens(model, views), tokens(keep_fp32(model, set(convs)), views)
-    assert np.abs(none - fp32).max() < np.abs(int8 - fp32).max(), "no int8 convolution: closer to fp32"
+    assert np.abs(none - fp32).mean() < np.abs(int8 - fp32).mean(), "no int8 convolution: closer to fp32"
 
 
 def test_each_convolution_is_costed_alone_and_the_costliest_come_first(quantized):

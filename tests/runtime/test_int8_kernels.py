@@ -7,26 +7,21 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 
 from runtime import int8_kernels
-from runtime.int8_kernels import resolve, route_to_qgemm, session_source
+from runtime.int8_kernels import guards_saturation, resolve, route_offset_inputs_to_u8u8, route_to_qgemm, session_source
 
 AMX_CPUINFO = "processor\t: 0\nflags\t\t: fpu sse avx512f avx512_vnni amx_bf16 amx_tile amx_int8\n"
 VNNI_CPUINFO = "processor\t: 0\nflags\t\t: fpu sse avx512f avx512_vnni\n"
 
 
-def int8_convs(path, rng):
-    """A static-QDQ graph as lm-export writes them: a 3x3 convolution (K = 8*3*3 = 72) into a 1x1 (K = 16)."""
+def quantized(graph, path, rng, shape, low=None):
+    """``graph`` saved and quantized to static QDQ as lm-export does it (per-channel int8 weights, uint8
+    activations, minmax on four batches of ``shape``: normal, or uniform in [low, 1) given ``low``)."""
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
 
-    w1 = numpy_helper.from_array(rng.normal(size=(16, 8, 3, 3)).astype(np.float32), "w1")
-    w2 = numpy_helper.from_array(rng.normal(size=(4, 16, 1, 1)).astype(np.float32), "w2")
-    graph = helper.make_graph(
-        [helper.make_node("Conv", ["x", "w1"], ["h"], pads=[1, 1, 1, 1]), helper.make_node("Relu", ["h"], ["r"]),
-         helper.make_node("Conv", ["r", "w2"], ["y"])],
-        "convs", [helper.make_tensor_value_info("x", TensorProto.FLOAT, [2, 8, 12, 12])],
-        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [2, 4, 12, 12])], [w1, w2])
     fp32 = path.with_suffix(".fp32.onnx")
     onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), str(fp32))
-    batches = iter([{"x": rng.normal(size=(2, 8, 12, 12)).astype(np.float32)} for _ in range(4)])
+    draw = (lambda: rng.normal(size=shape)) if low is None else (lambda: rng.uniform(low, 1, size=shape))
+    batches = iter([{"x": draw().astype(np.float32)} for _ in range(4)])
 
     class Reader:
         def get_next(self):
@@ -36,6 +31,18 @@ def int8_convs(path, rng):
                     activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
                     calibrate_method=CalibrationMethod.MinMax)
     return path
+
+
+def int8_convs(path, rng):
+    """A static-QDQ graph as lm-export writes them: a 3x3 convolution (K = 8*3*3 = 72) into a 1x1 (K = 16)."""
+    w1 = numpy_helper.from_array(rng.normal(size=(16, 8, 3, 3)).astype(np.float32), "w1")
+    w2 = numpy_helper.from_array(rng.normal(size=(4, 16, 1, 1)).astype(np.float32), "w2")
+    graph = helper.make_graph(
+        [helper.make_node("Conv", ["x", "w1"], ["h"], pads=[1, 1, 1, 1]), helper.make_node("Relu", ["h"], ["r"]),
+         helper.make_node("Conv", ["r", "w2"], ["y"])],
+        "convs", [helper.make_tensor_value_info("x", TensorProto.FLOAT, [2, 8, 12, 12])],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [2, 4, 12, 12])], [w1, w2])
+    return quantized(graph, path, rng, (2, 8, 12, 12))
 
 
 def weight_zero_points(model):
@@ -108,7 +115,66 @@ def test_gemm_asked_for_on_a_cpu_whose_qgemm_saturates_is_warned_about(caplog):
 
 def test_session_source_is_the_file_itself_unless_something_moves(tmp_path):
     path = int8_convs(tmp_path / "convs.onnx", np.random.default_rng(2))
-    assert session_source(path, "indirect", 0) == (str(path), None)
-    assert session_source(path, "gemm", 10_000) == (str(path), int8_kernels.Routing(routed=0, kept=2))
-    source, routing = session_source(path, "gemm", 0)
+    assert session_source(path, "indirect", 0, "off") == (str(path), None)
+    assert session_source(path, "gemm", 10_000, "off") == (str(path), int8_kernels.Routing(routed=0, kept=2))
+    source, routing = session_source(path, "gemm", 0, "off")
     assert isinstance(source, bytes) and routing.routed == 2
+
+
+def dequantized_weights(model):
+    """Each convolution weight's float values, as its DequantizeLinear makes them."""
+    initializers = {i.name: numpy_helper.to_array(i) for i in model.graph.initializer}
+    weights = {}
+    for node in model.graph.node:
+        if node.op_type == "DequantizeLinear" and node.input[0] in initializers and initializers[node.input[0]].ndim == 4:
+            q, scale, zero = (initializers[name] for name in node.input)
+            weights[node.input[0]] = (q.astype(np.float64) - zero.reshape(-1, 1, 1, 1)) * scale.reshape(-1, 1, 1, 1)
+    return weights
+
+
+def test_only_a_convolution_with_an_offset_input_gets_uint8_weights_of_the_same_values(tmp_path):
+    path = int8_convs(tmp_path / "convs.onnx", np.random.default_rng(3))
+    before = onnx.load(str(path))
+    model = onnx.load(str(path))
+    # the first convolution reads x (zero-centred: uint8 zero point near 128), the second a Relu (zero point 0)
+    assert route_offset_inputs_to_u8u8(model) == 1
+    types = {name: array.dtype for name, array in
+             ((i.name, numpy_helper.to_array(i)) for i in model.graph.initializer) if array.ndim == 4}
+    assert sorted(types.values(), key=str) == [np.dtype(np.int8), np.dtype(np.uint8)]
+    for name, values in dequantized_weights(before).items():
+        np.testing.assert_array_equal(dequantized_weights(model)[name], values)
+    assert route_offset_inputs_to_u8u8(model) == 0  # nothing left to move
+
+
+def saturating_conv(path, rng):
+    """One int8 convolution on a zero-centred input whose uint8 values and int8 weights are both large:
+    on a CPU without VNNI, onnxruntime's uint8 x int8 pair sums pass int16's 32767 here."""
+    w = numpy_helper.from_array(rng.uniform(0.5, 1.0, size=(16, 8, 3, 3)).astype(np.float32), "w")
+    graph = helper.make_graph([helper.make_node("Conv", ["x", "w"], ["y"], pads=[1, 1, 1, 1])], "conv",
+                              [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 8, 12, 12])],
+                              [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 16, 12, 12])], [w])
+    return quantized(graph, path, rng, (1, 8, 12, 12), low=-1)
+
+
+def test_the_guarded_graph_computes_its_qdq_arithmetic_where_the_int8_kernel_saturates(tmp_path):
+    path = saturating_conv(tmp_path / "conv.onnx", np.random.default_rng(4))
+    x = np.random.default_rng(5).uniform(0.6, 1.0, size=(1, 8, 12, 12)).astype(np.float32)  # uint8 values 204-255
+    plain = ort.SessionOptions()
+    plain.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL  # DQ -> float Conv -> Q
+    reference = ort.InferenceSession(str(path), plain, providers=["CPUExecutionProvider"]).run(None, {"x": x})[0]
+    source, routing = session_source(path, "indirect", 0, "on")
+    assert isinstance(source, bytes) and routing == int8_kernels.Routing(routed=0, kept=0, exact=1)
+    guarded, unguarded = run(source, x), run(str(path), x)
+    step = np.abs(reference).max() / 255  # about one step of the output's uint8 grid
+    assert np.abs(guarded - reference).max() <= 1.01 * step
+    if not int8_kernels.u8s8_is_exact():  # this CPU's own kernel: the saturation the guard is for
+        assert np.abs(unguarded - reference).max() > 4 * step
+
+
+def test_the_saturation_guard_is_on_where_the_cpu_lacks_vnni_and_amx():
+    avx2 = "processor\t: 0\nflags\t\t: fpu sse avx2 fma\n"
+    assert guards_saturation("auto", avx2) and not guards_saturation("auto", VNNI_CPUINFO)
+    assert not guards_saturation("auto", AMX_CPUINFO)
+    assert guards_saturation("on", VNNI_CPUINFO) and not guards_saturation("off", avx2)
+    with pytest.raises(ValueError, match="int8_saturation_guard must be one of auto, on, off"):
+        guards_saturation("yes")
