@@ -6,8 +6,8 @@ Profiles the bundle's encoder graph (its views: the step's image work) with onnx
 profiler, as the runtime opens it (session options, the int8 kernel routing), and sums the node
 times by operator and by node. The floor is the graph's int8 multiply-accumulates (every
 convolution whose weights are int8, at the bundle's image size and view count) over this CPU's
-measured int8 throughput: onnxruntime's MatMulInteger (uint8 x int8, the kernel family of its
-int8 convolutions) on a large square product, timed in the same process.
+measured int8 throughput: the faster of onnxruntime's MatMulInteger (uint8 x int8) on a large
+square product and its QLinearConv on a ResNet-sized 3x3 layer, timed in the same process.
 """
 
 from __future__ import annotations
@@ -57,26 +57,50 @@ def int8_macs(path: Path, views: int, size: tuple[int, int]) -> tuple[int, int]:
     return int8, total
 
 
-def int8_throughput(side: int = 1024, runs: int = 10, threads: int = 0) -> float:
-    """Multiply-accumulates a second of onnxruntime's MatMulInteger (uint8 x int8) on this CPU."""
-    graph = helper.make_graph(
-        [helper.make_node("MatMulInteger", ["a", "b"], ["c"])], "matmul",
-        [helper.make_tensor_value_info("a", onnx.TensorProto.UINT8, [side, side])],
-        [helper.make_tensor_value_info("c", onnx.TensorProto.INT32, [side, side])],
-        [numpy_helper.from_array(np.random.default_rng(0).integers(-127, 127, (side, side), dtype=np.int8), "b")])
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
+def _timed(model, feeds: dict, macs: int, runs: int, threads: int) -> float:
+    """Multiply-accumulates a second of one onnxruntime run of ``model`` on ``feeds`` (median of ``runs``)."""
     options = ort.SessionOptions()
     if threads:
         options.intra_op_num_threads = threads
     session = ort.InferenceSession(model.SerializeToString(), options, providers=["CPUExecutionProvider"])
-    a = np.random.default_rng(1).integers(0, 255, (side, side), dtype=np.uint8)
-    session.run(None, {"a": a})
+    session.run(None, feeds)
     times = []
     for _ in range(runs):
         start = time.perf_counter()
-        session.run(None, {"a": a})
+        session.run(None, feeds)
         times.append(time.perf_counter() - start)
-    return side ** 3 / float(np.median(times))
+    return macs / float(np.median(times))
+
+
+def int8_throughputs(side: int = 1024, channels: int = 256, pixels: int = 28, runs: int = 10,
+                     threads: int = 0) -> dict[str, float]:
+    """Multiply-accumulates a second of onnxruntime's two uint8 x int8 kernel families on this CPU: a
+    square MatMulInteger (``side``) and a 3x3 QLinearConv of ``channels`` in and out on four
+    ``pixels`` x ``pixels`` maps (ResNet18's third stage). Their best is the floor's rate: which is
+    faster depends on the CPU and the shapes."""
+    rng = np.random.default_rng(0)
+    uint8, int8, scalar = onnx.TensorProto.UINT8, onnx.TensorProto.INT8, numpy_helper.from_array
+    matmul = helper.make_graph(
+        [helper.make_node("MatMulInteger", ["a", "b"], ["c"])], "matmul",
+        [helper.make_tensor_value_info("a", uint8, [side, side])],
+        [helper.make_tensor_value_info("c", onnx.TensorProto.INT32, [side, side])],
+        [scalar(rng.integers(-127, 127, (side, side), dtype=np.int8), "b")])
+    shape = [4, channels, pixels, pixels]
+    constants = [scalar(np.float32(0.02), "xs"), scalar(np.uint8(0), "xz"), scalar(np.float32(0.01), "ws"),
+                 scalar(np.int8(0), "wz"), scalar(np.float32(0.05), "ys"), scalar(np.uint8(0), "yz"),
+                 scalar(rng.integers(-127, 127, (channels, channels, 3, 3), dtype=np.int8), "w")]
+    conv = helper.make_graph(
+        [helper.make_node("QLinearConv", ["x", "xs", "xz", "w", "ws", "wz", "ys", "yz"], ["y"], pads=[1, 1, 1, 1])],
+        "conv", [helper.make_tensor_value_info("x", uint8, shape)], [helper.make_tensor_value_info("y", uint8, shape)],
+        constants)
+    opset = [helper.make_opsetid("", 18)]
+    return {
+        "MatMulInteger": _timed(helper.make_model(matmul, opset_imports=opset),
+                                {"a": rng.integers(0, 255, (side, side), dtype=np.uint8)}, side ** 3, runs, threads),
+        "QLinearConv": _timed(helper.make_model(conv, opset_imports=opset),
+                              {"x": rng.integers(0, 64, shape, dtype=np.uint8)},
+                              int(np.prod(shape)) * channels * 9, runs, threads),
+    }
 
 
 def profile(bundle: Path, steps: int, threads: int) -> dict:
@@ -124,7 +148,8 @@ def profile(bundle: Path, steps: int, threads: int) -> dict:
         by_op[op] += event["dur"] / 1e3 / steps
         by_node[event["name"][:-len("_kernel_time")]] += event["dur"] / 1e3 / steps
     int8, total = int8_macs(bundle / manifest.graphs["encoder"].file, len(manifest.views), manifest.image_size)
-    throughput = int8_throughput(threads=threads)
+    throughputs = int8_throughputs(threads=threads)
+    throughput = max(throughputs.values())
     return {
         "bundle": str(bundle), "precision": manifest.precision, "views": len(manifest.views),
         "image_size": list(manifest.image_size), "steps": steps,
@@ -132,6 +157,7 @@ def profile(bundle: Path, steps: int, threads: int) -> dict:
         "node_ms_by_op": dict(sorted(by_op.items(), key=lambda kv: -kv[1])),
         "top_nodes_ms": dict(sorted(by_node.items(), key=lambda kv: -kv[1])[:12]),
         "int8_macs": int8, "conv_macs": total, "int8_macs_per_s": throughput,
+        "int8_macs_per_s_by_kernel": throughputs,
         "floor_ms": int8 / throughput * 1e3,
     }
 
@@ -144,9 +170,13 @@ def format_profile(result: dict) -> str:
     lines += [f"  {op:<24}{ms:8.2f}" for op, ms in result["node_ms_by_op"].items()]
     lines.append("costliest nodes (ms a run):")
     lines += [f"  {node:<48}{ms:8.2f}" for node, ms in result["top_nodes_ms"].items()]
+    rates = ", ".join(f"{kernel} {rate / 1e9:.0f} G/s" for kernel, rate in result["int8_macs_per_s_by_kernel"].items())
+    ratio = result["encoder_ms_p50"] / max(result["floor_ms"], 1e-9)
+    where = f"{ratio:.1f}x the floor" if ratio >= 1 else \
+        f"below it ({ratio:.2f}x): the step's convolutions run faster than these measures of the CPU's rate"
     lines.append(f"int8 multiply-accumulates a step: {result['int8_macs'] / 1e9:.2f} G of {result['conv_macs'] / 1e9:.2f} G "
-                 f"in convolutions; this CPU's MatMulInteger: {result['int8_macs_per_s'] / 1e9:.0f} G/s; floor "
-                 f"{result['floor_ms']:.1f} ms ({result['encoder_ms_p50'] / max(result['floor_ms'], 1e-9):.1f}x above it)")
+                 f"in convolutions; this CPU's uint8 x int8 kernels: {rates}; floor at the best "
+                 f"{result['floor_ms']:.1f} ms; the encoder runs at {where}")
     return "\n".join(lines)
 
 

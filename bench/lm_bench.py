@@ -5,8 +5,9 @@
 (a) the thesis authors' way: torch eager, goal views re-encoded every step, frames resized to
     640x480 and then the encoder's own transform (resize to 256/224 of the input, centre crop);
 (b) torch eager with the goal encoded once (the reference the bundles must act like);
-(c) the bundle in fp32 and (d) in int8 (static QDQ calibrated on half the frames, timed and
-    checked on the other half), with onnxruntime, as ``lm-run`` steps it (preprocessing included):
+(c) the bundle in fp32 and (d) in int8 (static QDQ calibrated on half the frame sets, timed and
+    checked on the other half; rendered, the calibrating half is of a training world, map1, and the
+    stepped half of ``--world``), with onnxruntime, as ``lm-run`` steps it (preprocessing included):
     its step graph with the goal state, and as (c2) and (d2) its encoder and head graphs in turn;
     (d3) the int8 bundle without its fp32 fallback for near ties (the share of samples it took is noted).
 Each at every input size. Where onnxruntime has the CUDA or TensorRT provider, (c) and (d) run on
@@ -56,7 +57,7 @@ class Row:
 
 
 def approach_poses(starts: list, goal: tuple[float, float, float], count: int) -> list[tuple[float, float, float]]:
-    """``count`` robot poses: the balanced test starts, then poses on the way from them to the goal.
+    """``count`` robot poses: the balanced starts, then poses on the way from them to the goal.
 
     A closed-loop episode spends most of its steps between its start and the goal, so where more
     frame sets are asked for than there are starts, the rest lie on the straight line from a start
@@ -78,7 +79,8 @@ def approach_poses(starts: list, goal: tuple[float, float, float], count: int) -
 
 
 def render_samples(world_name: str, count: int, views: tuple[str, ...]) -> tuple[list, str]:
-    """Camera-sized frames of the mock world at its test starts and on the way to the goal, with the goal's views."""
+    """Camera-sized frames of the mock world at its own grid's starts (MAP 1: train, the others: test)
+    and on the way to the goal, with the goal's views."""
     from sim.scene import SceneRenderer
     from sim.world import load_world
 
@@ -88,12 +90,38 @@ def render_samples(world_name: str, count: int, views: tuple[str, ...]) -> tuple
     try:
         goal_pose = world.goal_pose(renderer.body_pose(world.target_body))
         goal = renderer.render(*goal_pose)
-        starts = world.starts(goal_pose, "test")
+        starts, grid = world.starts(goal_pose), world.starts_grid
         poses = approach_poses(starts, goal_pose, count)
-        where = "test starts" if len(poses) <= len(starts) else f"{len(starts)} test starts and on the way to the goal"
+        where = f"{grid} starts" if len(poses) <= len(starts) else f"{len(starts)} {grid} starts and on the way to the goal"
         return [(renderer.render(*pose), goal) for pose in poses], f"{len(poses)} renders of {world.name} ({where})"
     finally:
         renderer.close()
+
+
+def bench_frames(frames: str | None, world: str, calibration_world: str, count: int,
+                 views: tuple[str, ...]) -> tuple[list, list, str]:
+    """(calibration, stepped, where they came from). A recording's or folder's frame sets alternate
+    between the two; renders come from two worlds: int8 calibrates on ``calibration_world``, a
+    training world, and is stepped on ``world``, so no activation statistics come from a world held
+    out for evaluation (``sim.world.EVALUATION_WORLDS``)."""
+    if frames:
+        from export.calibration import load_samples
+
+        loaded, source = load_samples(frames, views, count)
+        return loaded[0::2], loaded[1::2], source
+    calibration, calibrated_on = calibration_renders(calibration_world, (count + 1) // 2, views)
+    stepped, stepped_on = render_samples(world, count // 2, views)
+    return calibration, stepped, f"{calibrated_on} to calibrate, {stepped_on} to step"
+
+
+def calibration_renders(world_name: str, count: int, views: tuple[str, ...]) -> tuple[list, str]:
+    """``render_samples`` of a training world; an evaluation world is refused (held out from statistics)."""
+    from sim.world import EVALUATION_WORLDS, load_world
+
+    if load_world(world_name).path.stem in EVALUATION_WORLDS:
+        raise UserError(f"--calibration-world {world_name} is an evaluation world, held out from calibration "
+                        "statistics: calibrate on map1 (the default) or give --frames of your own robot")
+    return render_samples(world_name, count, views)
 
 
 def authors_views(images: dict[str, np.ndarray], views: tuple[str, ...], side: int):
@@ -356,11 +384,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("checkpoint", nargs="?", help="a lastmeter checkpoint (default: the built-in random ResNet18-uni)")
     parser.add_argument("--sizes", default="224,448", help="input sizes of the bundles, comma-separated (default 224,448)")
     parser.add_argument("--frames", metavar="DATA",
-                        help="recorded episodes or a folder of images (default: renders of --world at its test starts)")
-    parser.add_argument("--world", default="map2", help="world rendered when no --frames are given (default map2)")
+                        help="recorded episodes or a folder of images (default: renders of --calibration-world to "
+                             "calibrate and of --world to step)")
+    parser.add_argument("--world", default="map2", help="world rendered and stepped when no --frames are given "
+                                                        "(default map2)")
+    parser.add_argument("--calibration-world", default="map1",
+                        help="training world rendered to calibrate int8 when no --frames are given (default map1; "
+                             "an evaluation world is refused)")
     parser.add_argument("--samples", type=int, default=64,
-                        help="frame sets: half calibrate int8, half are stepped (default 64); beyond the world's "
-                             "test starts, poses on the way to the goal")
+                        help="frame sets: half calibrate int8, half are stepped (default 64); beyond a world's "
+                             "starts, poses on the way to the goal")
     parser.add_argument("--calibration-method", choices=CALIBRATION_METHODS, default="minmax",
                         help="the int8 bundle's activation calibration (lm-export's quantization.method; default minmax)")
     parser.add_argument("--finetune-epochs", type=int, default=QuantizationConfig().finetune_epochs, metavar="N",
@@ -420,16 +453,10 @@ def run(args: argparse.Namespace) -> int:
     from policy import PolicyConfig
 
     views = tuple(PolicyConfig().views)
-    if args.frames:
-        from export.calibration import load_samples
-
-        frames, source = load_samples(args.frames, views, args.samples)
-    else:
-        frames, source = render_samples(args.world, args.samples, views)
-    if len(frames) < 4:
-        raise UserError(f"{source} gave {len(frames)} sample(s): lm-bench needs 4 at least")
-    calibration, samples = frames[0::2], frames[1::2]
-    say(f"{len(frames)} frame sets from {source}: {len(calibration)} calibrate int8, {len(samples)} are stepped")
+    calibration, samples, source = bench_frames(args.frames, args.world, args.calibration_world, args.samples, views)
+    if len(calibration) + len(samples) < 4:
+        raise UserError(f"{source} gave {len(calibration) + len(samples)} sample(s): lm-bench needs 4 at least")
+    say(f"{source}: {len(calibration)} frame sets calibrate int8, {len(samples)} are stepped")
     rows, checks = [], {}
     with tempfile.TemporaryDirectory(prefix="lm-bench-") as tmp:
         work = Path(args.work) if args.work else Path(tmp)

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from bench.int8_profile import format_profile, int8_macs, int8_throughput, main
+from bench.int8_profile import format_profile, int8_macs, int8_throughputs, main
 from tests.conftest import tiny_policy
 
 
@@ -42,7 +42,8 @@ def test_the_floor_counts_the_encoders_convolutions_as_torch_does(tmp_path, imag
     qdq = tmp_path / "encoder.int8.onnx"
     quantize_static_encoder(graphs["encoder"], qdq, load_frames(images_dir, VIEWS, size, limit=8), "minmax", 8)
     assert int8_macs(qdq, 4, size) == (expected, expected)
-    assert int8_throughput(side=128, runs=2) > 1e6
+    rates = int8_throughputs(side=128, channels=16, pixels=8, runs=2)
+    assert sorted(rates) == ["MatMulInteger", "QLinearConv"] and min(rates.values()) > 1e6
 
 
 @pytest.mark.slow  # exports an int8 bundle and profiles it

@@ -3,6 +3,7 @@
 import json
 import re
 
+import numpy as np
 import pytest
 
 from bench.lm_bench import agreement, authors_views, main, time_interleaved
@@ -104,3 +105,31 @@ def test_more_frame_sets_than_test_starts_lie_on_the_way_to_the_goal():
         whole = math.dist((sx, sy), goal[:2])
         assert math.isclose(math.dist((sx, sy), (x, y)) + math.dist((x, y), goal[:2]), whole, abs_tol=1e-9)
         assert 0 < math.dist((x, y), goal[:2]) < whole
+
+
+def test_rendered_int8_calibrates_on_a_training_world_and_steps_the_asked_one():
+    from bench.lm_bench import bench_frames
+
+    views = ("front", "left", "right", "back")
+    calibration, stepped, source = bench_frames(None, "map2", "map1", 5, views)
+    assert (len(calibration), len(stepped)) == (3, 2)
+    # MAP 2 is MAP 1's room at the test grid's starts: MAP 1's frames come from its training grid
+    assert source == "3 renders of MAP 1 (train starts) to calibrate, 2 renders of MAP 2 (test starts) to step"
+    assert not any(np.array_equal(c[0][view], s[0][view]) for c in calibration for s in stepped for view in views)
+
+
+def test_an_evaluation_world_is_refused_for_calibration_before_any_work(capsys):
+    code = main(["--calibration-world", "map3"])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert "--calibration-world map3 is an evaluation world, held out from calibration statistics" in err
+
+
+def test_the_fallback_margin_sweep_calibrates_on_map1_and_steps_map2(capsys, resnet_checkpoint):
+    from bench.fallback_margin import main as sweep
+
+    sweep([str(resnet_checkpoint), "--samples", "4", "--calibrate-every", "2", "--margins", "0.1,0.3"])
+    out = capsys.readouterr().out
+    assert "2 stepped samples of 2 renders of MAP 2 (test starts)" in out
+    assert "calibrated on 2 of 2 renders of MAP 1 (train starts)" in out
+    assert re.search(r"^fallback_margin 0\.1: all-three agreement \d+\.\d%, fp32 steps \d+\.\d%$", out, re.M)
