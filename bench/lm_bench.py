@@ -263,7 +263,8 @@ def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: 
                                                                              max_fallback_rate=1.0, min_speedup=0.0,
                                                                              method=args.calibration_method,
                                                                              finetune_epochs=args.finetune_epochs,
-                                                                             fp32_layers=args.fp32_layers))
+                                                                             fp32_layers=args.fp32_layers,
+                                                                             fallback_margin=args.fallback_margin))
     int8_dir, int8_error = work / f"int8-{side}", ""
     calibration_frames = prepare(calibration, views, (side, side), "calibration half")
     try:
@@ -403,6 +404,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--fp32-layers", type=int, default=QuantizationConfig().fp32_layers, metavar="N",
                         help="keep the int8 bundle's N most sensitive convolutions in fp32 (lm-export's "
                              f"quantization.fp32_layers; default {QuantizationConfig().fp32_layers})")
+    parser.add_argument("--fallback-margin", type=float, default=QuantizationConfig().fallback_margin, metavar="M",
+                        help="the int8 bundle steps fp32 where a head's two best logits are closer than M (lm-export's "
+                             f"quantization.fallback_margin; 0 = int8 alone; default {QuantizationConfig().fallback_margin})")
     parser.add_argument("--steps", type=int, default=20, help="timed steps per way, after the warm-up (default 20)")
     parser.add_argument("--warmup", type=int, default=3, help="untimed steps first (default 3)")
     parser.add_argument("--rounds", type=int, default=4,
@@ -437,6 +441,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--finetune-epochs {args.finetune_epochs}: 0 (weights as rounded) or more")
     if args.fp32_layers < 0:
         raise UserError(f"--fp32-layers {args.fp32_layers}: 0 (every convolution in int8) or more")
+    if not 0 <= args.fallback_margin < float("inf"):
+        raise UserError(f"--fallback-margin {args.fallback_margin}: 0 (int8 alone) or a positive logit margin such as 0.1")
     say = (lambda text: None) if args.quiet else (lambda text: print(f"lm-bench: {text}", file=sys.stderr, flush=True))
     import onnxruntime
     import torch

@@ -211,6 +211,8 @@ class PrecisionReport:
         hints = ["export fp32 (drop --precision)",
                  "calibrate on frames closer to the robot's or try --set quantization.method=entropy"]
         if self._falls_back_too_often():
+            hints.append(f"lower --set quantization.fallback_margin (now {self.fallback_margin:g}; fewer steps in fp32, "
+                         "fewer near ties kept)")
             hints.append("or accept the fallback's share knowingly with --set quantization.max_fallback_rate=X")
         else:
             hints.append("or accept the disagreement knowingly with --set quantization.min_action_agreement=X "

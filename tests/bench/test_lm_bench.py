@@ -13,7 +13,7 @@ from bench.lm_bench import agreement, authors_views, main, time_interleaved
 def test_lm_bench_times_and_compares_the_four_ways(capsys, resnet_checkpoint, images_dir, tmp_path):
     out_json = tmp_path / "bench.json"
     code = main([str(resnet_checkpoint), "--sizes", "64", "--frames", str(images_dir), "--samples", "8",
-                 "--steps", "20", "--json", str(out_json), "-q"])
+                 "--steps", "20", "--fallback-margin", "0.5", "--json", str(out_json), "-q"])
     captured = capsys.readouterr()
     assert code == 0, captured.err
     result = json.loads(out_json.read_text())
@@ -22,6 +22,7 @@ def test_lm_bench_times_and_compares_the_four_ways(capsys, resnet_checkpoint, im
     assert "step + goal graphs" in rows["d"]["name"] and rows["d2"]["name"].endswith("encoder + head")
     assert rows["d3"]["name"].endswith("no fp32 fallback") and rows["d3"]["fallback_rate"] is None
     assert 0 <= rows["d"]["fallback_rate"] <= 1 and "fp32 fallback on" in rows["d"]["note"]
+    assert "(margin 0.5)" in rows["d"]["note"]  # the bundle was exported with the asked margin
     if rows["d"]["fallback_rate"] == 0:  # no near tie among the samples: int8 alone is the same bundle
         assert rows["d3"]["agreement_with_b"] == rows["d"]["agreement_with_b"]
     assert rows["a"]["speedup_vs_a"] == 1.0
@@ -51,6 +52,13 @@ def test_a_negative_fine_tuning_is_refused_before_any_work(capsys):
     code = main(["--finetune-epochs", "-1"])
     err = capsys.readouterr().err
     assert code == 2 and "--finetune-epochs -1: 0 (weights as rounded) or more" in err and "Traceback" not in err
+
+
+def test_a_negative_fallback_margin_is_refused_before_any_work(capsys):
+    code = main(["--fallback-margin", "-0.1"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--fallback-margin -0.1: 0 (int8 alone) or a positive logit margin" in err
+    assert "Traceback" not in err
 
 
 def test_the_ways_are_timed_in_alternating_rounds_so_a_slowdown_hits_them_alike(capsys):

@@ -151,6 +151,7 @@ def test_an_untrained_policys_int8_bundle_is_refused_for_falling_back_on_most_st
                            "--calibration", images_dir, "-q", "--set", "quantization.finetune_epochs=0")
     assert_one_line_error(code, err, "the fp32 fallback ran on ")
     assert "above quantization.max_fallback_rate 10%" in err and "--set quantization.max_fallback_rate=X" in err
+    assert "lower --set quantization.fallback_margin (now 0.3;" in err  # the other way: fewer steps in fp32
     assert not list(tmp_path.iterdir()), "nothing is written"
 
 
