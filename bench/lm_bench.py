@@ -381,6 +381,7 @@ def format_table(rows: list[Row]) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    quantization = QuantizationConfig()  # lm-export's defaults, which the int8 options start from
     parser = argparse.ArgumentParser(prog="lm-bench", description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint", nargs="?", help="a lastmeter checkpoint (default: the built-in random ResNet18-uni)")
     parser.add_argument("--sizes", default="224,448", help="input sizes of the bundles, comma-separated (default 224,448)")
@@ -397,16 +398,16 @@ def build_parser() -> argparse.ArgumentParser:
                              "starts, poses on the way to the goal")
     parser.add_argument("--calibration-method", choices=CALIBRATION_METHODS, default="minmax",
                         help="the int8 bundle's activation calibration (lm-export's quantization.method; default minmax)")
-    parser.add_argument("--finetune-epochs", type=int, default=QuantizationConfig().finetune_epochs, metavar="N",
+    parser.add_argument("--finetune-epochs", type=int, default=quantization.finetune_epochs, metavar="N",
                         help="the int8 weights' fine-tuning (lm-export's quantization.finetune_epochs; 0 = as "
                              f"rounded, for a head trained with lm-train --int8-noise; default "
-                             f"{QuantizationConfig().finetune_epochs})")
-    parser.add_argument("--fp32-layers", type=int, default=QuantizationConfig().fp32_layers, metavar="N",
+                             f"{quantization.finetune_epochs})")
+    parser.add_argument("--fp32-layers", type=int, default=quantization.fp32_layers, metavar="N",
                         help="keep the int8 bundle's N most sensitive convolutions in fp32 (lm-export's "
-                             f"quantization.fp32_layers; default {QuantizationConfig().fp32_layers})")
-    parser.add_argument("--fallback-margin", type=float, default=QuantizationConfig().fallback_margin, metavar="M",
+                             f"quantization.fp32_layers; default {quantization.fp32_layers})")
+    parser.add_argument("--fallback-margin", type=float, default=quantization.fallback_margin, metavar="M",
                         help="the int8 bundle steps fp32 where a head's two best logits are closer than M (lm-export's "
-                             f"quantization.fallback_margin; 0 = int8 alone; default {QuantizationConfig().fallback_margin})")
+                             f"quantization.fallback_margin; 0 = int8 alone; default {quantization.fallback_margin})")
     parser.add_argument("--steps", type=int, default=20, help="timed steps per way, after the warm-up (default 20)")
     parser.add_argument("--warmup", type=int, default=3, help="untimed steps first (default 3)")
     parser.add_argument("--rounds", type=int, default=4,
