@@ -33,7 +33,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from export.settings import CALIBRATION_METHODS, QuantizationConfig
+from export.settings import CALIBRATION_METHODS, WEIGHT_ROUNDINGS, QuantizationConfig
 from configs.errors import UserError, run_reporting_errors
 
 AUTHORS_FRAME = (480, 640)  # height, width: the authors resize every camera frame to 640x480
@@ -263,6 +263,7 @@ def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: 
                                                                              max_fallback_rate=1.0, min_speedup=0.0,
                                                                              method=args.calibration_method,
                                                                              finetune_epochs=args.finetune_epochs,
+                                                                             weight_rounding=args.weight_rounding,
                                                                              fp32_layers=args.fp32_layers,
                                                                              fallback_margin=args.fallback_margin))
     int8_dir, int8_error = work / f"int8-{side}", ""
@@ -402,6 +403,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="the int8 weights' fine-tuning (lm-export's quantization.finetune_epochs; 0 = as "
                              f"rounded, for a head trained with lm-train --int8-noise; default "
                              f"{quantization.finetune_epochs})")
+    parser.add_argument("--weight-rounding", choices=WEIGHT_ROUNDINGS, default=quantization.weight_rounding,
+                        help="how the int8 weights are rounded: nearest, or learned per convolution on the "
+                             f"calibration images (lm-export's quantization.weight_rounding; default "
+                             f"{quantization.weight_rounding})")
     parser.add_argument("--fp32-layers", type=int, default=quantization.fp32_layers, metavar="N",
                         help="keep the int8 bundle's N most sensitive convolutions in fp32 (lm-export's "
                              f"quantization.fp32_layers; default {quantization.fp32_layers})")

@@ -52,6 +52,19 @@ quantization:
   finetune_batch: 2
   finetune_token_weight: 0.1
   finetune_seed: 0
+  # Static int8 (ResNet18): how each weight is rounded to its channel's int8 grid. nearest: as
+  # onnxruntime does. learned: per convolution, in graph order, the up/down choice of every weight
+  # that best reproduces that convolution's fp32 output on rounding_images calibration images (its
+  # input the int8 graph's own; AdaRound-like: rounding_iterations Adam steps of rounding_batch
+  # images at rounding_lr, seeded by rounding_seed; after any fine-tuning). Scales, biases and
+  # activation ranges stay as calibrated, so the speed does not change; a convolution whose learned
+  # rounding does not beat the nearest one on those images keeps the nearest. Needs torch.
+  weight_rounding: nearest
+  rounding_images: 64
+  rounding_iterations: 400
+  rounding_batch: 4
+  rounding_lr: 0.01
+  rounding_seed: 0
   # Static int8 (ResNet18): keep this many convolutions in fp32, those whose int8 alone costs the
   # most agreement with fp32 (each measured alone through the fp32 head on up to
   # sensitivity_samples calibration samples, never the held-out ones); the manifest lists them

@@ -1,7 +1,9 @@
 """int8 and fp16 encoders (and optionally heads), and the checks that decide whether they ship.
 
 - CNN encoders (ResNet18): static QDQ, per-channel int8 weights, activations calibrated on real
-  frames, then the int8 weights fine-tuned on the calibration frames (``export.finetune``).
+  frames, then the int8 weights fine-tuned on the calibration frames (``export.finetune``) and,
+  with ``quantization.weight_rounding=learned``, each weight's rounding chosen per convolution
+  (``export.rounding``).
   Dynamic int8 would turn every convolution into ConvInteger, which is 4-12x slower than fp32 on
   x86 CPUs.
 - Transformer encoders (DINOv2): dynamic int8 of the MatMul/Gemm weights (activations quantized
@@ -392,11 +394,17 @@ def lower_precision(precision: str, encoder_name: str, graphs: dict[str, Path], 
         method = f"static QDQ per-channel ({settings.method} calibration)"
         images = quantize_static_encoder(encoder32, out["encoder"], calibration, settings.method, settings.batch,
                                          settings.percentile, settings.chunk_images)
-        if settings.finetune_epochs and policy is not None:
+        if settings.finetune_epochs and policy is not None:  # and then, where asked, the rounding learned
             from export.finetune import finetune_int8_encoder
 
             finetune = finetune_int8_encoder(out["encoder"], encoder32, policy, calibration, settings).summary()
             method += ", weights fine-tuned"
+        elif settings.weight_rounding == "learned":
+            from export.rounding import round_int8_encoder
+
+            finetune = round_int8_encoder(out["encoder"], encoder32, calibration.images(), settings).summary()
+        if settings.weight_rounding == "learned":
+            method += ", rounding learned"
     elif encoder_name in DYNAMIC_ENCODERS:
         method = "dynamic int8 (MatMul/Gemm)"
         quantize_dynamic_matmuls(encoder32, out["encoder"])

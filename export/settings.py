@@ -48,6 +48,7 @@ STATIC_ENCODERS = ("resnet18",)
 DYNAMIC_ENCODERS = ("dinov2-s",)
 #: Static QDQ activation calibrations (quantization.method, lm-bench --calibration-method).
 CALIBRATION_METHODS = ("minmax", "entropy", "percentile")
+WEIGHT_ROUNDINGS = ("nearest", "learned")
 
 
 @dataclass(frozen=True)
@@ -76,6 +77,16 @@ class QuantizationConfig:
     finetune_batch: int = 2
     finetune_token_weight: float = 0.1
     finetune_seed: int = 0
+    # Static int8 (ResNet18): how each weight goes to its channel's int8 grid: "nearest" (as
+    # onnxruntime rounds) or "learned" (per convolution, the up/down choices that best reproduce its
+    # fp32 output on rounding_images calibration images: rounding_iterations Adam steps of
+    # rounding_batch images at rounding_lr, seeded by rounding_seed; after any fine-tuning).
+    weight_rounding: str = "nearest"
+    rounding_images: int = 64
+    rounding_iterations: int = 400
+    rounding_batch: int = 4
+    rounding_lr: float = 0.01
+    rounding_seed: int = 0
     # int8: also ship the fp32 encoder, and step it instead wherever the int8 step's decision is a
     # near tie: one of its heads' two best logits are closer than this (0 = int8 alone, no fp32
     # graphs). The checks judge the bundle as it steps, and report how often it fell back.
@@ -113,6 +124,12 @@ class QuantizationConfig:
                              f"sensitivity_samples >= 1 (not {self.sensitivity_samples})")
         if self.fallback_margin < 0:
             raise ValueError(f"quantization.fallback_margin must be >= 0 (0 = no fp32 fallback), not {self.fallback_margin}")
+        if self.weight_rounding not in WEIGHT_ROUNDINGS:
+            raise ValueError(f"quantization.weight_rounding must be nearest or learned, not {self.weight_rounding!r}")
+        if min(self.rounding_images, self.rounding_iterations, self.rounding_batch) < 1 or not 0 < self.rounding_lr < 1:
+            raise ValueError(f"quantization.rounding_images, rounding_iterations and rounding_batch must be >= 1 and "
+                             f"rounding_lr in (0, 1), not {self.rounding_images}, {self.rounding_iterations}, "
+                             f"{self.rounding_batch} and {self.rounding_lr}")
         if self.finetune_epochs < 0 or self.finetune_batch < 1:
             raise ValueError("quantization.finetune_epochs must be >= 0 and finetune_batch >= 1")
         if not 0 < self.finetune_lr < 1e-3 or self.finetune_token_weight < 0:

@@ -201,8 +201,8 @@ def resnet_checkpoint(tmp_path_factory):
 # runs everything. Slow: whole processes end to end, training, the fake Spot, and the tests that
 # export large graphs, known by their directory, file or fixtures (a few more carry the mark).
 SLOW_DIRECTORIES = ("e2e", "training", "spot")
-SLOW_FILES = {"export/test_precision.py", "export/test_finetune.py", "export/test_sam2.py", "export/test_detector.py",
-              "export/test_owlv2.py"}
+SLOW_FILES = {"export/test_precision.py", "export/test_finetune.py", "export/test_rounding.py", "export/test_sam2.py",
+              "export/test_detector.py", "export/test_owlv2.py"}
 SLOW_FIXTURES = {"tiny_gsam2_bundle", "tiny_owlv2_bundle", "tiny_owlv2_dir"}
 
 

@@ -141,3 +141,10 @@ def test_the_fallback_margin_sweep_calibrates_on_map1_and_steps_map2(capsys, res
     assert "2 stepped samples of 2 renders of MAP 2 (test starts)" in out
     assert "calibrated on 2 of 2 renders of MAP 1 (train starts)" in out
     assert re.search(r"^fallback_margin 0\.1: all-three agreement \d+\.\d%, fp32 steps \d+\.\d%$", out, re.M)
+
+
+def test_an_unknown_weight_rounding_is_refused_before_any_work(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["--weight-rounding", "stochastic"])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and "--weight-rounding: invalid choice: 'stochastic'" in err and "Traceback" not in err

@@ -11,8 +11,9 @@ import torch
 from onnx import numpy_helper
 
 from export.calibration import load_frames
-from export.finetune import QDQMirror, finetune_int8_encoder
+from export.finetune import finetune_int8_encoder
 from export.graphs import export_encoder
+from export.qdq_mirror import QDQMirror
 from export.quantize import quantize_static_encoder
 from export.sessions import check_session
 from export.settings import QuantizationConfig
