@@ -407,6 +407,8 @@ def lower_precision(precision: str, encoder_name: str, graphs: dict[str, Path], 
             method += ", rounding learned"
     elif encoder_name in DYNAMIC_ENCODERS:
         method = "dynamic int8 (MatMul/Gemm)"
+        if settings.weight_rounding == "learned":  # nothing to learn: dynamic int8 has no calibrated graph
+            method += ", weights rounded to nearest (weight_rounding=learned is for static int8)"
         quantize_dynamic_matmuls(encoder32, out["encoder"])
     else:
         raise UserError(f"--precision int8 quantizes the ResNet18 and DINOv2 encoders; a {encoder_name} bundle "

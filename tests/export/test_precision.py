@@ -267,9 +267,11 @@ def test_dinov2_gets_dynamic_int8_and_the_head_int8_only_if_it_passes(tmp_path, 
     policy = tiny_policy("dinov2-s", seed=1)
     graphs = exported_graphs(policy, tmp_path)
     frames = load_frames(images_dir, VIEWS, policy.config.image_size, limit=12)
-    settings = QuantizationConfig(head=True, latency_runs=2, max_fallback_rate=1.0, min_speedup=0.0)
+    settings = QuantizationConfig(head=True, latency_runs=2, max_fallback_rate=1.0, min_speedup=0.0,
+                                  weight_rounding="learned")
     lowered, report = lower_precision("int8", "dinov2-s", graphs, policy.config.token_shape, frames, settings)
     assert report.encoder_method.startswith("dynamic int8")
+    assert "weight_rounding=learned is for static int8" in report.encoder_method, "says that it did not apply"
     ops = {node.op_type for node in onnx.load(str(lowered["encoder"])).graph.node}
     assert "MatMulInteger" in ops and "ConvInteger" not in ops, "convolutions stay fp32"
     assert report.min_feature_cosine > 0.9
