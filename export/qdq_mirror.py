@@ -40,6 +40,13 @@ def weight_scales(weight: torch.Tensor) -> torch.Tensor:
     return (weight.detach().abs().flatten(1).amax(1) / 127).clamp_min(1e-12)
 
 
+def nearest_int8(weight: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``weight`` rounded to the nearest step of its channel's int8 grid, as onnxruntime rounds it:
+    (the integers, the per-channel scales shaped to broadcast against ``weight``)."""
+    scales = weight_scales(weight).view(-1, *[1] * (weight.dim() - 1))
+    return torch.round(weight.detach() / scales).clamp(-128, 127), scales
+
+
 class QDQMirror(nn.Module):
     """A static-QDQ encoder graph run in torch, its convolution weights and biases trainable.
 
@@ -113,7 +120,7 @@ class QDQMirror(nn.Module):
             low, high = self.quantized_range(node)
             if quantize:
                 return torch.fake_quantize_per_tensor_affine(ins[0], scale, zero, low, high)
-            return ins[0].clamp_min(0) if zero == low else ins[0]  # only the clipping a fused ReLU does
+            return ins[0].clamp_min(0) if self.fuses_relu(node) else ins[0]  # only the clipping a fused ReLU does
         if op == "DequantizeLinear":
             # A weight or bias: the Conv takes its trainable float copy.
             return ins[0] if node.input[0] in values else None
@@ -130,6 +137,10 @@ class QDQMirror(nn.Module):
         return F.max_pool2d(ins[0], attrs["kernel_shape"], attrs.get("strides"),
                             _symmetric_pads(node, list(attrs.get("pads", [0, 0, 0, 0]))),
                             attrs.get("dilations", 1), bool(attrs.get("ceil_mode", 0)))
+
+    def fuses_relu(self, node: onnx.NodeProto) -> bool:
+        """Whether a QuantizeLinear's range starts at zero: onnxruntime folded a ReLU into it."""
+        return self.qparams(node)[1] == self.quantized_range(node)[0]
 
     def quantized_range(self, node: onnx.NodeProto) -> tuple[int, int]:
         """A QuantizeLinear's integer range: uint8 or int8."""
@@ -153,11 +164,9 @@ class QDQMirror(nn.Module):
         for node in self.model.graph.node:
             if node.op_type != "Conv":
                 continue
-            weight = self.weights[node.name].detach()
-            scales = weight_scales(weight)
-            quantized = (rounded or {}).get(node.name)
-            if quantized is None:
-                quantized = torch.round(weight / scales.view(-1, *[1] * (weight.dim() - 1))).clamp(-128, 127)
+            nearest, scales = nearest_int8(self.weights[node.name])
+            scales = scales.flatten()
+            quantized = (rounded or {}).get(node.name, nearest)
             weight_dq = self.producer[node.input[1]]
             put(weight_dq.input[0], quantized.numpy().astype(np.int8))
             put(weight_dq.input[1], scales.numpy().astype(np.float32))

@@ -28,7 +28,7 @@ import onnx
 import torch
 import torch.nn.functional as F
 
-from export.qdq_mirror import QDQMirror, mirror_of, weight_scales
+from export.qdq_mirror import QDQMirror, mirror_of, nearest_int8
 
 log = logging.getLogger(__name__)
 
@@ -77,33 +77,33 @@ def _relu_follows(mirror: QDQMirror, node: onnx.NodeProto, consumers: dict[str, 
     for consumer in consumers.get(node.output[0], []):
         if consumer.op_type == "Relu":
             return True
-        if consumer.op_type == "QuantizeLinear":
-            _, zero = mirror.qparams(consumer)
-            if zero == mirror.quantized_range(consumer)[0]:
-                return True
+        if consumer.op_type == "QuantizeLinear" and mirror.fuses_relu(consumer):
+            return True
     return False
 
 
 def _output_error(conv: Callable[[torch.Tensor], torch.Tensor], inputs: torch.Tensor, target: torch.Tensor,
-                  relu: bool, chunk: int = 8) -> float:
-    """The convolution's squared output error against ``target`` over every image, relative to the target's."""
+                  relu: bool, chunk: int = 8) -> tuple[float, torch.Tensor]:
+    """The convolution's squared output error against ``target`` over every image, relative to the
+    target's, and its outputs (which the graph passes on where this rounding is kept)."""
     error = norm = 0.0
+    outs = []
     with torch.no_grad():
         for i in range(0, len(inputs), chunk):
-            out, want = conv(inputs[i:i + chunk]), target[i:i + chunk]
+            out = conv(inputs[i:i + chunk])
+            outs.append(out)
+            want = target[i:i + chunk]
             if relu:
                 out, want = F.relu(out), F.relu(want)
             error += float(((out - want) ** 2).sum())
             norm += float((want ** 2).sum())
-    return (error / max(norm, 1e-30)) ** 0.5
+    return (error / max(norm, 1e-30)) ** 0.5, torch.cat(outs)
 
 
-def _learn_one(weight: torch.Tensor, conv: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+def _learn_one(weight: torch.Tensor, scales: torch.Tensor, conv: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
                inputs: torch.Tensor, target: torch.Tensor, relu: bool, settings,
                rng: np.random.Generator) -> torch.Tensor:
-    """The int8 integers of one convolution's weight, rounded as learned."""
-    shape = (-1, *[1] * (weight.dim() - 1))
-    scales = weight_scales(weight).view(shape)
+    """The int8 integers of one convolution's weight on its grid of ``scales``, rounded as learned."""
     grid = weight / scales
     floor = torch.floor(grid)
     v = torch.nn.Parameter(_initial(grid - floor))
@@ -163,19 +163,19 @@ def learn_rounding(mirror: QDQMirror, images: np.ndarray, settings,
                 out = mirror.run_node(node, attrs, quantized)
             else:
                 weight = mirror.weights[node.name].detach()
-                scales = weight_scales(weight).view(-1, *[1] * (weight.dim() - 1))
-                nearest = torch.round(weight / scales).clamp(-128, 127)
+                nearest, scales = nearest_int8(weight)
 
                 def conv(inputs: torch.Tensor, w: torch.Tensor, node=node, attrs=attrs) -> torch.Tensor:
                     return mirror.run_node(node, attrs, {node.input[0]: inputs}, weight=w)
 
                 inputs, relu = quantized[node.input[0]], _relu_follows(mirror, node, consumers)
                 with torch.enable_grad():
-                    learned = _learn_one(weight, conv, inputs, target, relu, settings, rng)
-                error_nearest, error_learned = (_output_error(lambda i, w=w: conv(i, w), inputs, target, relu)
-                                                for w in (nearest * scales, learned * scales))
+                    learned = _learn_one(weight, scales, conv, inputs, target, relu, settings, rng)
+                (error_nearest, out_nearest), (error_learned, out_learned) = (
+                    _output_error(lambda i, w=w: conv(i, w), inputs, target, relu)
+                    for w in (nearest * scales, learned * scales))
                 keep = error_learned < (1 - MIN_GAIN) * error_nearest
-                choice = learned if keep else nearest
+                choice, out = (learned, out_learned) if keep else (nearest, out_nearest)
                 rounded[node.name] = choice
                 kept += int(keep)
                 flipped += int((choice != nearest).sum())
@@ -184,7 +184,6 @@ def learn_rounding(mirror: QDQMirror, images: np.ndarray, settings,
                 after.append(error_learned if keep else error_nearest)
                 say(f"int8 rounding {len(before)}/{convolutions} {node.name}: output error {error_nearest:.4f} -> "
                     f"{error_learned:.4f}" + ("" if keep else " (kept nearest)"))
-                out = conv(inputs, choice * scales)
             for values, value in ((quantized, out), (exact, target)):
                 if value is not None:
                     values[node.output[0]] = value
