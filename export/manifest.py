@@ -22,6 +22,7 @@ import torch
 
 from export.graphs import ENCODER_INPUT, ENCODER_OUTPUT, HEAD_OUTPUT, head_inputs
 from export.parity import ParityReport
+from export.weights import store_weights_once
 from policy.config import IMAGENET_MEAN, IMAGENET_STD, PolicyConfig
 from runtime.manifest import BUNDLE_FORMAT, MANIFEST_NAME, action_table, sha256_file
 
@@ -71,7 +72,11 @@ def build_manifest(
     source: dict[str, Any] | None,
     precision: str = "fp32",
 ) -> dict[str, Any]:
+    """The manifest of the checked ``graphs`` as they will be published: their large tensors are
+    first moved into one shared weights file, each distinct tensor once (``export.weights``), so
+    the sha256s describe the files as shipped."""
     height, width = config.image_size
+    weights = store_weights_once(graphs)
     graph_specs = {}
     for role, path in graphs.items():
         inputs, outputs = io_specs(path)
@@ -99,6 +104,7 @@ def build_manifest(
         "action": action_table(),
         "opset": opset,
         "graphs": graph_specs,
+        "weights": weights.to_dict(),
         "io_names": {
             "encoder": {"input": ENCODER_INPUT, "output": ENCODER_OUTPUT},
             "head": {"inputs": list(head_inputs(config)), "output": HEAD_OUTPUT},

@@ -25,6 +25,8 @@ STEP_FILE = "step.onnx"
 # An int8 bundle's fp32 encoder (and step graph), stepped where the int8 decision is a near tie.
 FALLBACK_ENCODER_FILE = "encoder.fp32.onnx"
 FALLBACK_STEP_FILE = "step.fp32.onnx"
+# The graphs' large tensors, each distinct one stored once (ONNX external data; export/weights.py).
+WEIGHTS_FILE = "weights.bin"
 
 #: What the three heads' classes mean: class k moves by ACTION_SIGNS[k] along its axis.
 ACTION_HEADS = ("x", "y", "yaw")
@@ -160,9 +162,22 @@ def read_manifest(bundle_dir: str | Path) -> Manifest:
 
 
 def verify_bundle(bundle_dir: str | Path) -> Manifest:
-    """Read the manifest and check every graph file against its sha256."""
+    """Read the manifest and check every graph file, and the weights file the graphs share, against its sha256."""
     bundle_dir = Path(bundle_dir)
     manifest = read_manifest(bundle_dir)
+    weights = manifest.raw.get("weights")
+    if weights is not None:  # bundles before 2026-12-20 keep their weights inside each graph
+        if not isinstance(weights, dict) or weights.get("file") != WEIGHTS_FILE or "sha256" not in weights:
+            raise UserError(f"{bundle_dir}'s manifest describes its weights as {weights!r}, not as "
+                            f"{WEIGHTS_FILE} with its sha256: re-export the bundle")
+        path = bundle_dir / WEIGHTS_FILE
+        if not path.is_file():
+            raise UserError(f"bundle {bundle_dir} lacks {WEIGHTS_FILE}, the weights its graphs share: "
+                            "copy the whole bundle directory, or re-export the bundle")
+        actual = sha256_file(path)
+        if actual != weights["sha256"]:
+            raise UserError(f"{path} does not match the manifest (sha256 {actual[:12]}... != {weights['sha256'][:12]}...): "
+                            "the file was changed or damaged, re-export the bundle")
     for name, spec in manifest.graphs.items():
         relative = Path(str(spec.file))
         if relative.is_absolute() or ".." in relative.parts or not relative.parts:

@@ -109,6 +109,15 @@ def test_a_tampered_graph_is_refused(tiny_bundle, tmp_path):
     assert_refused(lm_run("--mock", "--model", copy), "sha256")
 
 
+def test_a_bundle_copied_without_its_weights_file_is_refused(tiny_bundle, tmp_path):
+    import shutil
+
+    copy = tmp_path / "b"
+    shutil.copytree(tiny_bundle, copy)
+    (copy / "weights.bin").unlink()
+    assert_refused(lm_run("--mock", "--model", copy), "lacks weights.bin")
+
+
 def test_a_manifest_from_another_format_version_is_refused(tiny_bundle, tmp_path):
     import shutil
 

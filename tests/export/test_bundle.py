@@ -56,7 +56,7 @@ def test_the_manifest_describes_the_bundle(exported):
     assert manifest["parity"]["samples"] >= 8 and manifest["parity"]["max_abs_logit_diff"] <= 1e-4
     expected_graphs = {"head"} if config.encoder == "gsam2-head" else {"encoder", "head", "goal", "step"}
     assert set(manifest["graphs"]) == expected_graphs
-    assert sorted(p.name for p in out.iterdir()) == sorted([f"{g}.onnx" for g in expected_graphs] + ["manifest.json"])
+    assert sorted(p.name for p in out.iterdir()) == sorted([f"{g}.onnx" for g in expected_graphs] + ["manifest.json", "weights.bin"])
     verify_bundle(out)  # sha256 of every graph matches
 
 
