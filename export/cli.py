@@ -152,10 +152,18 @@ def run(args: argparse.Namespace) -> int:
                     f"{config.encoder}-{config.attention} ({config.pooling} pooling) at {config.image_size[0]}x{config.image_size[1]}")
     print(
         f"wrote {out_dir} ({args.precision}): {architecture}, "
-        f"graphs {', '.join(spec['file'] for spec in manifest['graphs'].values())}, "
-        f"parity max |logit diff| {parity['max_abs_logit_diff']:.1e} on {parity['samples']} inputs"
+        f"graphs {', '.join(spec['file'] for spec in manifest['graphs'].values())}"
+        f"{weights_clause(manifest.get('weights'))}, parity max |logit diff| {parity['max_abs_logit_diff']:.1e} on {parity['samples']} inputs"
     )
     return 0
+
+
+def weights_clause(weights: dict | None) -> str:
+    """How much the shared weights file holds, beside what the graphs would have held inline."""
+    if not weights:
+        return ""
+    return (f" sharing {weights['file']} ({weights['bytes'] / 1e6:.1f} MB, "
+            f"{weights['inline_bytes'] / 1e6:.1f} MB had each graph kept its own)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -166,6 +166,8 @@ def verify_bundle(bundle_dir: str | Path) -> Manifest:
     bundle_dir = Path(bundle_dir)
     manifest = read_manifest(bundle_dir)
     weights = manifest.raw.get("weights")
+    if weights is None and (bundle_dir / WEIGHTS_FILE).exists():
+        raise UserError(f"{bundle_dir} has a {WEIGHTS_FILE} that its manifest does not describe: re-export the bundle")
     if weights is not None:  # bundles before 2026-12-20 keep their weights inside each graph
         if not isinstance(weights, dict) or weights.get("file") != WEIGHTS_FILE or "sha256" not in weights:
             raise UserError(f"{bundle_dir}'s manifest describes its weights as {weights!r}, not as "

@@ -41,6 +41,8 @@ def test_a_checkpoint_becomes_a_bundle(capsys, head_checkpoint, tmp_path):
     assert "wrote" in out and (tmp_path / "bundle" / "manifest.json").is_file()
     assert "comparing onnxruntime with PyTorch" in err  # the progress display
     manifest = json.loads((tmp_path / "bundle" / "manifest.json").read_text())
+    weights = manifest["weights"]
+    assert f"sharing weights.bin ({weights['bytes'] / 1e6:.1f} MB, {weights['inline_bytes'] / 1e6:.1f} MB had" in out
     assert manifest["source"]["sha256"]
 
 

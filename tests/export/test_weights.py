@@ -97,6 +97,16 @@ def test_a_manifest_that_names_another_weights_file_is_refused(tiny_bundle, tmp_
         verify_bundle(copy)
 
 
+def test_a_weights_file_the_manifest_does_not_describe_is_refused(tiny_bundle, tmp_path):
+    copy = tmp_path / "b"
+    shutil.copytree(tiny_bundle, copy)
+    manifest = json.loads((copy / "manifest.json").read_text())
+    del manifest["weights"]  # the graphs still read weights.bin, which nothing would check
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(UserError, match="has a weights.bin that its manifest does not describe"):
+        verify_bundle(copy)
+
+
 def matmul_graph(path, weight, bias):
     """y = x @ weight + bias, its weight stored as float_data (not raw_data), as onnx.helper writes it."""
     graph = helper.make_graph(
