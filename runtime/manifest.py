@@ -176,10 +176,7 @@ def verify_bundle(bundle_dir: str | Path) -> Manifest:
         if not path.is_file():
             raise UserError(f"bundle {bundle_dir} lacks {WEIGHTS_FILE}, the weights its graphs share: "
                             "copy the whole bundle directory, or re-export the bundle")
-        actual = sha256_file(path)
-        if actual != weights["sha256"]:
-            raise UserError(f"{path} does not match the manifest (sha256 {actual[:12]}... != {weights['sha256'][:12]}...): "
-                            "the file was changed or damaged, re-export the bundle")
+        check_sha256(path, weights["sha256"])
     for name, spec in manifest.graphs.items():
         relative = Path(str(spec.file))
         if relative.is_absolute() or ".." in relative.parts or not relative.parts:
@@ -188,10 +185,13 @@ def verify_bundle(bundle_dir: str | Path) -> Manifest:
         path = bundle_dir / relative
         if not path.is_file():
             raise UserError(f"bundle {bundle_dir} lacks its {name} graph {spec.file}: re-export the bundle")
-        actual = sha256_file(path)
-        if actual != spec.sha256:
-            raise UserError(
-                f"{path} does not match the manifest (sha256 {actual[:12]}... != {spec.sha256[:12]}...): "
-                "the file was changed or damaged, re-export the bundle"
-            )
+        check_sha256(path, spec.sha256)
     return manifest
+
+
+def check_sha256(path: Path, expected: str) -> None:
+    """One line naming the file that the manifest's sha256 does not describe."""
+    actual = sha256_file(path)
+    if actual != expected:
+        raise UserError(f"{path} does not match the manifest (sha256 {actual[:12]}... != {expected[:12]}...): "
+                        "the file was changed or damaged, re-export the bundle")
