@@ -19,7 +19,7 @@ from pathlib import Path
 import onnx
 from onnx import numpy_helper
 
-from runtime.manifest import WEIGHTS_FILE, sha256_file
+from runtime.manifest import WEIGHTS_FILE
 
 MIN_BYTES = 1024
 """Smaller tensors (shapes, scales, zero points) stay in their graph."""
@@ -35,13 +35,15 @@ class StoredWeights:
     """What ``store_weights_once`` wrote: the file, and the bytes before and after sharing."""
 
     file: Path
+    sha256: str  # of ``file``, hashed as it was written
+    bytes: int  # ``file``'s size, alignment padding included
     inline_bytes: int  # the large tensors' bytes summed over every graph, as they were inline
     stored_bytes: int  # the distinct tensors' bytes in ``file``, alignment padding excluded
     tensors: int
     distinct: int
 
     def to_dict(self) -> dict[str, object]:
-        return {"file": self.file.name, "sha256": sha256_file(self.file), "bytes": self.file.stat().st_size,
+        return {"file": self.file.name, "sha256": self.sha256, "bytes": self.bytes,
                 "inline_bytes": self.inline_bytes, "tensors": self.tensors, "distinct": self.distinct}
 
 
@@ -73,6 +75,7 @@ def store_weights_once(graphs: dict[str, Path]) -> StoredWeights:
     weights = folders.pop() / WEIGHTS_FILE
     where: dict[bytes, tuple[int, int]] = {}  # content digest -> (offset, length)
     inline = tensors = 0
+    digest = hashlib.sha256()  # of the file as written, so that it is not read back to be hashed
     with open(weights, "wb") as out:
         for path in graphs.values():
             model = onnx.load(str(path))
@@ -84,12 +87,15 @@ def store_weights_once(graphs: dict[str, Path]) -> StoredWeights:
                     continue
                 key = hashlib.sha256(data).digest()  # shape and type stay in the graph: equal bytes are shared
                 if key not in where:
-                    offset = out.tell() + -out.tell() % ALIGN
-                    out.seek(offset)
-                    out.write(data)
-                    where[key] = (offset, len(data))
+                    padding = bytes(-out.tell() % ALIGN)
+                    for chunk in (padding, data):
+                        out.write(chunk)
+                        digest.update(chunk)
+                    where[key] = (out.tell() - len(data), len(data))
                 _point_at(tensor, *where[key])
                 inline += len(data)
                 tensors += 1
             path.write_bytes(model.SerializeToString())
-    return StoredWeights(weights, inline, sum(length for _, length in where.values()), tensors, len(where))
+        size = out.tell()
+    return StoredWeights(weights, digest.hexdigest(), size, inline, sum(length for _, length in where.values()),
+                         tensors, len(where))

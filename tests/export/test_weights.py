@@ -87,22 +87,24 @@ def test_a_damaged_weights_file_is_refused(tiny_bundle, tmp_path):
         verify_bundle(copy)
 
 
+def copy_with_manifest(bundle, out, edit):
+    """A copy of ``bundle`` whose manifest ``edit`` changed in place."""
+    shutil.copytree(bundle, out)
+    manifest = json.loads((out / "manifest.json").read_text())
+    edit(manifest)
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    return out
+
+
 def test_a_manifest_that_names_another_weights_file_is_refused(tiny_bundle, tmp_path):
-    copy = tmp_path / "b"
-    shutil.copytree(tiny_bundle, copy)
-    manifest = json.loads((copy / "manifest.json").read_text())
-    manifest["weights"]["file"] = "../elsewhere.bin"
-    (copy / "manifest.json").write_text(json.dumps(manifest))
+    copy = copy_with_manifest(tiny_bundle, tmp_path / "b", lambda m: m["weights"].update(file="../elsewhere.bin"))
     with pytest.raises(UserError, match="not as weights.bin with its sha256"):
         verify_bundle(copy)
 
 
 def test_a_weights_file_the_manifest_does_not_describe_is_refused(tiny_bundle, tmp_path):
-    copy = tmp_path / "b"
-    shutil.copytree(tiny_bundle, copy)
-    manifest = json.loads((copy / "manifest.json").read_text())
-    del manifest["weights"]  # the graphs still read weights.bin, which nothing would check
-    (copy / "manifest.json").write_text(json.dumps(manifest))
+    # The graphs still read weights.bin, which nothing would check.
+    copy = copy_with_manifest(tiny_bundle, tmp_path / "b", lambda m: m.pop("weights"))
     with pytest.raises(UserError, match="has a weights.bin that its manifest does not describe"):
         verify_bundle(copy)
 
