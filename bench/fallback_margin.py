@@ -1,7 +1,7 @@
 """int8 agreement with fp32 and the share of steps that fall back to fp32, for several fallback margins.
 
     python -m bench.fallback_margin CKPT [--frames DATA] [--world map2] [--calibration-world map1] [--samples 500]
-        [--calibrate-every 5] [--method percentile] [--margins 0.1,0.2,0.3,0.5]
+        [--calibrate-every 5] [--method percentile] [--margins 0.05,0.1,0.2,0.3]
 
 Reads ``--samples`` frame sets (recorded episodes or images, as lm-export does), calibrates a
 static-int8 encoder on every ``--calibrate-every``-th one (weights as rounded) and steps the others
@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--samples", type=int, default=500)
     parser.add_argument("--calibrate-every", type=int, default=5)
     parser.add_argument("--method", default="percentile")
-    parser.add_argument("--margins", default="0.1,0.2,0.3,0.5")
+    parser.add_argument("--margins", default="0.05,0.1,0.2,0.3")
     args = parser.parse_args(argv)
 
     began = time.monotonic()

@@ -73,10 +73,11 @@ quantization:
   sensitivity_samples: 32
   # int8: the bundle also carries the fp32 encoder and steps it instead where the int8 step's
   # decision is a near tie: a head's two best logits closer than this margin. A near tie is where
-  # int8's token error flips decisions (ResNet18-uni at 224: 94.5% all-three agreement alone on
-  # 400 MAP 2 renders, 99.5% with a margin of 0.3, 16% of those steps falling back). The checks
-  # judge the bundle as it steps and report the fallback rate; 0 = int8 alone, no fp32 graphs.
-  fallback_margin: 0.3
+  # int8's token error flips decisions. On trained ResNet18-uni heads at 224 this margin sent 2-4%
+  # of MAP 2 steps to fp32 (a head trained with lm-train --int8-noise 4: 99.3% all-three agreement,
+  # 98.7% alone); at 0.3 one of them stepped fp32 on 13-19% of its frames, above max_fallback_rate.
+  # The checks judge the bundle as it steps and report the fallback rate; 0 = int8 alone.
+  fallback_margin: 0.05
   # Gates beside the agreement: lm-export refuses an int8 bundle whose fallback ran on more than
   # this share of the held-out samples (each such step costs an int8 and an fp32 step: a second
   # latency mode), or whose step, fallback included, is not min_speedup times faster than the

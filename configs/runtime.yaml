@@ -39,7 +39,8 @@ inference:
   preprocess_threads: 0
   # int8 bundles with an fp32 fallback (lm-export's quantization.fallback_margin): step the fp32
   # encoder instead where the int8 decision is a near tie, as the export's agreement check did.
-  # false: int8 alone (faster on those steps, about 5 points less agreement with fp32 at 224).
+  # false: int8 alone (faster on those steps; 0.7 to 5 points less agreement with fp32 on MAP 2 at
+  # 224, docs/int8.md).
   int8_fallback: true
 
 action:

@@ -90,7 +90,7 @@ class QuantizationConfig:
     # int8: also ship the fp32 encoder, and step it instead wherever the int8 step's decision is a
     # near tie: one of its heads' two best logits are closer than this (0 = int8 alone, no fp32
     # graphs). The checks judge the bundle as it steps, and report how often it fell back.
-    fallback_margin: float = 0.3
+    fallback_margin: float = 0.05
     # Static int8 (ResNet18): convolutions kept in fp32, the ones whose int8 alone costs the most
     # agreement with fp32 (each measured alone on up to sensitivity_samples calibration samples);
     # 0 = every convolution in int8, no sensitivity pass.

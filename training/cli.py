@@ -67,8 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
                              "keeps its decisions under an int8 encoder; default 0 (the thesis)")
     parser.add_argument("--int8-noise", type=float, metavar="K",
                         help="frozen ResNet18: add K times the static-int8 encoder's own token error of another "
-                             "training frame to each view's tokens (e.g. 2), so the head keeps its decisions under "
-                             "lm-export --precision int8; default 0")
+                             "training frame to each view's tokens (4 met 99%% agreement on MAP 2, docs/int8.md), "
+                             "so the head keeps its decisions under lm-export --precision int8; default 0")
     parser.add_argument("--int8-method", choices=CALIBRATION_METHODS, metavar="METHOD",
                         help="--int8-noise: the activation calibration of that int8 encoder, as lm-export's "
                              "quantization.method (default: configs/export.yaml's)")

@@ -51,7 +51,7 @@ def test_int8_bundle_is_quantized_checked_and_runs_like_fp32(capsys, resnet_chec
     assert {"QuantizeLinear", "DequantizeLinear"} <= ops
     assert not list((tmp_path / "int8").glob("*.int8.onnx")), "only the bundle's own graphs are shipped"
     # by default it also ships the fp32 encoder for its near ties, and says how often they came
-    assert report["fallback_margin"] == 0.3 and 0 <= report["fallback_rate"] <= 1
+    assert report["fallback_margin"] == 0.05 and 0 <= report["fallback_rate"] <= 1
     assert report["alone_agreement"] <= report["all_three_agreement"]
     assert {"fallback_encoder", "fallback_step"} <= set(manifest["graphs"])
     fp32_ops = {node.op_type for node in onnx.load(str(tmp_path / "int8" / "encoder.fp32.onnx")).graph.node}
@@ -151,7 +151,7 @@ def test_an_untrained_policys_int8_bundle_is_refused_for_falling_back_on_most_st
                            "--calibration", images_dir, "-q", "--set", "quantization.finetune_epochs=0")
     assert_one_line_error(code, err, "the fp32 fallback ran on ")
     assert "above quantization.max_fallback_rate 10%" in err and "--set quantization.max_fallback_rate=X" in err
-    assert "lower --set quantization.fallback_margin (now 0.3;" in err  # the other way: fewer steps in fp32
+    assert "lower --set quantization.fallback_margin (now 0.05;" in err  # the other way: fewer steps in fp32
     assert not list(tmp_path.iterdir()), "nothing is written"
 
 
@@ -181,19 +181,36 @@ def test_the_most_sensitive_convolutions_can_be_kept_in_fp32(capsys, resnet_chec
     assert len(left) == len(costs) - 2 and not set(report["fp32_layers"]) & set(left)
 
 
+# A manifest's quantization entry as lm-export wrote it before the fallback and speed gates.
+REPORT_BEFORE_THE_GATES = {
+    "precision": "int8", "encoder_method": "static", "head_precision": "fp32", "samples": 10,
+    "calibration_images": 40, "frames": "f", "min_feature_cosine": 0.995, "mean_feature_cosine": 0.998,
+    "head_agreement": {"x": 1.0, "y": 1.0, "yaw": 1.0}, "all_three_agreement": 1.0,
+    "median_abs_logit_diff": 0.01, "min_feature_cosine_required": 0.99, "min_agreement_required": 0.99,
+    "latency_ms": {"fp32": 10.0, "int8": 30.0}, "provider": "CPUExecutionProvider",
+    "fallback_margin": 0.3, "fallback_rate": 1.0, "alone_agreement": 0.9}
+
+
 def test_reports_from_before_the_gates_are_judged_as_they_were():
     from export.quantize import PrecisionReport
 
-    old = {"precision": "int8", "encoder_method": "static", "head_precision": "fp32", "samples": 10,
-           "calibration_images": 40, "frames": "f", "min_feature_cosine": 0.995, "mean_feature_cosine": 0.998,
-           "head_agreement": {"x": 1.0, "y": 1.0, "yaw": 1.0}, "all_three_agreement": 1.0,
-           "median_abs_logit_diff": 0.01, "min_feature_cosine_required": 0.99, "min_agreement_required": 0.99,
-           "latency_ms": {"fp32": 10.0, "int8": 30.0}, "provider": "CPUExecutionProvider",
-           "fallback_margin": 0.3, "fallback_rate": 1.0, "alone_agreement": 0.9}
+    old = REPORT_BEFORE_THE_GATES
     report = PrecisionReport.from_dict(old)
     assert report.passed and report.latency_clause() == "int8 30.0 ms, fp32 10.0 ms"
     gated = PrecisionReport.from_dict({**old, "max_fallback_rate_allowed": 0.1, "min_speedup_required": 1.0})
     assert not gated.passed and "fallback ran on 100.0%" in gated.failure() and "0.33x" in gated.failure()
+
+
+def test_a_refused_static_int8_encoder_is_told_the_recipe_measured_to_pass():
+    """The head trained on int8's error with percentile calibration: where lm-bench met 99% on MAP 2."""
+    from export.quantize import PrecisionReport
+
+    disagreeing = {**REPORT_BEFORE_THE_GATES, "all_three_agreement": 0.95}
+    static = PrecisionReport.from_dict({**disagreeing, "encoder_method": "static QDQ per-channel (minmax calibration)"})
+    assert not static.passed and "lm-train --int8-noise 4" in static.remedy()
+    assert "--set quantization.method=percentile" in static.remedy()
+    dynamic = PrecisionReport.from_dict({**disagreeing, "encoder_method": "dynamic int8 (MatMul/Gemm)"})
+    assert not dynamic.passed and "--int8-noise" not in dynamic.remedy(), "DINOv2 calibrates nothing"
 
 
 def test_int8_needs_calibration_frames_and_calibration_needs_int8(capsys, resnet_checkpoint, images_dir, tmp_path):
