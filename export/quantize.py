@@ -211,7 +211,7 @@ class PrecisionReport:
             return ("export fp32 (drop --precision), which is the faster bundle on this machine, or accept it knowingly "
                     "with --set quantization.min_speedup=0")
         hints = ["export fp32 (drop --precision)", "calibrate on frames closer to the robot's"]
-        if self.encoder_method.startswith("static"):  # measured on trained ResNet18 heads (docs/int8.md)
+        if self.calibration_images:  # a calibrated (static, ResNet18) encoder: measured there (docs/int8.md)
             hints.append("train the head on int8's own error (lm-train --int8-noise 4) and export it with "
                          "--set quantization.method=percentile --set quantization.finetune_epochs=0")
         if self._falls_back_too_often():

@@ -209,7 +209,8 @@ def test_a_refused_static_int8_encoder_is_told_the_recipe_measured_to_pass():
     static = PrecisionReport.from_dict({**disagreeing, "encoder_method": "static QDQ per-channel (minmax calibration)"})
     assert not static.passed and "lm-train --int8-noise 4" in static.remedy()
     assert "--set quantization.method=percentile" in static.remedy()
-    dynamic = PrecisionReport.from_dict({**disagreeing, "encoder_method": "dynamic int8 (MatMul/Gemm)"})
+    dynamic = PrecisionReport.from_dict({**disagreeing, "encoder_method": "dynamic int8 (MatMul/Gemm)",
+                                         "calibration_images": 0})  # as lm-export writes it for DINOv2
     assert not dynamic.passed and "--int8-noise" not in dynamic.remedy(), "DINOv2 calibrates nothing"
 
 
