@@ -37,8 +37,8 @@ quantization:
   batch: 8
   # percentile calibration: the percentile of |activation| that becomes the top of the int8 range.
   percentile: 99.999
-  # minmax: images whose activations onnxruntime holds at once (~33 MB each at 224x224);
-  # entropy and percentile hold them all (13.5 GB for the default 200 samples at 224x224).
+  # minmax and percentile: images whose activations onnxruntime holds at once (~33 MB each at
+  # 224x224); entropy holds them all (13.5 GB for the default 200 samples at 224x224).
   chunk_images: 64
   # Also try a dynamic-int8 head (kept only when the bundle with it still passes the checks).
   head: false

@@ -21,6 +21,8 @@ it steps (its fallback included; the agreement of int8 alone and the fallback ra
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import shutil
 import time
@@ -83,10 +85,11 @@ def quantize_static_encoder(fp32: Path, out: Path, calibration: Frames, method: 
     """Static QDQ int8 with per-channel weights, activation ranges from ``calibration``'s images; returns their count.
 
     onnxruntime keeps every intermediate activation of the images it calibrates on at once (about
-    33 MB an image for ResNet18 at 224x224: 13.5 GB for 404 images). For minmax they are fed in
-    ranges of about ``chunk_images`` images, whose ranges merge exactly (1.6 GB). entropy and
-    percentile get one pass: onnxruntime merges histograms by re-binning them, which cost
-    agreement when measured (all-three 96% instead of 98% for a ResNet18-uni head at 224x224).
+    33 MB an image for ResNet18 at 224x224: 13.5 GB for 404 images). For minmax and percentile they
+    are fed in ranges of about ``chunk_images`` images (about 1 GB): minmax ranges merge exactly;
+    percentile's histogram of |activation| keeps the first range's bin width and grows by whole
+    bins, so its thresholds land within a bin of one pass's (0.05% of a range at most, measured,
+    docs/results/2026-12-20-chunked-percentile.md). entropy gets one pass.
     """
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
@@ -95,17 +98,19 @@ def quantize_static_encoder(fp32: Path, out: Path, calibration: Frames, method: 
                "percentile": CalibrationMethod.Percentile}
     prepared = out.with_name(out.stem + ".pre.onnx")
     images = calibration.images()
-    if method != "minmax":
+    if method != "minmax":  # the histogram calibrators stack a range's batches into one array
         batch = even_batch(len(images), batch)
     batches = -(-len(images) // batch)
-    stride = even_batch(batches, max(1, chunk_images // batch)) if method == "minmax" else batches
+    stride = batches if method == "entropy" else even_batch(batches, max(1, chunk_images // batch))
     try:
         # Folds constants and fuses what can be fused first, so QDQ pairs land where kernels fuse them.
         quant_pre_process(str(fp32), str(prepared), skip_symbolic_shape=True)
-        quantize_static(str(prepared), str(out), _Images(images, batch),
-                        quant_format=QuantFormat.QDQ, per_channel=True, activation_type=QuantType.QUInt8,
-                        weight_type=QuantType.QInt8, calibrate_method=methods[method],
-                        extra_options={"CalibPercentile": percentile, "CalibStridedMinMax": stride})
+        # The histogram calibrators print a line per range to stdout, which is lm-export's report.
+        with contextlib.redirect_stdout(io.StringIO()):
+            quantize_static(str(prepared), str(out), _Images(images, batch),
+                            quant_format=QuantFormat.QDQ, per_channel=True, activation_type=QuantType.QUInt8,
+                            weight_type=QuantType.QInt8, calibrate_method=methods[method],
+                            extra_options={"CalibPercentile": percentile, "CalibStridedMinMax": stride})
     finally:
         prepared.unlink(missing_ok=True)
         for stale in out.parent.glob("augmented_model*.onnx"):
@@ -210,8 +215,9 @@ class PrecisionReport:
         if self._too_slow() and self.passed_but_speed():
             return ("export fp32 (drop --precision), which is the faster bundle on this machine, or accept it knowingly "
                     "with --set quantization.min_speedup=0")
-        hints = ["export fp32 (drop --precision)", "calibrate on frames closer to the robot's"]
-        if self.calibration_images:  # a calibrated (static, ResNet18) encoder: measured there (docs/int8.md)
+        hints = ["export fp32 (drop --precision)"]
+        if self.calibration_images:  # a calibrated (static, ResNet18) encoder; dynamic int8 and fp16 only check
+            hints.append("calibrate on frames closer to the robot's")
             hints.append("train the head on int8's own error (lm-train --int8-noise 4) and export it with "
                          "--set quantization.method=percentile --set quantization.finetune_epochs=0")
         if self._falls_back_too_often():

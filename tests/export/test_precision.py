@@ -212,6 +212,7 @@ def test_a_refused_static_int8_encoder_is_told_the_recipe_measured_to_pass():
     dynamic = PrecisionReport.from_dict({**disagreeing, "encoder_method": "dynamic int8 (MatMul/Gemm)",
                                          "calibration_images": 0})  # as lm-export writes it for DINOv2
     assert not dynamic.passed and "--int8-noise" not in dynamic.remedy(), "DINOv2 calibrates nothing"
+    assert "calibrate on frames" in static.remedy() and "calibrate on frames" not in dynamic.remedy()
 
 
 def test_int8_needs_calibration_frames_and_calibration_needs_int8(capsys, resnet_checkpoint, images_dir, tmp_path):
@@ -387,20 +388,40 @@ def test_even_batches_split_the_images_exactly():
     assert even_batch(24, 8) == 8 and even_batch(26, 8) == 2 and even_batch(7, 8) == 7 and even_batch(13, 8) == 1
 
 
-def test_calibrating_in_chunks_gives_the_ranges_of_one_pass(capsys, resnet_checkpoint, images_dir, tmp_path):
-    """The images are fed in ranges so onnxruntime never holds all their activations; minmax merges them exactly."""
+@pytest.mark.parametrize("method", ["minmax", "percentile"])
+def test_calibrating_in_chunks_gives_the_ranges_of_one_pass(capsys, monkeypatch, resnet_checkpoint, images_dir,
+                                                            tmp_path, method):
+    """The images are fed in ranges so onnxruntime never holds all their activations: minmax merges
+    them exactly, percentile's growing histogram within a bin (2048 bins a range: 0.05%)."""
     from onnx import numpy_helper
 
+    from export.quantize import _Images
+
+    ranges = []
+    set_range = _Images.set_range
+    monkeypatch.setattr(_Images, "set_range", lambda self, start_index, end_index: (
+        ranges.append((start_index, end_index)), set_range(self, start_index, end_index)))
+
     def activation_scales(chunk):
+        ranges.clear()
         out = tmp_path / f"chunk{chunk}"
-        code, _, err = run_cli(capsys, resnet_checkpoint, "-o", out, "--precision", "int8", "--calibration",
-                               images_dir, "-q", "--set", f"quantization.chunk_images={chunk}",
-                               "--set", "quantization.min_action_agreement=0.01", "--set", "quantization.finetune_epochs=0",
-                               *NO_GATES)
+        code, out_text, err = run_cli(capsys, resnet_checkpoint, "-o", out, "--precision", "int8", "--calibration",
+                                      images_dir, "-q", "--set", f"quantization.chunk_images={chunk}",
+                                      "--set", f"quantization.method={method}", "--set", "quantization.batch=4",
+                                      "--set", "quantization.min_action_agreement=0.01",
+                                      "--set", "quantization.finetune_epochs=0", *NO_GATES)
         assert code == 0, err
+        assert "Collecting tensor data" not in out_text, "onnxruntime's calibration prints stay out of the report"
         model = onnx.load(str(out / "encoder.onnx"))
         initializers = {i.name: numpy_helper.to_array(i) for i in model.graph.initializer}
-        return {n.output[0]: float(initializers[n.input[1]]) for n in model.graph.node if n.op_type == "QuantizeLinear"}
+        scales = {n.output[0]: float(initializers[n.input[1]]) for n in model.graph.node if n.op_type == "QuantizeLinear"}
+        return scales, len(ranges) - 1  # the reader's own first call is not onnxruntime's
 
-    chunked, whole = activation_scales(8), activation_scales(10_000)
-    assert len(chunked) > 5 and chunked == whole
+    (chunked, fed_chunked), (whole, fed_whole) = activation_scales(4), activation_scales(10_000)
+    assert fed_chunked > 2 and fed_whole == 1
+    assert len(chunked) > 5 and chunked.keys() == whole.keys()
+    if method == "minmax":
+        assert chunked == whole
+    else:
+        for name, scale in whole.items():
+            assert chunked[name] == pytest.approx(scale, rel=1e-3), name
