@@ -399,8 +399,12 @@ def test_calibrating_in_chunks_gives_the_ranges_of_one_pass(capsys, monkeypatch,
 
     ranges = []
     set_range = _Images.set_range
-    monkeypatch.setattr(_Images, "set_range", lambda self, start_index, end_index: (
-        ranges.append((start_index, end_index)), set_range(self, start_index, end_index)))
+
+    def recorded_set_range(self, start_index, end_index):
+        ranges.append((start_index, end_index))
+        set_range(self, start_index, end_index)
+
+    monkeypatch.setattr(_Images, "set_range", recorded_set_range)
 
     def activation_scales(chunk):
         ranges.clear()
