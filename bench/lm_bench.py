@@ -10,6 +10,9 @@
     stepped half of ``--world``), with onnxruntime, as ``lm-run`` steps it (preprocessing included):
     its step graph with the goal state, and as (c2) and (d2) its encoder and head graphs in turn;
     (d3) the int8 bundle without its fp32 fallback for near ties (the share of samples it took is noted).
+Then (c), (d) and (d3) each step alone, ``--steady`` consecutive steps paced at the runtime loop's
+rate, as lm-run steps one policy: the p99 a latency budget has to hold, with no other way's
+sessions between its steps.
 Each at every input size. Where onnxruntime has the CUDA or TensorRT provider, (c) and (d) run on
 each of them too, with (e) an fp16 bundle; where it has OpenVINO (the onnxruntime-openvino build),
 (c) and (d) run on it too.
@@ -53,6 +56,10 @@ class Row:
     agreement_with_b: dict[str, float] = field(default_factory=dict)
     # An int8 bundle with an fp32 fallback: the share of the checked samples it stepped in fp32.
     fallback_rate: float | None = None
+    # The same bundle alone in a paced loop (``time_steady``): median, p99, share of steps in fp32.
+    steady_median_ms: float | None = None
+    steady_p99_ms: float | None = None
+    steady_fallback_rate: float | None = None
     note: str = ""
 
 
@@ -165,6 +172,32 @@ def time_interleaved(steps: dict[str, Callable[[int], Any]], count: int, warmup:
                 step(k % count)
                 times[key].append((time.perf_counter() - start) * 1e3)
     return {key: np.asarray(values) for key, values in times.items()}
+
+
+def time_steady(step: Callable[[int], Any], count: int, warmup: int, timed: int, rate_hz: float,
+                clock: Callable[[], float] = time.perf_counter,
+                sleep: Callable[[float], None] = time.sleep) -> np.ndarray:
+    """Milliseconds of ``timed`` consecutive calls of one way, cycling over ``count`` samples and
+    paced at ``rate_hz`` (0: back to back), as a robot's loop steps its one policy.
+
+    A step that overruns its period starts the next at once, without catching up in a burst, as
+    the runtime's loop does. ``warmup`` untimed calls come first.
+    """
+    for k in range(warmup):
+        step(k % count)
+    period = 1.0 / rate_hz if rate_hz else 0.0
+    times = []
+    tick = clock()
+    for k in range(timed):
+        start = clock()
+        step(k % count)
+        end = clock()
+        times.append((end - start) * 1e3)
+        if period:
+            tick = max(tick + period, end)
+            if tick > end:
+                sleep(tick - end)
+    return np.asarray(times)
 
 
 def agreement(classes: list[tuple[int, ...]], reference: list[tuple[int, ...]]) -> dict[str, float]:
@@ -293,6 +326,7 @@ def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: 
     ways: dict[str, Callable[[int], tuple[int, ...]]] = {}  # the rows to time, by key
     checked: set[str] = set()
     fallbacks: dict[str, Any] = {}  # int8 rows whose bundle steps its fp32 fallback on near ties
+    steady: dict[str, BundleSteps] = {}  # the rows that also step alone in a paced loop
 
     def add(row: Row, step: Callable[[int], tuple[int, ...]], check: bool) -> None:
         rows.append(row)
@@ -300,10 +334,12 @@ def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: 
         if check:
             checked.add(row.key)
 
-    def add_bundle(row: Row, steps: BundleSteps) -> None:
+    def add_bundle(row: Row, steps: BundleSteps, alone: bool = True) -> None:
         add(row, steps.step, True)
         if steps.policy.fallback_margin:
             fallbacks[row.key] = steps.policy
+        if alone:
+            steady[row.key] = steps
 
     def layout(steps: BundleSteps) -> str:
         return "step + goal graphs" if steps.policy.step_graph else "encoder + head"
@@ -331,7 +367,8 @@ def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: 
                 variants.append(("3", ", no fp32 fallback", dataclasses.replace(args.inference, int8_fallback=False)))
             for tag, what, inference in variants:
                 other = BundleSteps(bundle, samples, inference, provider)
-                add_bundle(Row(side, f"{key}{tag}{suffix}", f"{name}, {layout(other)}{what}", other.provider), other)
+                add_bundle(Row(side, f"{key}{tag}{suffix}", f"{name}, {layout(other)}{what}", other.provider), other,
+                           alone=tag == "3")  # the two-graph layout is a difference of layouts, not a loop
     say(f"{side}x{side}: timing ({', '.join(ways)}) in {args.rounds} alternating rounds of "
         f"{-(-args.steps // args.rounds)} steps each")
     times = time_interleaved(ways, count, args.warmup, args.steps, args.rounds)
@@ -347,11 +384,52 @@ def bench_size(args: argparse.Namespace, side: int, calibration: list, samples: 
                 row.fallback_rate = policy.fallback_steps / max(1, policy.steps)
                 row.note = "; ".join(filter(None, [row.note, f"fp32 fallback on {policy.fallback_steps} of "
                                                    f"{policy.steps} samples (margin {policy.fallback_margin:g})"]))
+    if args.steady:
+        say(f"{side}x{side}: stepping ({', '.join(steady)}) alone, {args.steady} steps each "
+            + (f"paced at {args.steady_rate:g} Hz" if args.steady_rate else "back to back"))
+    for row in rows:
+        steps = steady.get(row.key)
+        if not args.steady or steps is None:
+            continue
+        steps.policy.reset_counts()
+        alone = time_steady(steps.step, count, args.warmup, args.steady, args.steady_rate)
+        row.steady_median_ms, row.steady_p99_ms = float(np.median(alone)), float(np.percentile(alone, 99))
+        if steps.policy.fallback_margin:
+            row.steady_fallback_rate = steps.policy.fallback_steps / max(1, steps.policy.steps)
     baseline = rows[0].median_ms
     for row in rows:
         if row.median_ms:
             row.speedup_vs_a = baseline / row.median_ms
-    return rows, {"int8_checks": int8_report, "int8_error": int8_error}
+    # A floor only for a statically calibrated encoder: its convolutions are its int8 work (a
+    # dynamic DINOv2 encoder's is in matrix products, which the count does not cover).
+    floor = int8_floor(int8_dir, args.threads) if int8_report and int8_report.get("calibration_images") else None
+    return rows, {"int8_checks": int8_report, "int8_error": int8_error, "floor": floor}
+
+
+def int8_floor(bundle: Path, threads: int) -> dict[str, float]:
+    """This CPU's floor for an int8 bundle's encoder (as ``bench.int8_profile`` gives it): the
+    step's int8 multiply-accumulates over the CPU's measured uint8 x int8 rate, timed here."""
+    from bench.int8_profile import int8_macs, int8_throughputs
+    from runtime.manifest import verify_bundle
+
+    manifest = verify_bundle(bundle)
+    macs, _ = int8_macs(bundle / manifest.graphs["encoder"].file, len(manifest.views), manifest.image_size)
+    rate = max(int8_throughputs(threads=threads).values())
+    return {"int8_macs": macs, "int8_macs_per_s": rate, "floor_ms": macs / rate * 1e3}
+
+
+def format_floor(rows: list[Row], side: int, floor: dict[str, float]) -> str:
+    """One line: the floor, how far the int8 step is from it, and the speed-up over (a) at it."""
+    by_key = {row.key: row for row in rows if row.size == side}
+    int8 = next((by_key[key] for key in ("d3", "d") if key in by_key and by_key[key].median_ms), None)
+    line = (f"{side}x{side}: this CPU's int8 floor for the encoder is {floor['floor_ms']:.1f} ms "
+            f"({floor['int8_macs'] / 1e9:.2f} G int8 multiply-accumulates a step at {floor['int8_macs_per_s'] / 1e9:.0f} G/s; "
+            "python -m bench.int8_profile BUNDLE says where the time goes)")
+    if int8 is not None:
+        line += f"; ({int8.key}) steps at {int8.median_ms / floor['floor_ms']:.2f}x it"
+    if "a" in by_key and by_key["a"].median_ms:
+        line += f"; at the floor, with nothing else in it, a step would be {by_key['a'].median_ms / floor['floor_ms']:.1f}x (a)"
+    return line
 
 
 def export_verdict(report: dict[str, Any], required) -> dict[str, Any]:
@@ -378,6 +456,21 @@ def format_table(rows: list[Row]) -> str:
         lines.append(f"{row.size:>5} {'(' + row.key + ')':<{keys}} {row.name:<55} {row.provider:<26} {timing} "
                      f"{share:>10} {agree:>26}"
                      + (f"  {row.note}" if row.note else ""))
+    return "\n".join(lines)
+
+
+def format_steady(rows: list[Row], steps: int, rate_hz: float) -> str:
+    """The paced loops' table: each bundle alone, the p99 over its own median."""
+    pace = f"paced at {rate_hz:g} Hz" if rate_hz else "back to back"
+    keys = max([4] + [len(row.key) + 2 for row in rows])
+    lines = [f"one bundle at a time, {steps} consecutive steps {pace} (as lm-run steps it):",
+             f"{'size':>5} {'':{keys}} {'median ms':>9} {'p99 ms':>8} {'p99/median':>10} {'fp32 steps':>10}"]
+    for row in rows:
+        if row.steady_median_ms is None:
+            continue
+        share = f"{row.steady_fallback_rate:.1%}" if row.steady_fallback_rate is not None else "-"
+        lines.append(f"{row.size:>5} {'(' + row.key + ')':<{keys}} {row.steady_median_ms:9.1f} {row.steady_p99_ms:8.1f} "
+                     f"{row.steady_p99_ms / row.steady_median_ms:9.2f}x {share:>10}")
     return "\n".join(lines)
 
 
@@ -417,6 +510,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--warmup", type=int, default=3, help="untimed steps first (default 3)")
     parser.add_argument("--rounds", type=int, default=4,
                         help="the timed steps of all ways are taken in this many alternating rounds (default 4)")
+    parser.add_argument("--steady", type=int, default=200, metavar="N",
+                        help="then step (c), (d) and (d3) alone, N consecutive steps each (default 200; 0: not)")
+    parser.add_argument("--steady-rate", type=float, metavar="HZ",
+                        help="the pace of those steps (default: the runtime's loop.rate_hz; 0: back to back)")
     parser.add_argument("--threads", type=int, default=0,
                         help="torch and onnxruntime threads (default: torch's, and inference.threads)")
     parser.add_argument("--config", metavar="FILE", help="runtime YAML over configs/runtime.yaml (its inference: section)")
@@ -447,6 +544,10 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--finetune-epochs {args.finetune_epochs}: 0 (weights as rounded) or more")
     if args.fp32_layers < 0:
         raise UserError(f"--fp32-layers {args.fp32_layers}: 0 (every convolution in int8) or more")
+    if args.steady and args.steady < 20:
+        raise UserError(f"--steady {args.steady}: 0 (no paced loops) or at least 20 steps for a p99")
+    if args.steady_rate is not None and not 0 <= args.steady_rate <= 100:
+        raise UserError(f"--steady-rate {args.steady_rate:g}: 0 (back to back) or a rate up to 100 Hz, such as 5")
     if not 0 <= args.fallback_margin < float("inf"):
         raise UserError(f"--fallback-margin {args.fallback_margin}: 0 (int8 alone) or a positive logit margin such as 0.1")
     say = (lambda text: None) if args.quiet else (lambda text: print(f"lm-bench: {text}", file=sys.stderr, flush=True))
@@ -455,9 +556,13 @@ def run(args: argparse.Namespace) -> int:
 
     from configs import default_config_path
     from configs.loader import load_config
+    from runtime.int8_kernels import cpu_flags
     from runtime.settings import RuntimeConfig
 
-    inference = load_config(RuntimeConfig, default_config_path("runtime"), args.config, args.overrides).inference
+    runtime = load_config(RuntimeConfig, default_config_path("runtime"), args.config, args.overrides)
+    inference = runtime.inference
+    if args.steady_rate is None:
+        args.steady_rate = runtime.loop.rate_hz
     if args.threads:
         torch.set_num_threads(args.threads)
         inference = dataclasses.replace(inference, threads=args.threads)
@@ -477,12 +582,22 @@ def run(args: argparse.Namespace) -> int:
             size_rows, checks[side] = bench_size(args, side, calibration, samples, work, say)
             rows += size_rows
     print(format_table(rows))
+    if args.steady:
+        print()
+        print(format_steady(rows, args.steady, args.steady_rate))
+    floors = [format_floor(rows, side, checks[side]["floor"]) for side in sizes if checks[side]["floor"]]
+    if floors:
+        print()
+        print("\n".join(floors))
     result = {
         "checkpoint": args.checkpoint or "built-in default (random ResNet18-uni)",
         "frames": source, "stepped_samples": len(samples), "steps": args.steps, "warmup": args.warmup,
-        "rounds": args.rounds,
-        "threads": args.threads or os.cpu_count(), "inference": dataclasses.asdict(inference), "machine": {"cpu": platform.processor() or platform.machine(),
-                                                                "cores": os.cpu_count(), "system": platform.platform()},
+        "rounds": args.rounds, "steady_steps": args.steady, "steady_rate_hz": args.steady_rate,
+        "threads": args.threads or os.cpu_count(), "inference": dataclasses.asdict(inference),
+        "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
+                    "system": platform.platform(),
+                    # what sets the int8 floor: lent CPUs differ 5x in int8 rate by these
+                    "int8_features": sorted(cpu_flags() & {"avx2", "avx512f", "avx512_vnni", "avx_vnni", "amx_int8"})},
         "versions": {"torch": torch.__version__, "onnxruntime": onnxruntime.__version__},
         "gpu": torch.cuda.is_available() or any("CUDA" in p or "Tensorrt" in p
                                                 for p in onnxruntime.get_available_providers()),

@@ -69,8 +69,9 @@ loop:
   budget_ms: 0
   # Steps to run (0 = until the episode ends).
   max_steps: 0
-  # Before the robot moves, time this many steps on its first frames; refuse to start when the
-  # median step misses the budget, and say what rate the bundle can hold here (0 = no check).
+  # Before the robot moves, time this many steps on its first frames, one a period as the loop
+  # steps them; refuse to start when the median step misses the budget, and say what rate the
+  # bundle can hold here (0 = no check).
   startup_check_steps: 3
   # Step records an episode keeps in memory, the newest (for its report and latency figures):
   # a run of any length stays bounded. 20,000 is 66 min at 5 Hz.

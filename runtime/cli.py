@@ -234,7 +234,7 @@ def startup_check(policy, driver, config, say):
         say("no start-up timing: not every camera has sent a frame yet")
         return None
     images = {view: frame.image for view, frame in frames.frames.items()}
-    check = check_rate(time_steps(policy, images, config.loop.startup_check_steps), config.loop)
+    check = check_rate(time_steps(policy, images, config.loop.startup_check_steps, config.loop.period_s), config.loop)
     say(f"a step takes {check.median_ms:.0f} ms here (median of {check.steps}): this bundle can hold "
         f"{check.holdable_hz:.1f} Hz, running at {check.rate_hz:g} Hz")
     require_holdable(check, config.action, ", ".join(sorted(set(policy.providers.values()))))

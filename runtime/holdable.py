@@ -2,7 +2,9 @@
 
 A grounded bundle on a CPU can take seconds per step. Started at 5 Hz it would miss every
 deadline and abort after a few held steps; worse, a user would not learn why. So ``lm-run``
-times a few real steps on the robot's first frames (after the sessions' warm-up) and refuses to
+times a few real steps on the robot's first frames (after the sessions' warm-up, paced at the
+loop's rate as the loop will step them: on a shared CPU a step after an idle rest of a period is
+slower than one straight after another, 8-14% for int8 on a 2-core VM) and refuses to
 start when the median step does not fit the latency budget, naming the rate it can hold and the
 way to run it there: a lower ``--rate`` or, below the velocity commands' lifetime,
 ``action.mode=displacement`` (one relative move per decision, as the thesis authors ran it).
@@ -44,15 +46,20 @@ class RateCheck:
                 "holdable_hz": self.holdable_hz, "rate_hz": self.rate_hz, "budget_ms": self.budget_ms}
 
 
-def time_steps(policy, images: Mapping[str, np.ndarray], runs: int,
-               clock: Callable[[], float] = time.perf_counter) -> list[float]:
-    """Milliseconds of ``runs`` full policy steps (prepare + infer) on ``images``; the episode restarts after."""
+def time_steps(policy, images: Mapping[str, np.ndarray], runs: int, period_s: float = 0.0,
+               clock: Callable[[], float] = time.perf_counter,
+               sleep: Callable[[float], None] = time.sleep) -> list[float]:
+    """Milliseconds of ``runs`` full policy steps (prepare + infer) on ``images``, one every
+    ``period_s`` (0: back to back); the episode restarts after."""
     times = []
     try:
-        for _ in range(runs):
+        for k in range(runs):
             start = clock()
             policy.infer(policy.prepare(images))
-            times.append((clock() - start) * 1e3)
+            end = clock()
+            times.append((end - start) * 1e3)
+            if k + 1 < runs and end - start < period_s:
+                sleep(period_s - (end - start))
     finally:
         policy.restart()
     return times

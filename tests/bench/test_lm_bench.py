@@ -6,14 +6,15 @@ import re
 import numpy as np
 import pytest
 
-from bench.lm_bench import agreement, authors_views, main, time_interleaved
+from bench.lm_bench import Row, agreement, authors_views, format_floor, main, time_interleaved, time_steady
 
 
 @pytest.mark.slow  # exports and quantizes a bundle, then times six ways
 def test_lm_bench_times_and_compares_the_four_ways(capsys, resnet_checkpoint, images_dir, tmp_path):
     out_json = tmp_path / "bench.json"
     code = main([str(resnet_checkpoint), "--sizes", "64", "--frames", str(images_dir), "--samples", "8",
-                 "--steps", "20", "--fallback-margin", "0.5", "--json", str(out_json), "-q"])
+                 "--steps", "20", "--fallback-margin", "0.5", "--steady", "20", "--steady-rate", "0",
+                 "--json", str(out_json), "-q"])
     captured = capsys.readouterr()
     assert code == 0, captured.err
     result = json.loads(out_json.read_text())
@@ -39,6 +40,18 @@ def test_lm_bench_times_and_compares_the_four_ways(capsys, resnet_checkpoint, im
         assert rows["d"]["note"].startswith(f"lm-export would refuse it: {checks['failure']}")
     assert re.search(r"^   64 \(d\) .*\d+\.\d% +\d+/", captured.out, re.MULTILINE), "the share of steps in fp32 is a column"
     assert result["stepped_samples"] == 4 and result["steps"] == 20 and result["rounds"] == 4
+    # (c), (d) and (d3) also stepped alone; the layouts' comparison and torch's rows only interleaved
+    assert result["steady_steps"] == 20 and result["steady_rate_hz"] == 0
+    assert set(result["machine"]["int8_features"]) <= {"avx2", "avx512f", "avx512_vnni", "avx_vnni", "amx_int8"}
+    for key in ("c", "d", "d3"):
+        assert 0 < rows[key]["steady_median_ms"] <= rows[key]["steady_p99_ms"]
+        assert re.search(rf"^   64 \({key}\) +\d+\.\d +\d+\.\d +\d+\.\d\dx", captured.out, re.M)
+    assert 0 <= rows["d"]["steady_fallback_rate"] <= 1 and rows["d3"]["steady_fallback_rate"] is None
+    assert all(rows[key]["steady_median_ms"] is None for key in ("a", "b", "c2", "d2"))
+    assert "20 consecutive steps back to back" in captured.out
+    floor = result["int8"]["64"]["floor"]  # this CPU's int8 floor for the calibrated encoder
+    assert floor["int8_macs"] > 0 and floor["floor_ms"] == pytest.approx(floor["int8_macs"] / floor["int8_macs_per_s"] * 1e3)
+    assert re.search(r"^64x64: this CPU's int8 floor for the encoder is \d+\.\d ms .*\(d3\) steps at", captured.out, re.M)
     assert re.search(r"^   64 \(d\) +bundle int8", captured.out, re.M) and "vs (a)" in captured.out
 
 
@@ -46,6 +59,47 @@ def test_too_few_steps_for_a_p99_are_refused(capsys):
     code = main(["--steps", "5"])
     err = capsys.readouterr().err
     assert code == 2 and "at least 20 timed steps" in err and "Traceback" not in err
+
+
+def test_a_steady_loop_keeps_its_pace_and_an_overrun_step_does_not_make_a_burst():
+    now, sleeps, calls = [0.0], [], []
+    took = {0: 0.02, 1: 0.15, 2: 0.02}  # seconds per sample: sample 1 overruns the 0.1 s period
+
+    def step(index):
+        calls.append(index)
+        now[0] += took[index]
+
+    def sleep(seconds):
+        sleeps.append(round(seconds, 9))
+        now[0] += seconds
+
+    times = time_steady(step, count=3, warmup=1, timed=5, rate_hz=10, clock=lambda: now[0], sleep=sleep)
+    assert calls == [0, 0, 1, 2, 0, 1]  # one untimed call, then the samples in turn
+    assert times.round(6).tolist() == [20.0, 150.0, 20.0, 20.0, 150.0]
+    # the period after the overrun is counted from its end: no step is squeezed in to catch up
+    assert sleeps == [0.08, 0.08, 0.08]
+    assert time_steady(step, count=3, warmup=0, timed=3, rate_hz=0, clock=lambda: now[0], sleep=sleep).size == 3
+    assert len(sleeps) == 3  # back to back: never sleeps
+
+
+def test_the_floor_line_says_how_far_int8_is_from_it_and_what_it_would_give_over_the_authors_way():
+    rows = [Row(224, "a", "torch", "torch CPU", median_ms=200.0), Row(224, "d", "int8", "CPU", median_ms=30.0),
+            Row(224, "d3", "int8 alone", "CPU", median_ms=25.0), Row(448, "d3", "int8 alone", "CPU", median_ms=99.0)]
+    line = format_floor(rows, 224, {"int8_macs": 7.25e9, "int8_macs_per_s": 362.5e9, "floor_ms": 20.0})
+    assert line.startswith("224x224: this CPU's int8 floor for the encoder is 20.0 ms (7.25 G int8 multiply-accumulates "
+                           "a step at 362 G/s")
+    assert "(d3) steps at 1.25x it" in line and "a step would be 10.0x (a)" in line
+    alone = format_floor(rows, 448, {"int8_macs": 1e9, "int8_macs_per_s": 1e11, "floor_ms": 10.0})  # no (a) at 448
+    assert "(d3) steps at 9.90x it" in alone and "(a)" not in alone
+
+
+def test_too_short_a_steady_loop_is_refused(capsys):
+    code = main(["--steady", "5"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--steady 5: 0 (no paced loops) or at least 20 steps" in err and "Traceback" not in err
+    code = main(["--steady-rate", "-1"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--steady-rate -1: 0 (back to back) or a rate up to 100 Hz" in err
 
 
 def test_a_negative_fine_tuning_is_refused_before_any_work(capsys):

@@ -48,6 +48,21 @@ def test_the_check_times_real_steps_then_restarts_the_episode():
     require_holdable(check, ActionConfig(), "CPUExecutionProvider")  # fits: no error
 
 
+def test_the_check_paces_its_steps_at_the_loops_rate_as_the_loop_will():
+    clock, rests = Clock(), []
+
+    def sleep(seconds):
+        rests.append(round(seconds, 9))
+        clock.now += seconds
+
+    policy = SlowPolicy(clock, 40.0)
+    times = time_steps(policy, {"front": None}, 3, period_s=0.2, clock=clock, sleep=sleep)
+    assert times == pytest.approx([40.0] * 3) and rests == [0.16, 0.16]  # the rest of each period, none after the last
+    slow = SlowPolicy(clock, 400.0)
+    time_steps(slow, {"front": None}, 3, period_s=0.2, clock=clock, sleep=sleep)
+    assert len(rests) == 2  # a step longer than the period is followed at once
+
+
 def test_a_step_over_budget_is_refused_naming_the_rate_it_can_hold():
     _, times = timed(400.0)
     check = check_rate(times, LoopConfig(rate_hz=5.0))
