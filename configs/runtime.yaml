@@ -73,6 +73,9 @@ loop:
   # steps them; refuse to start when the median step misses the budget, and say what rate the
   # bundle can hold here (0 = no check).
   startup_check_steps: 3
+  # ... refusing when that median takes more than this share of the budget: the rest is for the
+  # slower steps (a step over the budget stops the robot; three in a row end the run).
+  startup_headroom: 0.8
   # Step records an episode keeps in memory, the newest (for its report and latency figures):
   # a run of any length stays bounded. 20,000 is 66 min at 5 Hz.
   keep_steps: 20000
@@ -139,6 +142,11 @@ mock:
   start_pose: [-0.6, 0.4, 0.5]
   # Steps of `lm-run --mock` when neither --steps nor loop.max_steps is set (30 s at 5 Hz).
   default_steps: 150
+  # The mock renders its cameras on the runtime's own cores, so its steps' tail is longer than on
+  # a robot. Where the start-up check's median step takes more than this share of the period
+  # (the budget being one period, the rate not given), run the mock at the rate where it takes
+  # that share instead, and say so (0: never; refuse as lm-run --robot spot does).
+  adapt_headroom: 0.6
 
 spot:
   # Robot hostname or IP (or --hostname).

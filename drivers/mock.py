@@ -41,6 +41,15 @@ class MockConfig:
     start_pose: tuple[float, float, float] = (-0.6, 0.4, 0.5)
     # Steps of `lm-run --mock` when neither --steps nor loop.max_steps says otherwise.
     default_steps: int = 150
+    # `lm-run --mock` lowers loop.rate_hz (not given, budget one period) to where the start-up
+    # check's median step takes this share of the period: the mock's rendering shares the
+    # cores, so its steps' tail is long (0: never).
+    adapt_headroom: float = 0.6
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.adapt_headroom <= 1:
+            raise ValueError("mock.adapt_headroom must be in [0, 1]: the share of the period a median step may take "
+                             "(0: never lower the rate)")
 
 
 def free_loopback_port() -> int:

@@ -223,22 +223,31 @@ def record_goal(args: argparse.Namespace, config) -> int:
     return 0
 
 
-def startup_check(policy, driver, config, say):
-    """Time a few steps on the robot's first frames; refuse a bundle too slow for the configured rate."""
-    from runtime.holdable import check_rate, require_holdable, time_steps
+def startup_check(policy, driver, config, say, adapt_headroom: float = 0.0):
+    """Time a few steps on the robot's first frames; refuse a bundle too slow for the configured rate.
+
+    With ``adapt_headroom`` (``lm-run --mock``'s ``mock.adapt_headroom``; the budget one period)
+    a rate at which the median step takes more than that share of the period is lowered to one
+    where it does not, and said. Returns the check and the rate to run at (None: the configured one)."""
+    from runtime.holdable import adapted_rate, check_rate, require_holdable, time_steps
 
     if not config.loop.startup_check_steps:
-        return None
+        return None, None
     frames = driver.latest_frames()
     if set(frames.frames) < set(policy.streams):
         say("no start-up timing: not every camera has sent a frame yet")
-        return None
+        return None, None
     images = {view: frame.image for view, frame in frames.frames.items()}
     check = check_rate(time_steps(policy, images, config.loop.startup_check_steps, config.loop.period_s), config.loop)
-    say(f"a step takes {check.median_ms:.0f} ms here (median of {check.steps}): this bundle can hold "
-        f"{check.holdable_hz:.1f} Hz, running at {check.rate_hz:g} Hz")
+    say(f"a step takes {check.median_ms:.0f} ms here (median of {check.steps}): with {check.headroom:.0%} of the "
+        f"budget for it this bundle can hold {check.safe_rate_hz:g} Hz, running at {check.rate_hz:g} Hz")
+    rate = None if config.loop.budget_ms else adapted_rate(check, config.action, adapt_headroom)
+    if rate is not None:
+        say(f"--mock: {check.rate_hz:g} Hz is too fast for this machine (the mock renders on its cores too): running "
+            f"at {rate:g} Hz instead (a --rate of your own is kept; mock.adapt_headroom=0 never lowers it)")
+        return check, rate
     require_holdable(check, config.action, ", ".join(sorted(set(policy.providers.values()))))
-    return check
+    return check, None
 
 
 def run(args: argparse.Namespace, config) -> int:
@@ -286,7 +295,11 @@ def run(args: argparse.Namespace, config) -> int:
                 raise UserError("the robot provided no goal views: pass --goal DIR")
             goal = {view: frame.image for view, frame in frames.frames.items()}
         policy.set_goal(goal, args.prompt)
-        rate_check = startup_check(policy, driver, config, say)
+        rate_chosen = args.rate is not None or any(o.startswith("loop.rate_hz=") for o in args.overrides)
+        rate_check, rate = startup_check(policy, driver, config, say,
+                                         adapt_headroom=config.mock.adapt_headroom if args.mock and not rate_chosen else 0.0)
+        if rate is not None:
+            config = dataclasses.replace(config, loop=dataclasses.replace(config.loop, rate_hz=rate))
         policy.reset_counts()
         if args.record:
             from runtime.recording import EpisodeRecorder

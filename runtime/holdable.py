@@ -5,9 +5,11 @@ deadline and abort after a few held steps; worse, a user would not learn why. So
 times a few real steps on the robot's first frames (after the sessions' warm-up, paced at the
 loop's rate as the loop will step them: on a shared CPU a step after an idle rest of a period is
 slower than one straight after another, 8-14% for int8 on a 2-core VM) and refuses to
-start when the median step does not fit the latency budget, naming the rate it can hold and the
-way to run it there: a lower ``--rate`` or, below the velocity commands' lifetime,
-``action.mode=displacement`` (one relative move per decision, as the thesis authors ran it).
+start when the median step takes more than ``loop.startup_headroom`` (80%) of the latency budget
+(a step over the budget stops the robot, so the slower steps need the rest), naming the rate it
+can hold and the way to run it there: a lower ``--rate`` or, below the velocity commands'
+lifetime, ``action.mode=displacement`` (one relative move per decision, as the thesis authors ran
+it). ``lm-run --mock`` lowers a rate it was not given instead, and says so (``adapted_rate``).
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ class RateCheck:
     max_ms: float
     rate_hz: float
     budget_ms: float
+    # The share of the budget the median step may take (loop.startup_headroom).
+    headroom: float = 1.0
 
     @property
     def holdable_hz(self) -> float:
@@ -39,11 +43,17 @@ class RateCheck:
 
     @property
     def fits(self) -> bool:
-        return self.median_ms <= self.budget_ms
+        return self.median_ms <= self.headroom * self.budget_ms
+
+    @property
+    def safe_rate_hz(self) -> float:
+        """The highest rate, in hundredths of a Hz, at which the median step keeps the headroom."""
+        return math.floor(self.holdable_hz * self.headroom * 100) / 100
 
     def to_dict(self) -> dict:
         return {"steps": self.steps, "median_ms": self.median_ms, "max_ms": self.max_ms,
-                "holdable_hz": self.holdable_hz, "rate_hz": self.rate_hz, "budget_ms": self.budget_ms}
+                "holdable_hz": self.holdable_hz, "rate_hz": self.rate_hz, "budget_ms": self.budget_ms,
+                "headroom": self.headroom}
 
 
 def time_steps(policy, images: Mapping[str, np.ndarray], runs: int, period_s: float = 0.0,
@@ -66,12 +76,25 @@ def time_steps(policy, images: Mapping[str, np.ndarray], runs: int, period_s: fl
 
 
 def check_rate(times_ms: list[float], loop: LoopConfig) -> RateCheck:
-    return RateCheck(len(times_ms), float(np.median(times_ms)), float(max(times_ms)), loop.rate_hz, loop.budget_s * 1e3)
+    return RateCheck(len(times_ms), float(np.median(times_ms)), float(max(times_ms)), loop.rate_hz, loop.budget_s * 1e3,
+                     loop.startup_headroom)
+
+
+def adapted_rate(check: RateCheck, action: ActionConfig, headroom: float) -> float | None:
+    """For a mock: the rate (hundredths of a Hz) at which the median step takes ``headroom`` of
+    the budget, where the checked rate leaves it less; None where it does not, or where velocity
+    commands would expire between steps at that rate."""
+    if not 0 < headroom <= 1 or check.median_ms <= headroom * check.budget_ms:
+        return None
+    rate = math.floor(check.holdable_hz * headroom * 100) / 100
+    if rate <= 0 or (action.mode == "velocity" and rate < 1.0 / action.ttl_s):
+        return None
+    return rate
 
 
 def suggestion(check: RateCheck, action: ActionConfig) -> str:
     """How to run a bundle that does not hold the configured rate."""
-    rate = math.floor(check.holdable_hz * 0.8 * 100) / 100  # a fifth of headroom for the rest of the step
+    rate = check.safe_rate_hz
     if rate <= 0:
         return "run it on a GPU (inference.providers)"
     if action.mode == "velocity" and rate < 1.0 / action.ttl_s:
@@ -85,6 +108,7 @@ def require_holdable(check: RateCheck, action: ActionConfig, providers: str) -> 
     """Refuse to start a loop whose typical step cannot meet its budget."""
     if not check.fits:
         raise UserError(
-            f"this bundle's step takes {check.median_ms:.0f} ms here (median of {check.steps}, {providers}), over the "
-            f"{check.budget_ms:g} ms budget at {check.rate_hz:g} Hz; it can hold {check.holdable_hz:.2f} Hz: "
+            f"this bundle's step takes {check.median_ms:.0f} ms here (median of {check.steps}, {providers}), over "
+            f"{check.headroom:.0%} of the {check.budget_ms:g} ms budget at {check.rate_hz:g} Hz (loop.startup_headroom: "
+            f"slower steps need the rest); it can hold {check.safe_rate_hz:.2f} Hz with that headroom: "
             f"{suggestion(check, action)}")

@@ -120,6 +120,9 @@ class LoopConfig:
     # Before the robot moves, time this many steps on its first frames and refuse to start when
     # the median misses the budget, naming the rate the bundle can hold (0 = no check).
     startup_check_steps: int = 3
+    # ... and refuse when that median takes more than this share of the budget: the rest is for
+    # the slower steps, and a step over the budget stops the robot.
+    startup_headroom: float = 0.8
     # Step records an episode keeps in memory, the newest (for its report and latency figures):
     # a run of any length stays bounded. 20,000 is 66 min at 5 Hz.
     keep_steps: int = 20_000
@@ -131,6 +134,8 @@ class LoopConfig:
             raise ValueError("loop.budget_ms, loop.max_steps and loop.startup_check_steps must be >= 0")
         if self.keep_steps < 1:
             raise ValueError("loop.keep_steps must be >= 1")
+        if not 0 < self.startup_headroom <= 1:
+            raise ValueError("loop.startup_headroom must be in (0, 1], the share of the budget a median step may take")
 
     @property
     def period_s(self) -> float:

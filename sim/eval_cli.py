@@ -82,7 +82,7 @@ def evaluate_share(args: argparse.Namespace, worker: int = 0, workers: int = 1) 
 
         set_goal()
         if not args.expert:  # a bundle too slow for the rate would only collect too_many_misses
-            rate_check = startup_check(policy, driver, config, say)
+            rate_check, _ = startup_check(policy, driver, config, say)  # an evaluation keeps its rate
             policy.reset_counts()
         starts = spread(world.starts(goal, args.grid), args.episodes)
         mine = list(range(worker, len(starts), workers))

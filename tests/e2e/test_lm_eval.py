@@ -30,7 +30,7 @@ def test_lm_eval_refuses_a_bundle_too_slow_for_its_rate_before_any_episode(tiny_
         cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
     errors = [line for line in result.stderr.splitlines() if line.startswith("lm-eval: error:")]
-    assert len(errors) == 1 and "over the 0.05 ms budget" in errors[0] and "it can hold" in errors[0], result.stderr
+    assert len(errors) == 1 and "of the 0.05 ms budget" in errors[0] and "it can hold" in errors[0], result.stderr
     assert "[1/2]" not in result.stderr and not (tmp_path / "report.json").exists()
 
 

@@ -154,8 +154,23 @@ def test_a_bundle_too_slow_for_the_rate_is_refused_before_the_first_command(tiny
                     "--set", f"zenoh.robot=test/{tmp_path.name}")
     assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
     errors = [line for line in result.stderr.splitlines() if line.startswith("lm-run: error:")]
-    assert len(errors) == 1 and "over the 0.05 ms budget" in errors[0] and "it can hold" in errors[0], result.stderr
+    assert len(errors) == 1 and "of the 0.05 ms budget" in errors[0] and "it can hold" in errors[0], result.stderr
     assert "a step takes" in result.stderr  # what the check measured, before refusing
+    assert "--mock: " not in result.stderr  # a budget of its own is not the mock's to lower the rate for
+
+
+def test_lm_run_mock_runs_at_the_rate_this_machine_holds_instead_of_refusing(tiny_bundle, tmp_path):
+    # headrooms no step leaves at 5 Hz; displacement mode, so any lower rate can run it
+    tight = ("--set", "loop.startup_headroom=0.001", "--set", "mock.adapt_headroom=0.001",
+             "--set", "action.mode=displacement", "--set", f"zenoh.robot=test/{tmp_path.name}")
+    report = tmp_path / "report.json"
+    result = lm_run("--mock", "--model", tiny_bundle, "--steps", 1, "--report", report, *tight)
+    assert result.returncode == 0 and "Traceback" not in result.stderr, result.stderr
+    data = json.loads(report.read_text())
+    assert data["startup_check"]["rate_hz"] == 5.0 and 0 < data["rate_hz"] < 5.0
+    assert "--mock: 5 Hz is too fast for this machine" in result.stderr and f"running at {data['rate_hz']:g} Hz" in result.stderr
+    refused = lm_run("--mock", "--model", tiny_bundle, "--steps", 1, "--rate", 5, *tight)
+    assert refused.returncode == 2 and "it can hold" in refused.stderr  # a rate the user chose is not changed
 
 
 def test_lm_run_mock_grounds_on_the_simulators_masks_with_oracle_grounding(tiny_gsam2_bundle, tmp_path):

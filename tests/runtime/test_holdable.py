@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from configs.errors import UserError
-from runtime.holdable import check_rate, require_holdable, time_steps
+from drivers.mock import MockConfig
+from runtime.holdable import adapted_rate, check_rate, require_holdable, time_steps
 from runtime.settings import ActionConfig, LoopConfig
 
 
@@ -66,7 +67,8 @@ def test_the_check_paces_its_steps_at_the_loops_rate_as_the_loop_will():
 def test_a_step_over_budget_is_refused_naming_the_rate_it_can_hold():
     _, times = timed(400.0)
     check = check_rate(times, LoopConfig(rate_hz=5.0))
-    with pytest.raises(UserError, match=r"400 ms .* over the 200 ms budget at 5 Hz; it can hold 2.50 Hz: pass --rate 2"):
+    with pytest.raises(UserError, match=r"400 ms .* over 80% of the 200 ms budget at 5 Hz .*; it can hold 2.00 Hz "
+                                         r"with that headroom: pass --rate 2, or run it on a GPU"):
         require_holdable(check, ActionConfig(), "CPUExecutionProvider")
 
 
@@ -75,6 +77,32 @@ def test_a_step_slower_than_a_velocity_commands_life_is_pointed_to_displacement_
     check = check_rate(times, LoopConfig(rate_hz=5.0))
     with pytest.raises(UserError, match=r"pass --rate 0.2 --set action.mode=displacement"):
         require_holdable(check, ActionConfig(ttl_s=0.6), "CPUExecutionProvider")
+
+
+def test_a_median_that_leaves_the_slower_steps_no_room_in_the_budget_is_refused():
+    # 184 ms of a 200 ms period: it "fits", but a step in twenty over the budget stops the robot
+    _, times = timed(184.0)
+    check = check_rate(times, LoopConfig(rate_hz=5.0))
+    assert not check.fits and check.safe_rate_hz == 4.34  # 1000 / 184 * 0.8, in hundredths
+    with pytest.raises(UserError, match=r"over 80% of the 200 ms budget .* pass --rate 4.34"):
+        require_holdable(check, ActionConfig(), "CPUExecutionProvider")
+    assert check_rate(times, LoopConfig(rate_hz=5.0, startup_headroom=1.0)).fits  # the headroom is a setting
+    with pytest.raises(ValueError, match="startup_headroom"):
+        LoopConfig(startup_headroom=0.0)
+
+
+def test_a_mock_runs_where_its_median_step_takes_its_share_of_the_period_unless_commands_would_expire():
+    _, times = timed(136.0)  # fits a robot's 80% of 200 ms, not the mock's 60%
+    check = check_rate(times, LoopConfig(rate_hz=5.0))
+    assert check.fits and adapted_rate(check, ActionConfig(), 0.6) == 4.41  # 1000 / 136 * 0.6
+    _, quick = timed(100.0)
+    assert adapted_rate(check_rate(quick, LoopConfig(rate_hz=5.0)), ActionConfig(), 0.6) is None  # 5 Hz is kept
+    assert adapted_rate(check, ActionConfig(), 0.0) is None  # mock.adapt_headroom 0: never
+    with pytest.raises(ValueError, match="mock.adapt_headroom must be in"):
+        MockConfig(adapt_headroom=1.5)
+    _, grounded = timed(4000.0)  # 0.15 Hz: velocity commands live 0.6 s, so only displacement mode can run it
+    assert adapted_rate(check_rate(grounded, LoopConfig(rate_hz=5.0)), ActionConfig(ttl_s=0.6), 0.6) is None
+    assert adapted_rate(check_rate(grounded, LoopConfig(rate_hz=5.0)), ActionConfig(mode="displacement"), 0.6) == 0.15
 
 
 def test_a_tighter_budget_than_the_period_is_what_the_step_must_meet():
