@@ -48,6 +48,8 @@ class RateCheck:
     @property
     def safe_rate_hz(self) -> float:
         """The highest rate, in hundredths of a Hz, at which the median step keeps the headroom."""
+        if math.isinf(self.holdable_hz):  # a step too quick for the clock
+            return math.inf
         return math.floor(self.holdable_hz * self.headroom * 100) / 100
 
     def to_dict(self) -> dict:
@@ -86,7 +88,7 @@ def adapted_rate(check: RateCheck, action: ActionConfig, headroom: float) -> flo
     commands would expire between steps at that rate."""
     if not 0 < headroom <= 1 or check.median_ms <= headroom * check.budget_ms:
         return None
-    rate = math.floor(check.holdable_hz * headroom * 100) / 100
+    rate = math.floor(check.holdable_hz * headroom * 100) / 100 if check.median_ms > 0 else math.inf
     if rate <= 0 or (action.mode == "velocity" and rate < 1.0 / action.ttl_s):
         return None
     return rate

@@ -111,6 +111,11 @@ def test_a_tighter_budget_than_the_period_is_what_the_step_must_meet():
     assert not check_rate(times, LoopConfig(rate_hz=5.0, budget_ms=100)).fits
 
 
+def test_a_step_too_quick_for_the_clock_holds_any_rate():
+    check = check_rate([0.0, 0.0, 0.0], LoopConfig(rate_hz=5.0))
+    assert check.fits and check.safe_rate_hz == float("inf") and adapted_rate(check, ActionConfig(), 0.6) is None
+
+
 def test_one_slow_step_among_fast_ones_does_not_refuse_the_bundle():
     check = check_rate([30.0, 900.0, 31.0], LoopConfig(rate_hz=5.0))
     assert check.fits and check.max_ms == 900.0
