@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -53,39 +56,26 @@ def tiny():
 def _export_sources_digest() -> str:
     """What the tiny bundle depends on: the exporter's and the policy's code, the export settings and
     the versions of the tools; a change to any of them exports it anew."""
-    import hashlib
-    from importlib.metadata import version
+    from tests.cached import ROOT, sources_digest
 
-    root = Path(__file__).resolve().parents[1]
-    digest = hashlib.sha256()
-    for path in sorted([*root.glob("export/*.py"), *root.glob("policy/*.py"), root / "runtime/manifest.py",
-                        root / "configs/export.yaml", Path(__file__)]):
-        digest.update(path.read_bytes())
-    for package in ("torch", "onnx", "onnxscript", "onnxruntime"):
-        digest.update(version(package).encode())
-    return digest.hexdigest()[:16]
+    files = [*ROOT.glob("export/*.py"), *ROOT.glob("policy/*.py"), ROOT / "runtime/manifest.py",
+             ROOT / "configs/export.yaml", Path(__file__)]
+    return sources_digest(files, ("torch", "onnx", "onnxscript", "onnxruntime"))
 
 
 @pytest.fixture(scope="session")
 def tiny_bundle(request, tmp_path_factory):
     """A ResNet18-uni bundle at 64x64 with seeded random weights, exported once (half a minute on two
-    cores) and kept in pytest's cache directory, keyed by what it is made of, for the next run."""
-    import shutil
-
+    cores) and kept in pytest's cache directory, keyed by what it is made of, for the next run and
+    the other xdist workers (tests/cached.py); each session checks its copy."""
     from export.bundle import export_bundle
     from runtime.manifest import verify_bundle
+    from tests.cached import kept_directory
 
-    cache = getattr(request.config, "cache", None)
     out = tmp_path_factory.mktemp("bundle") / "tiny-resnet18-uni"
-    kept = cache.mkdir("lastmeter-tiny-bundle") / _export_sources_digest() if cache is not None else None
-    if kept is not None and (kept / "manifest.json").is_file():
-        shutil.copytree(kept, out)
-        verify_bundle(out)
-        return out
-    export_bundle(tiny_policy("resnet18", "uni", seed=2), out)
-    if kept is not None:
-        shutil.rmtree(kept.parent, ignore_errors=True)  # older digests
-        shutil.copytree(out, kept)
+    kept_directory(request.config, "tiny-bundle", _export_sources_digest(), out,
+                   lambda path: export_bundle(tiny_policy("resnet18", "uni", seed=2), path))
+    verify_bundle(out)
     return out
 
 
@@ -135,8 +125,9 @@ def tiny_gsam2_bundle(tmp_path_factory):
     from policy.sam2 import load_sam2
 
     root = tmp_path_factory.mktemp("gsam2")
+    torch.manual_seed(0)  # each model seeded as tests/export/test_sam2.py and test_detector.py seed theirs:
+    load_sam2(config=tiny_sam2_config()).save_pretrained(root / "sam2")  # the same graphs, exported once
     torch.manual_seed(0)
-    load_sam2(config=tiny_sam2_config()).save_pretrained(root / "sam2")
     load_grounding_dino(config=tiny_grounding_dino_config()).save_pretrained(root / "gdino")
     write_tiny_bert_vocab(root / "gdino" / "vocab.txt")
     checkpoint = save_checkpoint(tiny_policy("gsam2-head"), root / "head.pt")
@@ -197,7 +188,7 @@ def resnet_checkpoint(tmp_path_factory):
 
 
 # -- the two tiers ----------------------------------------------------------------------------
-# `pytest -m "not slow"` is the fast tier (every module, within two minutes on two cores); CI
+# `pytest -m "not slow"` is the fast tier (every module, within a minute on two cores, warm); CI
 # runs everything. Slow: whole processes end to end, training, the fake Spot, and the tests that
 # export large graphs, known by their directory, file or fixtures (a few more carry the mark).
 SLOW_DIRECTORIES = ("e2e", "training", "spot")
@@ -205,11 +196,111 @@ SLOW_FILES = {"export/test_precision.py", "export/test_finetune.py", "export/tes
               "export/test_detector.py", "export/test_owlv2.py"}
 SLOW_FIXTURES = {"tiny_gsam2_bundle", "tiny_owlv2_bundle", "tiny_owlv2_dir"}
 
+# -- what runs together -----------------------------------------------------------------------
+# Under xdist (--dist loadgroup) the tests that share something costly run on one worker, so it is
+# made once and no worker idles on another's lock (tests/graph_cache.py) for the same graph: the
+# users of a module-scoped fixture run together (of a parametrised one, per parameter), and these
+# fixtures and modules form one group because they export the same Grounding DINO, SAM2 and OWLv2.
+GROUNDED = "grounded-sam2"
+GROUPED_FIXTURES = {"tiny_gsam2_bundle": GROUNDED, "tiny_owlv2_bundle": GROUNDED, "tiny_owlv2_dir": GROUNDED}
+GROUPED_FILES = {"export/test_detector.py": GROUNDED, "export/test_sam2.py": GROUNDED, "export/test_owlv2.py": GROUNDED}
+# The tests that drive a robot in real time (a mock or fake Spot in a process, a loop at its rate,
+# timing asserted) run one at a time, beside the other worker's tests rather than another robot's.
+ROBOT_DIRECTORIES = ("e2e", "spot")
+ROBOTS = "robots"
+
+
+def xdist_group(item, path: str) -> str | None:
+    """The group ``item`` runs in under xdist, or None: anywhere."""
+    names = set(getattr(item, "fixturenames", ()))
+    for name, group in GROUPED_FIXTURES.items():
+        if name in names:
+            return group
+    if path in GROUPED_FILES:
+        return GROUPED_FILES[path]
+    definitions = getattr(getattr(item, "_fixtureinfo", None), "name2fixturedefs", {})
+    params = getattr(getattr(item, "callspec", None), "params", {})
+    for name in sorted(names):
+        defs = definitions.get(name)
+        if defs and defs[-1].scope == "module":
+            return f"{path}[{params[name]!r}]" if name in params else path
+    if path.split("/")[0] in ROBOT_DIRECTORIES:
+        return ROBOTS
+    return None
+
 
 def pytest_collection_modifyitems(config, items):
     root = Path(__file__).resolve().parent
     for item in items:
         parts = Path(str(item.fspath)).resolve().relative_to(root).parts
+        path = "/".join(parts)
         slow_fixture = SLOW_FIXTURES & set(getattr(item, "fixturenames", ()))
-        if parts[0] in SLOW_DIRECTORIES or "/".join(parts) in SLOW_FILES or slow_fixture:
+        if parts[0] in SLOW_DIRECTORIES or path in SLOW_FILES or slow_fixture:
             item.add_marker(pytest.mark.slow)
+        group = xdist_group(item, path)
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
+    # The slow tests first (a stable sort: each tier keeps its order), so that no long test is the
+    # last one left on a worker while the other idles.
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
+# -- the workers ------------------------------------------------------------------------------
+# `-n auto` (pyproject.toml): one xdist worker per core this process may use, at most
+# MAX_WORKERS: every worker loads torch and its own tiny models, and the end-to-end tests' robots
+# share the cores with them.
+MAX_WORKERS = 4
+
+
+def pytest_xdist_auto_num_workers(config):
+    return max(1, min(len(os.sched_getaffinity(0)), MAX_WORKERS))
+
+
+def worker_threads() -> int | None:
+    """torch's threads in an xdist worker: its share of the cores (None outside xdist)."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0"))
+    return max(1, len(os.sched_getaffinity(0)) // workers) if workers else None
+
+
+# -- each graph exported once ------------------------------------------------------------------
+# tests/graph_cache.py: torch.onnx.export memoised on disk. The controller (or the one process of a
+# run without xdist) picks the folder and passes it to the xdist workers in the environment.
+GRAPH_FOLDER = "LASTMETER_TEST_GRAPH_FOLDER"
+
+
+def pytest_addoption(parser):
+    parser.addoption("--graph-cache", choices=("disk", "off"), default="disk",
+                     help="disk (default): each distinct graph exported once, kept for later runs "
+                          "(tests/graph_cache.py); off: export every time")
+
+
+def pytest_configure(config):
+    if config.getoption("--graph-cache") == "off" or os.environ.get("PYTEST_XDIST_WORKER"):
+        return
+    from tests.graph_cache import prune
+
+    cache = getattr(config, "cache", None)
+    root = cache.mkdir("lastmeter-graphs") if cache is not None else Path(tempfile.mkdtemp(prefix="lastmeter-graphs-"))
+    os.environ[GRAPH_FOLDER] = str(prune(root))
+
+
+def pytest_collection_finish(session):
+    """Wrap the exporter once the tests' imports have loaded torch (a run that never needs it never loads it)."""
+    threads = worker_threads()
+    if threads is not None and "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(threads)
+    folder = os.environ.get(GRAPH_FOLDER)
+    if folder and "torch" in sys.modules and session.config.getoption("--graph-cache") != "off":
+        from tests.graph_cache import install
+
+        session.config.stash[GRAPH_CACHE] = install(Path(folder))
+
+
+GRAPH_CACHE = pytest.StashKey()
+
+
+def pytest_terminal_summary(terminalreporter, config):
+    cache = config.stash.get(GRAPH_CACHE, None)
+    if cache is not None and cache.hits + cache.misses + len(cache.unkeyed):
+        terminalreporter.write_line(f"graph cache: {cache.misses} graphs exported, {cache.hits} reused, "
+                                    f"{len(cache.unkeyed)} not keyable ({'; '.join(sorted(set(cache.unkeyed)))})")

@@ -19,10 +19,15 @@ COMBOS = [(e, a) for e in ("resnet18", "dinov2-s", "gsam2-head") for a in ("uni"
 PARAMS = [pytest.param(combo, id="-".join(combo), marks=pytest.mark.slow) for combo in COMBOS]
 
 
+# The seeds of the suite's other tiny models of the same kind (tiny_bundle, the bare state dict of
+# test_export_cli, its gsam2 head): their graphs are exported once (tests/graph_cache.py).
+SEEDS = {("resnet18", "uni"): 2, ("resnet18", "bi"): 0, ("gsam2-head", "uni"): 0}
+
+
 @pytest.fixture(scope="module", params=PARAMS)
 def exported(request, tmp_path_factory):
     encoder, attention = request.param
-    policy = tiny_policy(encoder, attention, seed=11)
+    policy = tiny_policy(encoder, attention, seed=SEEDS.get((encoder, attention), 11))
     out = tmp_path_factory.mktemp("bundles") / f"{encoder}-{attention}"
     manifest = export_bundle(policy, out, ExportConfig(), source={"checkpoint": "test"})
     return policy, out, manifest

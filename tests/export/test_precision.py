@@ -20,8 +20,10 @@ from tests.export.test_export_cli import assert_one_line_error, run_cli
 
 VIEWS = ("front", "left", "right", "back")
 # An untrained tiny policy's decisions are near ties, so its int8 bundle steps fp32 nearly always,
-# and at 64x64 its step time is noise: the tests of other things turn the two gates off.
-NO_GATES = ("--set", "quantization.max_fallback_rate=1", "--set", "quantization.min_speedup=0")
+# and at 64x64 its step time is noise: the tests of other things turn the two gates off, and time
+# 10 steps for the report instead of 60 (the speed gate, which reads them, is off).
+NO_GATES = ("--set", "quantization.max_fallback_rate=1", "--set", "quantization.min_speedup=0",
+            "--set", "quantization.latency_runs=10")
 
 
 def write_episode(path, rng, steps=4):

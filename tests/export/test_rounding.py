@@ -14,7 +14,7 @@ from export.calibration import load_frames
 from export.graphs import export_encoder
 from export.qdq_mirror import mirror_of, weight_scales
 from export.quantize import quantize_static_encoder
-from export.rounding import learn_rounding, round_int8_encoder
+from export.rounding import round_int8_encoder
 from export.sessions import check_session
 from export.settings import QuantizationConfig
 from tests.conftest import tiny_policy
@@ -50,31 +50,41 @@ def token_error(fp32, int8, images):
     return np.linalg.norm(got - want) / np.linalg.norm(want)
 
 
-def test_each_weight_rounds_down_or_up_and_never_further(quantized):
+@pytest.fixture(scope="module")
+def learned(quantized, tmp_path_factory):
+    """The int8 encoder with its rounding learned (``round_int8_encoder``, as lm-export runs it) and the result.
+    Learning takes half a minute here; the two tests below read this one run."""
     fp32, int8, calibration, _ = quantized
+    path = tmp_path_factory.mktemp("learned") / "learned.onnx"
+    path.write_bytes(int8.read_bytes())
+    return path, round_int8_encoder(path, fp32, calibration.images(), SETTINGS, lambda line: None)
+
+
+def test_each_weight_rounds_down_or_up_and_never_further(quantized, learned):
+    fp32, int8, _, _ = quantized
+    path, result = learned
     mirror = mirror_of(int8, fp32)
-    rounded, result = learn_rounding(mirror, calibration.images(), SETTINGS, lambda line: None)
+    rounded = int8_weights(path)  # the integers as written into the graph onnxruntime runs
     assert set(rounded) == set(mirror.weights) and result.convolutions == len(rounded)
     for name, integers in rounded.items():
         weight = mirror.weights[name].detach()
         grid = weight / weight_scales(weight).view(-1, *[1] * (weight.dim() - 1))
+        integers = torch.from_numpy(integers.astype(np.float32))
         assert torch.all((integers == torch.floor(grid).clamp(-128, 127)) | (integers == torch.ceil(grid).clamp(-128, 127)))
     assert result.learned >= 1 and 0 < result.flipped < 0.5
     assert result.output_error_after < result.output_error_before
 
 
-def test_the_learned_rounding_brings_onnxruntimes_int8_tokens_nearer_fp32(quantized, tmp_path):
+def test_the_learned_rounding_brings_onnxruntimes_int8_tokens_nearer_fp32(quantized, learned):
     fp32, int8, calibration, holdout = quantized
-    learned = tmp_path / "learned.onnx"
-    learned.write_bytes(int8.read_bytes())
-    result = round_int8_encoder(learned, fp32, calibration.images(), SETTINGS, lambda line: None)
+    path, result = learned
     assert "rounding learned on 16 calibration images" in result.summary()
     for frames in (calibration, holdout):  # the images it learned on, and others
         images = frames.images()
-        assert token_error(fp32, learned, images) < token_error(fp32, int8, images)
+        assert token_error(fp32, path, images) < token_error(fp32, int8, images)
     # only the int8 weights changed: scales, biases and activation ranges are the calibrated ones
     before = {i.name: numpy_helper.to_array(i) for i in onnx.load(str(int8)).graph.initializer}
-    after = {i.name: numpy_helper.to_array(i) for i in onnx.load(str(learned)).graph.initializer}
+    after = {i.name: numpy_helper.to_array(i) for i in onnx.load(str(path)).graph.initializer}
     weights = {w.tobytes() for w in int8_weights(int8).values()}
     changed = {name for name in before if not np.array_equal(before[name], after[name])}
     assert changed and all(before[name].dtype == np.int8 and before[name].tobytes() in weights for name in changed)
@@ -104,9 +114,11 @@ def test_rounding_settings_are_checked():
 
 
 def test_lm_export_learns_the_rounding_with_and_without_the_fine_tuning(capsys, resnet_checkpoint, images_dir, tmp_path):
+    """The recipe's order in lm-export (what the rounding does is checked above): a few iterations
+    and one epoch of fine-tuning are enough to be recorded."""
     common = ("--precision", "int8", "--calibration", images_dir, "-q", "--set", "quantization.weight_rounding=learned",
-              "--set", "quantization.rounding_iterations=20", "--set", "quantization.min_action_agreement=0.01",
-              *NO_GATES)
+              "--set", "quantization.rounding_iterations=8", "--set", "quantization.min_action_agreement=0.01",
+              "--set", "quantization.finetune_epochs=1", *NO_GATES)
     code, _, err = run_cli(capsys, resnet_checkpoint, "-o", tmp_path / "alone", *common,
                            "--set", "quantization.finetune_epochs=0")
     assert code == 0, err

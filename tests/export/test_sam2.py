@@ -91,7 +91,7 @@ def test_lm_export_adds_sam2_to_a_gsam2_head_bundle(tmp_path, capsys):
     from runtime.manifest import verify_bundle
     from tests.conftest import tiny_policy
 
-    torch.manual_seed(3)
+    torch.manual_seed(0)  # the fixture's SAM2: its graphs are exported once (tests/graph_cache.py)
     load_sam2(config=tiny_sam2_config()).save_pretrained(tmp_path / "sam2")
     checkpoint = save_checkpoint(tiny_policy("gsam2-head"), tmp_path / "g.pt")
     assert main([str(checkpoint), "-o", str(tmp_path / "b"), "--sam2-dir", str(tmp_path / "sam2"), "-q"]) == 0

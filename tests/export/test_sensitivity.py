@@ -50,6 +50,7 @@ def test_convolutions_kept_in_fp32_leave_the_rest_of_the_int8_graph_as_calibrate
     assert np.abs(none - fp32).mean() < np.abs(int8 - fp32).mean(), "no int8 convolution: closer to fp32"
 
 
+@pytest.mark.slow  # builds and steps one int8 graph per convolution: 20 sessions, 12 s here
 def test_each_convolution_is_costed_alone_and_the_costliest_come_first(quantized):
     from export.sessions import check_session
 
