@@ -43,14 +43,17 @@ def write_bert_vocab(path: Path) -> Path:
 def grounding_dino_config(side: int = 128):
     from transformers import BertConfig, GroundingDinoConfig, SwinConfig
 
-    swin = SwinConfig(embed_dim=16, depths=[1, 1, 1, 1], num_heads=[1, 1, 2, 2], window_size=4, image_size=side,
-                      out_features=["stage2", "stage3", "stage4"])
+    # One Swin feature map and one level made from it by the input projection's extra convolution:
+    # still multi-scale deformable attention, at 1,160 graph nodes instead of 1,480 (the ONNX optimiser's
+    # rewrite passes grow with the node count, and they are most of the export's time).
+    swin = SwinConfig(embed_dim=16, depths=[1, 1, 1], num_heads=[1, 1, 2], window_size=4, image_size=side,
+                      out_features=["stage3"])
     bert = BertConfig(vocab_size=1100, hidden_size=32, num_hidden_layers=1, num_attention_heads=2, intermediate_size=64,
                       max_position_embeddings=64)
     return GroundingDinoConfig(
         backbone_config=swin.to_dict(), text_config=bert.to_dict(), d_model=32, encoder_layers=1, decoder_layers=2,
         encoder_ffn_dim=64, decoder_ffn_dim=64, encoder_attention_heads=2, decoder_attention_heads=2, num_queries=20,
-        max_text_len=16, num_feature_levels=4, encoder_n_points=2, decoder_n_points=2, use_pretrained_backbone=False,
+        max_text_len=16, num_feature_levels=2, encoder_n_points=2, decoder_n_points=2, use_pretrained_backbone=False,
         use_timm_backbone=False)
 
 

@@ -230,10 +230,9 @@ def xdist_group(item, path: str) -> str | None:
 
 
 def pytest_collection_modifyitems(config, items):
-    root = Path(__file__).resolve().parent
     for item in items:
-        parts = Path(str(item.fspath)).resolve().relative_to(root).parts
-        path = "/".join(parts)
+        path = _relative(item)
+        parts = path.split("/")
         slow_fixture = SLOW_FIXTURES & set(getattr(item, "fixturenames", ()))
         if parts[0] in SLOW_DIRECTORIES or path in SLOW_FILES or slow_fixture:
             item.add_marker(pytest.mark.slow)
@@ -241,8 +240,14 @@ def pytest_collection_modifyitems(config, items):
         if group is not None:
             item.add_marker(pytest.mark.xdist_group(group))
     # The slow tests first (a stable sort: each tier keeps its order), so that no long test is the
-    # last one left on a worker while the other idles.
-    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+    # last one left on a worker while the other idles; ahead of them the modules that export the
+    # Grounding DINO and SAM2 graphs on their own, so that the bundle fixtures find them exported
+    # and no single setup pays for all of them.
+    items.sort(key=lambda item: (_relative(item) not in GROUPED_FILES, item.get_closest_marker("slow") is None))
+
+
+def _relative(item) -> str:
+    return "/".join(Path(str(item.fspath)).resolve().relative_to(Path(__file__).resolve().parent).parts)
 
 
 # -- the workers ------------------------------------------------------------------------------

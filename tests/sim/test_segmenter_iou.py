@@ -1,0 +1,39 @@
+"""sim.segmenter_iou: what a segmenter's masks make of a pose, against the simulator's own masks."""
+
+import numpy as np
+import pytest
+
+from sim.segmenter_iou import feature_agreement, main, world_renders
+
+
+@pytest.fixture(scope="module")
+def random_world():
+    """One held-out randomised world: its goal pose and four poses around it, four views each."""
+    return world_renders("random", (64, 64), 1, seed=0)
+
+
+def test_a_randomised_world_renders_five_poses_of_four_views_with_the_targets_masks(random_world):
+    images, masks, views, prompt = random_world
+    assert images.shape == (20, 64, 64, 3) and images.dtype == np.uint8
+    assert masks.shape == (20, 64, 64) and masks.dtype == bool
+    assert views[:4] == views[4:8] and len(set(views[:4])) == 4
+    assert prompt == "chair" and masks[:4].any()  # the target is in view at its goal pose
+
+
+def test_the_oracles_masks_agree_with_themselves_and_a_blind_pose_is_counted_once(random_world):
+    _, masks, views, _ = random_world
+    same = feature_agreement(masks, masks, views)
+    assert same["poses_seen"] >= 1 and same["poses_found_by_one_side"] == 0
+    assert same["floor_point_error_m_p50"] == 0 and same["bearing_error_deg_p90"] == 0
+    blind = masks.copy()
+    blind[:4] = False  # the segmenter finds nothing at the goal pose, where the oracle sees the target
+    missed = feature_agreement(blind, masks, views)
+    assert missed["poses_found_by_one_side"] == 1 and missed["poses_seen"] == same["poses_seen"]
+
+
+def test_a_bundle_without_a_segmenter_is_refused_in_one_line(tiny_bundle, capsys):
+    assert main(["--model", str(tiny_bundle), "--world", "random"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "has no segmenter" in err and "lm-export" in err and len(err.splitlines()) == 1
+    assert main(["--model", str(tiny_bundle), "--random-worlds", "0"]) == 2
+    assert "--random-worlds must be at least 1" in capsys.readouterr().err
