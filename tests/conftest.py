@@ -302,10 +302,31 @@ def pytest_collection_finish(session):
 
 
 GRAPH_CACHE = pytest.StashKey()
+GRAPH_COUNTS = pytest.StashKey()  # the controller's sum of its workers' counts
+
+
+def graph_counts(config) -> dict:
+    cache = config.stash.get(GRAPH_CACHE, None)
+    own = {"exported": cache.misses, "reused": cache.hits, "unkeyed": list(cache.unkeyed)} if cache else None
+    return config.stash.get(GRAPH_COUNTS, own) or {"exported": 0, "reused": 0, "unkeyed": []}
+
+
+def pytest_sessionfinish(session):
+    if hasattr(session.config, "workeroutput"):  # an xdist worker: its counts go back to the controller
+        session.config.workeroutput["graph_cache"] = graph_counts(session.config)
+
+
+def pytest_testnodedown(node, error):
+    counts = getattr(node, "workeroutput", {}).get("graph_cache")
+    if counts:
+        total = node.config.stash.setdefault(GRAPH_COUNTS, {"exported": 0, "reused": 0, "unkeyed": []})
+        total["exported"] += counts["exported"]
+        total["reused"] += counts["reused"]
+        total["unkeyed"] += counts["unkeyed"]
 
 
 def pytest_terminal_summary(terminalreporter, config):
-    cache = config.stash.get(GRAPH_CACHE, None)
-    if cache is not None and cache.hits + cache.misses + len(cache.unkeyed):
-        terminalreporter.write_line(f"graph cache: {cache.misses} graphs exported, {cache.hits} reused, "
-                                    f"{len(cache.unkeyed)} not keyable ({'; '.join(sorted(set(cache.unkeyed)))})")
+    counts = graph_counts(config)
+    if counts["exported"] + counts["reused"] + len(counts["unkeyed"]):
+        terminalreporter.write_line(f"graph cache: {counts['exported']} graphs exported, {counts['reused']} reused, "
+                                    f"{len(counts['unkeyed'])} not keyable ({'; '.join(sorted(set(counts['unkeyed'])))})")
