@@ -37,7 +37,7 @@ from typing import Any, Callable
 import numpy as np
 
 from export.settings import CALIBRATION_METHODS, WEIGHT_ROUNDINGS, QuantizationConfig
-from configs.errors import UserError, run_reporting_errors
+from configs.errors import UserError, add_debug_flag, run_reporting_errors
 
 AUTHORS_FRAME = (480, 640)  # height, width: the authors resize every camera frame to 640x480
 
@@ -524,6 +524,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--resnet-weights", metavar="PATH", help="torchvision resnet18 weights for a checkpoint without them")
     parser.add_argument("--dinov2-dir", metavar="PATH", help="local facebook/dinov2-small for a checkpoint without it")
     parser.add_argument("-q", "--quiet", action="store_true")
+    add_debug_flag(parser)
     return parser
 
 
@@ -610,7 +611,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return run_reporting_errors("lm-bench", lambda: run(args))
+    return run_reporting_errors("lm-bench", lambda: run(args), debug=args.debug)
 
 
 if __name__ == "__main__":

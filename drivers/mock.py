@@ -17,8 +17,10 @@ import sys
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Annotated
 from pathlib import Path
 
+from configs.schema import In, checked
 from drivers.base import DriverError, PersistentDriverError
 from drivers.zenoh_link import ZenohConfig
 from drivers.zenoh_robot import ZenohRobot
@@ -28,28 +30,24 @@ MOCK_MODULE = "sim.mock_robot"
 
 
 @dataclass(frozen=True)
+@checked("mock")
 class MockConfig:
     """``mock:`` in configs/runtime.yaml: what ``lm-mock-robot`` publishes and where it starts."""
 
     # Frames per second the mock robot publishes per camera.
-    rate_hz: float = 15.0
+    rate_hz: Annotated[float, In(gt=0, le=120, unit="Hz")] = 15.0
     # Size (height, width) of the mock's camera images.
-    image_size: tuple[int, int] = (224, 224)
+    image_size: Annotated[tuple[int, int], In(ge=16, le=4096, each=True, unit="px")] = (224, 224)
     # Seconds to wait for the mock robot to come up.
-    start_timeout_s: float = 30.0
+    start_timeout_s: Annotated[float, In(gt=0, le=600, unit="s")] = 30.0
     # Start pose of the mock robot (x m, y m, yaw rad) in its world.
     start_pose: tuple[float, float, float] = (-0.6, 0.4, 0.5)
     # Steps of `lm-run --mock` when neither --steps nor loop.max_steps says otherwise.
-    default_steps: int = 150
+    default_steps: Annotated[int, In(ge=1, le=10_000_000)] = 150
     # `lm-run --mock` lowers loop.rate_hz (not given, budget one period) to where the start-up
     # check's median step takes this share of the period: the mock's rendering shares the
     # cores, so its steps' tail is long (0: never).
-    adapt_headroom: float = 0.6
-
-    def __post_init__(self) -> None:
-        if not 0 <= self.adapt_headroom <= 1:
-            raise ValueError("mock.adapt_headroom must be in [0, 1]: the share of the period a median step may take "
-                             "(0: never lower the rate)")
+    adapt_headroom: Annotated[float, In(ge=0, le=1, zero="never lower the rate", why="the share of the period a median step may take")] = 0.6
 
 
 def free_loopback_port() -> int:

@@ -21,9 +21,11 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 
+from configs.schema import In, checked
 from drivers.base import (VIEWS, Command, CommandMode, Frame, FrameSet, PersistentDriverError, RetryableDriverError,
                           RobotDriver, guard_command)
 from drivers.spot_images import (FRONT_LEFT, FRONT_RIGHT, SOURCES, UPRIGHT_DEG, FrontStitcher, PinholeCamera,
@@ -35,17 +37,18 @@ CAMERA_SOURCES = tuple(SOURCES)
 
 
 @dataclass(frozen=True)
+@checked("spot")
 class SpotConfig:
     """``spot:`` in configs/runtime.yaml: how to reach the robot and how start-up and shutdown go."""
 
     # Robot hostname or IP (also --hostname).
     hostname: str = ""
     # Secure-channel port, for a robot behind a forwarded port (0 = the default 443).
-    port: int = 0
+    port: Annotated[int, In(ge=0, le=65535, zero="443", why="a TCP port")] = 0
     # Robot CA certificate file (empty = the one shipped with bosdyn-client).
     cert: str = ""
     # Timeout of our own e-stop endpoint (s): a dead or hung runtime cuts motor power after it.
-    estop_timeout_s: float = 2.0
+    estop_timeout_s: Annotated[float, In(gt=0, le=30, unit="s")] = 2.0
     # Register our own e-stop endpoint; false only when another endpoint is known to hold it.
     use_estop: bool = True
     # Take the lease by force instead of acquiring it (only when you mean to).
@@ -54,29 +57,21 @@ class SpotConfig:
     power_on_and_stand: bool = True
     sit_and_power_off: bool = True
     # Seconds to wait for time sync, power-on and stand.
-    time_sync_timeout_s: float = 5.0
-    power_timeout_s: float = 20.0
+    time_sync_timeout_s: Annotated[float, In(gt=0, le=600, unit="s")] = 5.0
+    power_timeout_s: Annotated[float, In(gt=0, le=600, unit="s")] = 20.0
     # Seconds to wait for authentication, and for the robot to stand up or sit down.
-    auth_timeout_s: float = 5.0
-    stand_timeout_s: float = 10.0
+    auth_timeout_s: Annotated[float, In(gt=0, le=600, unit="s")] = 5.0
+    stand_timeout_s: Annotated[float, In(gt=0, le=600, unit="s")] = 10.0
     # Stitched front view: size (height, width), horizontal field of view (deg), plane distance (m).
-    front_size: tuple[int, int] = (240, 480)
-    front_fov_deg: float = 120.0
-    front_plane_m: float = 2.0
+    front_size: Annotated[tuple[int, int], In(ge=16, le=4096, each=True, unit="px")] = (240, 480)
+    front_fov_deg: Annotated[float, In(gt=0, lt=180, unit="deg")] = 120.0
+    front_plane_m: Annotated[float, In(gt=0, le=100, unit="m")] = 2.0
     # Timeout of one RPC (s).
-    rpc_timeout_s: float = 1.0
+    rpc_timeout_s: Annotated[float, In(gt=0, le=60, unit="s")] = 1.0
     # How often the background thread asks for the five body-camera images (Hz; the cameras run at ~15).
-    image_poll_hz: float = 15.0
+    image_poll_hz: Annotated[float, In(gt=0, le=100, unit="Hz")] = 15.0
     # The control loop must have asked for frames within this long (s) for the lease keep-alive to go on.
-    heartbeat_timeout_s: float = 2.0
-
-    def __post_init__(self) -> None:
-        if not 0 < self.estop_timeout_s <= 30:
-            raise ValueError("spot.estop_timeout_s must be in (0, 30]")
-        if not 0 <= self.port <= 65535:
-            raise ValueError("spot.port must be a TCP port")
-        if not 0 < self.image_poll_hz <= 100:
-            raise ValueError("spot.image_poll_hz must be in (0, 100]")
+    heartbeat_timeout_s: Annotated[float, In(gt=0, le=60, unit="s")] = 2.0
 
 
 def credentials_from_env() -> tuple[str, str] | None:

@@ -11,37 +11,39 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Annotated, Any
 
 import cv2
 import numpy as np
 
 from configs.errors import UserError
+from configs.schema import In, checked
 from drivers.base import Command, CommandMode
 
 
 @dataclass(frozen=True)
+@checked("zenoh")
 class ZenohConfig:
     """How to reach the robot over Zenoh. Loopback and no multicast scouting by default."""
 
     # Key prefix of this robot's topics.
-    robot: str = "lastmeter/mock"
+    robot: Annotated[str, In(key=True)] = "lastmeter/mock"
     # Endpoints this process listens on (e.g. tcp/127.0.0.1:7448); empty = none.
     listen: tuple[str, ...] = ()
     # Endpoints this process connects to; change only these to run across machines.
     connect: tuple[str, ...] = ("tcp/127.0.0.1:7448",)
     # Zenoh mode: peer or client.
-    mode: str = "peer"
+    mode: Annotated[str, In(choices=("peer", "client"))] = "peer"
     # Lease of the transport link in ms: how fast a frozen (SIGSTOPed) peer is declared dead.
-    link_lease_ms: int = 2000
+    link_lease_ms: Annotated[int, In(ge=100, le=600_000, unit="ms")] = 2000
     # Frame encoding on the wire: raw (rgb8/mono8) or jpeg.
-    encoding: str = "raw"
+    encoding: Annotated[str, In(choices=("raw", "jpeg"))] = "raw"
     # JPEG quality when encoding is jpeg.
-    jpeg_quality: int = 80
+    jpeg_quality: Annotated[int, In(ge=1, le=100)] = 80
     # Lifetime (s) of the zero-velocity command that ``stop()`` sends.
-    stop_ttl_s: float = 1.0
+    stop_ttl_s: Annotated[float, In(gt=0, le=5, unit="s", why="the robot refuses a stop that has expired")] = 1.0
     # Seconds to wait for a simulated robot's goal views (``goal_frames``).
-    goal_timeout_s: float = 10.0
+    goal_timeout_s: Annotated[float, In(gt=0, le=600, unit="s")] = 10.0
     # -- security, for a link over a network (docs/zenoh-security.md); off on loopback.
     # TLS (tls/HOST:PORT endpoints): the CA that signed the peers' certificates, and this side's
     # certificate and key (the listening side always; the connecting side too with tls_mutual).
@@ -59,13 +61,9 @@ class ZenohConfig:
     # Access control on the listening (robot) side: only runtime_user may send commands (cmd_vel,
     # sim/fault), subscribe and query; every other peer, authenticated or not, is denied all.
     access_control: bool = False
-    runtime_user: str = "runtime"
+    runtime_user: Annotated[str, In(nonempty=True)] = "runtime"
 
     def __post_init__(self) -> None:
-        if self.mode not in ("peer", "client"):
-            raise ValueError(f"zenoh.mode must be peer or client, not {self.mode!r}")
-        if self.encoding not in ("raw", "jpeg"):
-            raise ValueError(f"zenoh.encoding must be raw or jpeg, not {self.encoding!r}")
         if not self.listen and not self.connect:
             raise ValueError("zenoh needs at least one listen or connect endpoint")
         endpoints = (*self.listen, *self.connect)
@@ -193,6 +191,124 @@ class Keys:
         return f"{self.robot}/sim/info"
 
 
+# -- what a message on the link may be ----------------------------------------------------------
+# Each JSON message is checked against its limits before it is parsed (size, nesting) and its
+# fields against their rules after (types, finite numbers, ranges), so that no payload, however
+# made, raises anything but ValueError in the side that reads it.
+
+#: The largest JSON message read (a command is about 120 bytes, a frame's attachment 90).
+MAX_MESSAGE_BYTES = 4096
+#: The deepest nesting of objects and lists read (the messages are flat objects).
+MAX_JSON_DEPTH = 4
+#: Digits an integer may have (a 400-digit number is no sequence number or stamp).
+MAX_INT_DIGITS = 19
+
+
+def _nesting(text: str) -> int:
+    """The deepest nesting of ``[`` and ``{`` outside strings (a scan: no parser's recursion)."""
+    depth = deepest = 0
+    in_string = escaped = False
+    for ch in text:
+        if in_string:
+            if escaped:
+                escaped = False
+            elif ch == "\\":
+                escaped = True
+            elif ch == '"':
+                in_string = False
+        elif ch == '"':
+            in_string = True
+        elif ch in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif ch in "]}":
+            depth -= 1
+    return deepest
+
+
+def _integer(text: str) -> int:
+    if len(text.lstrip("-")) > MAX_INT_DIGITS:
+        raise ValueError(f"an integer of {len(text.lstrip('-'))} digits")
+    return int(text)
+
+
+def _finite(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"{text[:20]} is not a finite number")
+    return value
+
+
+def _no_constant(name: str):
+    raise ValueError(f"{name} is not a finite number")
+
+
+def read_json_object(payload: bytes, what: str, max_bytes: int = MAX_MESSAGE_BYTES) -> dict[str, Any]:
+    """A JSON object from the link, within the limits above; ``ValueError`` naming what is wrong."""
+    if not isinstance(payload, (bytes, bytearray)):
+        raise ValueError(f"{what} is {type(payload).__name__}, not bytes")
+    if len(payload) > max_bytes:
+        raise ValueError(f"{what} is {len(payload)} bytes, more than {max_bytes}")
+    try:
+        text = bytes(payload).decode("utf-8")
+    except UnicodeDecodeError:
+        raise ValueError(f"{what} is not UTF-8") from None
+    if _nesting(text) > MAX_JSON_DEPTH:
+        raise ValueError(f"{what} nests deeper than {MAX_JSON_DEPTH}")
+    try:
+        data = json.loads(text, parse_int=_integer, parse_float=_finite, parse_constant=_no_constant)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{what} is not JSON ({exc.msg})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{what} is a JSON {type(data).__name__}, not an object")
+    return data
+
+
+@dataclass(frozen=True)
+class WireField:
+    """One field of a message: a number in a range, an integer in a range, or one of some strings."""
+
+    kind: type
+    low: float = -math.inf
+    high: float = math.inf
+    choices: tuple[str, ...] = ()
+
+    def check(self, name: str, value: Any) -> None:
+        if self.kind is str:
+            if not isinstance(value, str) or (self.choices and value not in self.choices):
+                raise ValueError(f"{name} is {str(value)[:40]!r}, not one of {', '.join(self.choices)}")
+            return
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or (self.kind is int and not isinstance(value, int)):
+            raise ValueError(f"{name} is {str(value)[:40]!r}, not {'an integer' if self.kind is int else 'a finite number'}")
+        if not (math.isfinite(value) and self.low <= value <= self.high):
+            raise ValueError(f"{name} is {value!r}, outside [{self.low:g}, {self.high:g}]")
+
+
+def check_fields(data: dict[str, Any], fields: dict[str, WireField], what: str) -> None:
+    for name, rule in fields.items():
+        if name not in data:
+            raise ValueError(f"{what} has no {name}")
+        rule.check(name, data[name])
+
+
+#: ``cmd_vel``: the body-frame command (m, m, rad; or m/s, m/s, rad/s), its lifetime (s), the
+#: sender's number and its wall-clock stamp (s). The ranges are the wire's, wider than any
+#: command the runtime sends; the robot side's own ceilings (drivers/base.py) then apply.
+COMMAND_FIELDS = {
+    "mode": WireField(str, choices=tuple(m.value for m in CommandMode)),
+    "x": WireField(float, -100, 100), "y": WireField(float, -100, 100), "yaw": WireField(float, -100, 100),
+    "ttl": WireField(float, 0, 60), "seq": WireField(int, 0, 2**63 - 1), "stamp": WireField(float, 0, 1e11),
+}
+#: A frame's attachment: its sequence number, capture stamp (s), size (px) and encoding.
+FRAME_FIELDS = {
+    "seq": WireField(int, 0, 2**63 - 1), "stamp": WireField(float, -1e11, 1e11),
+    "width": WireField(int, 1, 8192), "height": WireField(int, 1, 8192),
+    "encoding": WireField(str, choices=("rgb8", "mono8", "jpeg")),
+}
+#: The largest frame attachment read.
+MAX_ATTACHMENT_BYTES = 1024
+
+
 def encode_frame(image: np.ndarray, seq: int, stamp_s: float, encoding: str = "raw",
                  jpeg_quality: int = 80) -> tuple[bytes, bytes]:
     """(payload, attachment) for one RGB or greyscale uint8 image."""
@@ -215,11 +331,11 @@ def decode_frame(payload: bytes, attachment: bytes | None) -> tuple[np.ndarray, 
     if attachment is None:
         raise ValueError("frame has no attachment")
     try:
-        meta = json.loads(attachment)
-        width, height, encoding = int(meta["width"]), int(meta["height"]), meta["encoding"]
-        float(meta["stamp"])
-    except (ValueError, KeyError, TypeError) as exc:
+        meta = read_json_object(attachment, "the attachment", MAX_ATTACHMENT_BYTES)
+        check_fields(meta, FRAME_FIELDS, "the attachment")
+    except ValueError as exc:
         raise ValueError(f"bad frame attachment ({exc})") from None
+    width, height, encoding = meta["width"], meta["height"], meta["encoding"]
     if encoding == "jpeg":
         image = cv2.imdecode(np.frombuffer(payload, np.uint8), cv2.IMREAD_UNCHANGED)
         if image is None:
@@ -272,17 +388,11 @@ class CommandMessage:
         """A received message; ``ValueError`` naming what is wrong for anything but a well-formed one
         (not JSON, not an object, a field missing or of the wrong type, a number that is not finite)."""
         try:
-            data = json.loads(payload)
-            if not isinstance(data, dict):
-                raise ValueError("not a JSON object")
-            numbers = {key: data[key] for key in ("x", "y", "yaw", "ttl", "stamp")}
-            for key, value in {**numbers, "seq": data["seq"]}.items():
-                if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                    raise ValueError(f"{key} is {value!r}, not a finite number")
-            if not isinstance(data["mode"], str) or not isinstance(data["seq"], int):
-                raise ValueError("mode must be a string and seq an integer")
-        except (UnicodeDecodeError, json.JSONDecodeError, KeyError, ValueError) as exc:
-            raise ValueError(f"bad command message: {type(exc).__name__}: {exc}") from None
+            data = read_json_object(payload, "the message")
+            check_fields(data, COMMAND_FIELDS, "the message")
+        except ValueError as exc:
+            raise ValueError(f"bad command message: {exc}") from None
+        numbers = {key: data[key] for key in ("x", "y", "yaw", "ttl", "stamp")}
         return cls(
             mode=data["mode"], x=float(numbers["x"]), y=float(numbers["y"]), yaw=float(numbers["yaw"]),
             ttl_s=float(numbers["ttl"]), seq=data["seq"], stamp_s=float(numbers["stamp"]),

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from configs import default_config_path
 from configs.loader import load_config, parse_image_size
-from configs.errors import UserError, run_reporting_errors
+from configs.errors import UserError, add_debug_flag, run_reporting_errors
 
 log = logging.getLogger("lm-export")
 
@@ -55,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config value, e.g. --set parity.samples=16")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress display")
+    add_debug_flag(parser)
     return parser
 
 
@@ -169,7 +170,7 @@ def weights_clause(weights: dict | None) -> str:
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="lm-export: %(levelname)s: %(message)s")
     args = build_parser().parse_args(argv)
-    return run_reporting_errors("lm-export", lambda: run(args))
+    return run_reporting_errors("lm-export", lambda: run(args), debug=args.debug)
 
 
 if __name__ == "__main__":

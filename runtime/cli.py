@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from configs import default_config_path
-from configs.errors import UserError, run_reporting_errors
+from configs.errors import UserError, add_debug_flag, run_reporting_errors
 from configs.loader import load_config
 from drivers.base import VIEWS, DriverError
 from drivers.mock import MockFailed
@@ -63,6 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--report", metavar="FILE", help="write the latency report as JSON")
     parser.add_argument("--record", metavar="FILE", help="record the run as MCAP (views, decisions, commands, latencies, safety)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress line")
+    add_debug_flag(parser)
     return parser
 
 
@@ -339,7 +340,7 @@ def main(argv: list[str] | None = None) -> int:
         config = load_runtime_config(args)
         return record_goal(args, config) if args.record_goal else run(args, config)
 
-    return run_reporting_errors("lm-run", action, {MockFailed: "", DriverError: "robot link: "})
+    return run_reporting_errors("lm-run", action, {MockFailed: "", DriverError: "robot link: "}, debug=args.debug)
 
 
 if __name__ == "__main__":

@@ -9,14 +9,18 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 from configs.errors import UserError
+from configs.loader import build_dataclass, read_text
+from configs.schema import In, checked
 
 BUNDLE_FORMAT = "lastmeter.bundle/1"
 MANIFEST_NAME = "manifest.json"
+#: A manifest is a few kilobytes; a Grounded SAM2 bundle's vocabulary sits beside it, not in it.
+MAX_MANIFEST_BYTES = 4 << 20
 ENCODER_FILE = "encoder.onnx"
 HEAD_FILE = "head.onnx"
 # The same policy split for one session run a step (image-encoder bundles; see export/step_graph.py).
@@ -50,6 +54,100 @@ def sha256_file(path: str | Path) -> str:
         for block in iter(lambda: handle.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+# -- the schema of what the runtime reads (configs/schema.py rules), checked before any graph opens --
+DTYPES = ("float32", "float16", "uint8", "int8", "int32", "int64", "bool")
+
+
+@dataclass(frozen=True)
+@checked("tensor")
+class TensorSchema:
+    UNKNOWN_KEYS = "ignore"  # keys this runtime does not read are another version's or another stage's
+    name: Annotated[str, In(nonempty=True)]
+    # Each dimension a size or the name of a dynamic one ("batch").
+    shape: tuple[Annotated[int, In(ge=0, le=1_000_000)] | Annotated[str, In(nonempty=True)], ...]
+    dtype: Annotated[str, In(choices=DTYPES)]
+
+
+@dataclass(frozen=True)
+@checked("graph")
+class GraphSchema:
+    UNKNOWN_KEYS = "ignore"
+    file: Annotated[str, In(nonempty=True)]
+    sha256: Annotated[str, In(hex_digits=64)]
+    inputs: Annotated[tuple[TensorSchema, ...], In(nonempty=True)]
+    outputs: Annotated[tuple[TensorSchema, ...], In(nonempty=True)]
+
+
+@dataclass(frozen=True)
+@checked("input")
+class InputSchema:
+    UNKNOWN_KEYS = "ignore"
+    height: Annotated[int, In(ge=8, le=8192, unit="px")]
+    width: Annotated[int, In(ge=8, le=8192, unit="px")]
+    # 3: RGB views (uint8); 1: a geometry bundle's masks (bool).
+    channels: Annotated[int, In(choices=(1, 3))] = 3
+    dtype: Annotated[str, In(choices=("uint8", "bool"))] = "uint8"
+
+
+@dataclass(frozen=True)
+@checked("tokens")
+class TokensSchema:
+    UNKNOWN_KEYS = "ignore"
+    shape: Annotated[tuple[int, ...], In(ge=1, le=1_000_000, each=True, nonempty=True)]
+
+
+@dataclass(frozen=True)
+@checked("normalization")
+class NormalizationSchema:
+    UNKNOWN_KEYS = "ignore"
+    mean: Annotated[tuple[float, ...], In(ge=-1000, le=1000, each=True)]
+    std: Annotated[tuple[float, ...], In(gt=0, le=1000, each=True)]
+
+
+@dataclass(frozen=True)
+@checked("manifest")
+class ManifestSchema:
+    """The keys of manifest.json the runtime reads; the rest (reports, optional stages) is kept raw."""
+
+    UNKNOWN_KEYS = "ignore"
+
+    format: Annotated[str, In(choices=(BUNDLE_FORMAT,))]
+    encoder: Annotated[str, In(nonempty=True)]
+    attention: Annotated[str, In(nonempty=True)]
+    views: Annotated[tuple[str, ...], In(nonempty=True)]
+    input: InputSchema
+    tokens: TokensSchema
+    normalization: NormalizationSchema
+    graphs: Annotated[dict[str, GraphSchema], In(nonempty=True)]
+
+
+#: The manifest keys the schema checks (every other key is optional and read where it is used).
+SCHEMA_KEYS = ("format", "encoder", "attention", "views", "input", "tokens", "normalization", "graphs")
+
+
+def check_agreement(core: ManifestSchema) -> str | None:
+    """What the manifest's graphs and its own description disagree on, or None: the image graph's input
+    must be views of input.height x input.width, the encoder's output the tokens' shape, and the
+    head's tokens one per view."""
+    size = [core.input.height, core.input.width, core.input.channels]
+    for name in ("encoder", "step"):  # a segmenter takes RGB views of its own size (its section says which)
+        graph = core.graphs.get(name)
+        views = next((t for t in graph.inputs if t.name == "views"), None) if graph else None
+        if views is not None and len(views.shape) == 4 and [d for d in views.shape[1:]] != size:
+            return f"graph {name} takes views of {list(views.shape[1:])}, the manifest's input is {size}"
+    encoder = core.graphs.get("encoder")
+    if encoder is not None and encoder.outputs and encoder.outputs[0].name == "tokens":
+        if list(encoder.outputs[0].shape[1:]) != list(core.tokens.shape[1:]):
+            return f"graph encoder gives tokens of {list(encoder.outputs[0].shape[1:])}, the manifest says {list(core.tokens.shape[1:])}"
+    head = core.graphs.get("head")
+    current = next((t for t in head.inputs if t.name == "current_tokens"), None) if head else None
+    if current is not None and len(current.shape) > 1 and isinstance(current.shape[1], int) and current.shape[1] != len(core.views):
+        return f"graph head takes {current.shape[1]} views' tokens, the manifest names {len(core.views)} views"
+    if len(core.normalization.mean) != len(core.normalization.std):
+        return f"normalization has {len(core.normalization.mean)} means and {len(core.normalization.std)} stds"
+    return None
 
 
 @dataclass(frozen=True)
@@ -124,9 +222,17 @@ class Manifest:
                 f"{source} has bundle format {fmt!r} but this lastmeter reads {BUNDLE_FORMAT}: "
                 "re-export the checkpoint with this version's lm-export"
             )
+        missing = [k for k in SCHEMA_KEYS if k not in data]
+        if missing:
+            raise UserError(f"{source} is incomplete (no {missing[0]}): re-export the bundle")
         try:
-            if not isinstance(data["graphs"], dict) or not all(isinstance(v, dict) for v in data["graphs"].values()):
-                raise TypeError("graphs must map each graph's name to its file and sha256")
+            core = build_dataclass(ManifestSchema, {k: data[k] for k in SCHEMA_KEYS})
+        except UserError as exc:
+            raise UserError(f"{source} is not a manifest this runtime can trust ({exc}): re-export the bundle") from None
+        disagreement = check_agreement(core)
+        if disagreement:
+            raise UserError(f"{source} disagrees with itself ({disagreement}): re-export the bundle")
+        try:
             graphs = {name: GraphSpec(**spec) for name, spec in data["graphs"].items()}
             return cls(
                 format=fmt,
@@ -152,10 +258,11 @@ def read_manifest(bundle_dir: str | Path) -> Manifest:
     path = bundle_dir / MANIFEST_NAME
     if not path.is_file():
         raise UserError(f"{bundle_dir} is not a model bundle (no {MANIFEST_NAME}): pass a directory written by lm-export")
+    text = read_text(path, "bundle manifest", MAX_MANIFEST_BYTES, fix="re-export the bundle")
     try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise UserError(f"{path} is not valid JSON ({exc}): re-export the bundle") from None
+        data = json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as exc:
+        raise UserError(f"{path} is not valid JSON ({str(exc)[:160]}): re-export the bundle") from None
     if not isinstance(data, dict):
         raise UserError(f"{path} does not hold a JSON object: re-export the bundle")
     return Manifest.from_dict(data, source=str(path))

@@ -27,32 +27,31 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Annotated
 
 import cv2
 import numpy as np
+
+from configs.schema import In, checked
 
 from runtime.geometry import GeometrySpec, column_bearings
 
 
 @dataclass(frozen=True)
+@checked("tracking")
 class TrackingConfig:
     # Follow the target's masks over steps (geometry bundles); false feeds each step's masks as they are.
     enabled: bool = True
     # A component further than gate_deg from the target's span and smaller than this share of the
     # largest component is dropped as a false positive (when no target is followed yet).
-    min_component_share: float = 0.2
+    min_component_share: Annotated[float, In(ge=0, le=1)] = 0.2
     # A component is the target's when its bearing span comes within this of the target's (deg).
-    gate_deg: float = 20.0
+    gate_deg: Annotated[float, In(gt=0, le=180, unit="deg")] = 20.0
     # Steps a view's vanished mask is held at its last (0 = never).
-    hold_steps: int = 2
+    hold_steps: Annotated[int, In(ge=0, le=1000, zero="never")] = 2
     # A mask within this share of the image width of a side edge is leaving the view: not held.
-    edge_share: float = 0.04
+    edge_share: Annotated[float, In(ge=0, lt=0.5)] = 0.04
 
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.min_component_share <= 1.0 or not 0.0 <= self.edge_share < 0.5:
-            raise ValueError("tracking.min_component_share must be in [0, 1] and edge_share in [0, 0.5)")
-        if self.gate_deg <= 0 or self.hold_steps < 0:
-            raise ValueError("tracking.gate_deg must be positive and hold_steps >= 0")
 
 
 @dataclass(frozen=True)

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from configs.errors import UserError, run_reporting_errors
-from configs.loader import parse_image_size
+from configs.errors import UserError, add_debug_flag, run_reporting_errors
+from configs.loader import check_output_dir, int_in, parse_image_size
 from drivers.base import VIEWS, target_stream
 
 def collect_episode(task) -> dict:
@@ -87,36 +87,39 @@ def _renderer(world, image_size):
 
 def main(argv: list[str] | None = None) -> int:
     from sim.settings import load_sim_config
-    from sim.world import EVALUATION_WORLDS, load_world, spread
+    from sim.world import evaluation_world_like, load_world, spread
 
     parser = argparse.ArgumentParser(prog="lm-collect", description=__doc__.splitlines()[0])
     parser.add_argument("--world", default="map1",
                         help="map1, a world YAML, or random: each episode in a randomised world of its own "
                              "(sim/procedural.py; MAPs 2-5 are for evaluation only) (default map1)")
-    parser.add_argument("--seed", type=int, default=0, help="--world random: seed of the first world (then +1 each)")
+    parser.add_argument("--seed", type=int_in(0, 2**32 - 1), default=0, help="--world random: seed of the first world (then +1 each)")
     parser.add_argument("--grid", choices=["train", "test"], default="train")
-    parser.add_argument("--episodes", type=int, help="this many starts spread over the grid (default all)")
+    parser.add_argument("--episodes", type=int_in(1, 1_000_000), help="this many starts spread over the grid (default all)")
     parser.add_argument("--out", default="data/map1", help="directory for the episode MCAPs and index.json")
     parser.add_argument("--image-size", default="224x224", help="HEIGHTxWIDTH of the recorded views")
-    parser.add_argument("--max-steps", type=int, default=400)
-    parser.add_argument("--workers", type=int, default=1, help="parallel processes")
+    parser.add_argument("--max-steps", type=int_in(1, 100_000), default=400)
+    parser.add_argument("--workers", type=int_in(1, 256), default=1, help="parallel processes")
     parser.add_argument("--target-masks", action="store_true",
                         help="also record each view's target mask (for training gsam2-head on oracle masks)")
     parser.add_argument("--config", metavar="FILE")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    add_debug_flag(parser)
     args = parser.parse_args(argv)
 
     def action() -> int:
         config = load_sim_config(args.config, args.overrides)
         image_size = parse_image_size(args.image_size)
-        out = Path(args.out)
+        out = check_output_dir(args.out, "--out")
         if args.world == "random":
             tasks = random_world_tasks(args, config, image_size, out)
             world_name, goal = "random worlds", None
         else:
             world = load_world(args.world)
-            if world.path.stem in EVALUATION_WORLDS:
-                raise UserError(f"{world.name} is an evaluation world, held out from collection: collect on map1 or "
+            held_out = evaluation_world_like(world, args.grid)
+            if held_out:
+                raise UserError(f"--world {args.world} is {held_out}, an evaluation world held out from collection "
+                                "(known by its scene and target, whatever its file is called): collect on map1 or "
                                 "--world random")
             renderer = _renderer(world, image_size)
             goal = world.goal_pose(renderer.body_pose(world.target_body))
@@ -145,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{sum(r['reached'] for r in results)} reached, in {index['wall_time_s']:.0f} s -> {out}")
         return 0
 
-    return run_reporting_errors("lm-collect", action)
+    return run_reporting_errors("lm-collect", action, debug=args.debug)
 
 
 def random_world_tasks(args, config, image_size, out: Path) -> list[tuple]:

@@ -15,7 +15,8 @@ import sys
 import time
 from pathlib import Path
 
-from configs.errors import UserError, run_reporting_errors
+from configs.errors import UserError, add_debug_flag, run_reporting_errors
+from configs.loader import check_output_dir, int_in
 from drivers.base import VIEWS, DriverError
 
 
@@ -25,17 +26,18 @@ def build_parser() -> argparse.ArgumentParser:
     who = parser.add_mutually_exclusive_group(required=True)
     who.add_argument("--model", metavar="BUNDLE", help="bundle directory from lm-export")
     who.add_argument("--expert", action="store_true", help="evaluate the demonstration expert (checks the harness)")
-    parser.add_argument("--episodes", type=int, help="evaluate this many starts, balanced over radii, angles and headings (default: all)")
+    parser.add_argument("--episodes", type=int_in(1, 100_000), help="evaluate this many starts, balanced over radii, angles and headings (default: all)")
     parser.add_argument("--rate", type=float, help="control rate in Hz (loop.rate_hz), as for lm-run")
     parser.add_argument("--grid", choices=["test", "train"], help="start grid (default: the world's)")
     parser.add_argument("--out", metavar="DIR", help="report.json, trajectories.png, com.png (default eval/<world>-<model>)")
     parser.add_argument("--mask-noise", action="store_true",
                         help="with oracle masks: the mock publishes imperfect ones (mask_noise: in configs/sim.yaml)")
-    parser.add_argument("--workers", type=int, default=1,
+    parser.add_argument("--workers", type=int_in(1, 64), default=1,
                         help="evaluate in this many processes, each with its own mock robot (default 1)")
     parser.add_argument("--config", metavar="FILE", help="YAML file layered over configs/runtime.yaml and sim.yaml")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("-q", "--quiet", action="store_true")
+    add_debug_flag(parser)
     return parser
 
 
@@ -126,12 +128,14 @@ def run(args: argparse.Namespace) -> int:
     from sim.plots import plot_report
     from sim.world import load_world
 
-    if args.workers < 1:
-        raise UserError(f"--workers {args.workers}: pass 1 or more")
+    from sim.settings import load_sim_config
+
     started = time.monotonic()
+    load_sim_config(args.config, args.overrides)  # every setting checked here, before any worker or mock
     world = load_world(args.world)
     model_name = "expert" if args.expert else str(Path(args.model))
     out_dir = Path(args.out) if args.out else Path("eval") / f"{world.path.stem}-{Path(model_name).name}"
+    check_output_dir(out_dir, "--out")  # before the first episode, not after the last
     if args.workers == 1:
         parts = [evaluate_share(args)]
     else:
@@ -161,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.ERROR, format="lm-eval: %(levelname)s: %(message)s")
     args = build_parser().parse_args(argv)
-    return run_reporting_errors("lm-eval", lambda: run(args))
+    return run_reporting_errors("lm-eval", lambda: run(args), debug=args.debug)
 
 
 if __name__ == "__main__":

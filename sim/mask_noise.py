@@ -12,31 +12,29 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Annotated
 
 import cv2
 import numpy as np
 
+from configs.schema import In, checked
+
 
 @dataclass(frozen=True)
+@checked("mask_noise")
 class MaskNoiseConfig:
     # lm-eval applies the noise only when this is true (--mask-noise sets it).
     enabled: bool = False
     # Each view's mask is eroded (negative) or dilated by up to this many pixels (uniform).
-    max_morph_px: int = 3
+    max_morph_px: Annotated[int, In(ge=0, le=64, unit="px")] = 3
     # Chance that a view's mask is dropped entirely.
-    drop_view_p: float = 0.1
+    drop_view_p: Annotated[float, In(ge=0, le=1)] = 0.1
     # Chance that a view gains a false blob, and the blob's largest radius in pixels.
-    false_blob_p: float = 0.1
-    false_blob_max_px: int = 12
+    false_blob_p: Annotated[float, In(ge=0, le=1)] = 0.1
+    false_blob_max_px: Annotated[int, In(ge=1, le=512, unit="px")] = 12
     # Seed of the noise (the mock and the recipe draw from it in order).
-    seed: int = 0
+    seed: Annotated[int, In(ge=0, le=2**32 - 1)] = 0
 
-    def __post_init__(self) -> None:
-        if self.max_morph_px < 0 or self.false_blob_max_px < 1:
-            raise ValueError("mask_noise.max_morph_px must be >= 0 and false_blob_max_px >= 1")
-        for name in ("drop_view_p", "false_blob_p"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"mask_noise.{name} must be in [0, 1]")
 
 
 def noisy_mask(mask: np.ndarray, config: MaskNoiseConfig, rng: np.random.Generator) -> np.ndarray:

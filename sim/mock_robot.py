@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from configs.errors import UserError
+from configs.errors import UserError, add_debug_flag, run_reporting_errors
 from configs.loader import parse_image_size
 from drivers.base import VIEWS, target_stream
 from drivers.zenoh_link import CommandMessage, Keys, ZenohConfig, encode_frame, open_session
@@ -60,16 +60,75 @@ class Faults:
         elif kind == "stop_publishing":
             self.stop_publishing = True
         elif kind == "delay":
-            self.delay_s = float(arg or 1.0)
-        elif kind == "drop_camera":
-            self.dropped.add(arg or "front")
-        elif kind == "corrupt":
-            self.corrupt.add(arg or "front")
+            delay = float(arg or 1.0)
+            if not 0 <= delay <= MAX_FAULT_DELAY_S:
+                raise ValueError(f"fault {spec!r}: the delay must be in [0, {MAX_FAULT_DELAY_S:g}] s")
+            self.delay_s = delay
+        elif kind in ("drop_camera", "corrupt"):
+            view = arg or "front"
+            if view not in STREAMS:
+                raise ValueError(f"fault {spec!r}: no camera {view!r} (one of {', '.join(STREAMS)})")
+            (self.dropped if kind == "drop_camera" else self.corrupt).add(view)
         elif kind == "die":
             return False
         else:
             raise ValueError(f"unknown fault {spec!r}")
         return True
+
+
+#: The longest delay a fault may put on the frames, and the longest fault message read.
+MAX_FAULT_DELAY_S = 60.0
+MAX_FAULT_BYTES = 256
+#: Every stream a fault may name: the views and their oracle masks.
+STREAMS = VIEWS + tuple(target_stream(v) for v in VIEWS)
+
+
+class Inbox:
+    """What the mock robot does with each message it reads, apart from the link that brings it.
+
+    A well-formed, fresh command within the ceilings moves the body (``PlanarBody.command``);
+    anything else (any bytes at all) is dropped with one warning and counted, and nothing here
+    raises: one message cannot bring the robot down or set it moving. Faults are the tests'
+    hook (``die`` ends the process on purpose); a malformed one is logged and ignored.
+    """
+
+    def __init__(self, body: PlanarBody, faults: Faults) -> None:
+        self.body = body
+        self.faults = faults
+        self.dropped = 0
+
+    def command(self, payload: bytes, now_s: float) -> bool:
+        """True when the command was accepted."""
+        try:
+            message = CommandMessage.decode(payload)
+            return self.body.command(message.to_command(), message.stamp_s, now_s, message.seq)
+        except ValueError as exc:
+            self.dropped += 1
+            log.warning("bad command ignored: %s", str(exc)[:200])
+            return False
+
+    def fault(self, payload: bytes | str) -> bool:
+        """Apply a fault message; False for ``die`` (the caller exits)."""
+        raw = payload.encode("utf-8", errors="replace") if isinstance(payload, str) else bytes(payload)
+        if len(raw) > MAX_FAULT_BYTES:
+            log.error("fault message of %d bytes ignored (at most %d)", len(raw), MAX_FAULT_BYTES)
+            return True
+        spec = raw.decode("utf-8", errors="replace").strip()
+        if spec.startswith("reset:"):
+            try:
+                x, y, yaw = parse_pose(spec.partition(":")[2])
+            except UserError as exc:
+                log.error("%s", exc)
+                return True
+            self.body.stop()
+            self.body.pose.x, self.body.pose.y, self.body.pose.yaw = x, y, yaw
+            return True
+        log.warning("fault injected: %r", spec[:80])
+        try:
+            return self.faults.apply(spec)
+        except ValueError as exc:
+            log.error("%s", exc)
+            return True
 
 
 def parse_pose(text: str) -> tuple[float, float, float]:
@@ -104,6 +163,7 @@ class SimulatedRobot:
         self.goal_pose = self.world.goal_pose(self.target_pose)
         self.body = PlanarBody(Pose(*start_pose))
         self.faults = Faults()
+        self.inbox = Inbox(self.body, self.faults)
         self.scheduled = sorted(scheduled_faults or [])
         # The simulator's oracle: each view's target mask as one more camera stream, "<view>_target".
         self.target_masks = target_masks
@@ -136,17 +196,13 @@ class SimulatedRobot:
             while self.running:
                 now = time.time()
                 while self.scheduled and now - started >= self.scheduled[0][0]:
-                    if not self._fault(self.scheduled.pop(0)[1]):
+                    if not self.inbox.fault(self.scheduled.pop(0)[1]):
                         os._exit(3)
                 while (sample := faults.try_recv()) is not None:
-                    if not self._fault(sample.payload.to_bytes().decode("utf-8", errors="replace")):
+                    if not self.inbox.fault(sample.payload.to_bytes()):
                         os._exit(3)  # die: no cleanup, like a crashed robot process
                 while (sample := commands.try_recv()) is not None:
-                    try:
-                        message = CommandMessage.decode(sample.payload.to_bytes())
-                        self.body.command(message.to_command(), message.stamp_s, time.time(), message.seq)
-                    except (ValueError, KeyError) as exc:
-                        log.warning("bad command ignored: %s", exc)
+                    self.inbox.command(sample.payload.to_bytes(), time.time())
                 self.body.advance(time.time())
                 while (query := goal.try_recv()) is not None:
                     self._answer_goal(query)
@@ -163,24 +219,6 @@ class SimulatedRobot:
                     pass
             session.close()
             self.renderer.close()
-
-    def _fault(self, spec: str) -> bool:
-        spec = spec.strip()
-        if spec.startswith("reset:"):
-            try:
-                x, y, yaw = parse_pose(spec.partition(":")[2])
-            except UserError as exc:
-                log.error("%s", exc)
-                return True
-            self.body.stop()
-            self.body.pose.x, self.body.pose.y, self.body.pose.yaw = x, y, yaw
-            return True
-        log.warning("fault injected: %s", spec)
-        try:
-            return self.faults.apply(spec)
-        except ValueError as exc:
-            log.error("%s", exc)
-            return True
 
     def _state(self) -> dict:
         pose = self.body.pose
@@ -252,9 +290,12 @@ def parse_fault(text: str) -> tuple[float, str]:
     """``kind[:arg][@seconds]`` -> (seconds after start, spec)."""
     spec, _, at = text.partition("@")
     try:
-        return float(at or 0.0), spec
+        seconds = float(at or 0.0)
     except ValueError:
         raise UserError(f"--fault {text!r}: the time after @ must be seconds") from None
+    if not 0 <= seconds <= 86_400:
+        raise UserError(f"--fault {text!r}: the time after @ must be seconds in [0, 86400]")
+    return seconds, spec
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -280,34 +321,36 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="lm-mock-robot: %(message)s")
-    args = build_parser().parse_args(argv)
-    try:
-        settings = load_sim_config(args.config, [*args.overrides, *(["mask_noise.enabled=true"] if args.mask_noise else [])])
+    parser = build_parser()
+    add_debug_flag(parser)
+    args = parser.parse_args(argv)
+
+    def start() -> int:
+        flags = [f"mock.rate_hz={args.rate!r}"] if args.rate is not None else []  # the setting's own rule
+        flags += ["mask_noise.enabled=true"] if args.mask_noise else []
+        settings = load_sim_config(args.config, [*args.overrides, *flags])
         mock, zenoh = settings.mock, settings.zenoh
         image_size = parse_image_size(args.image_size) if args.image_size else mock.image_size
         start_pose = parse_pose(args.start_pose) if args.start_pose else mock.start_pose
         listen = tuple(args.listen) or zenoh.connect
-        config = dataclasses.replace(zenoh, robot=args.robot or zenoh.robot, listen=listen, connect=(),
-                                     encoding=args.encoding or zenoh.encoding)
-        rate = args.rate if args.rate is not None else mock.rate_hz
-        robot = SimulatedRobot(config, listen, rate, image_size, start_pose, args.world,
-                               [parse_fault(f) for f in args.fault], target_masks=args.target_masks,
-                               mask_noise=settings.mask_noise)
-    except (UserError, ValueError) as exc:
-        print(f"lm-mock-robot: error: {exc}", file=sys.stderr)
-        return 2
+        try:
+            config = dataclasses.replace(zenoh, robot=args.robot or zenoh.robot, listen=listen, connect=(),
+                                         encoding=args.encoding or zenoh.encoding)
+            faults = [parse_fault(f) for f in args.fault]
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+        robot = SimulatedRobot(config, listen, mock.rate_hz, image_size, start_pose, args.world, faults,
+                               target_masks=args.target_masks, mask_noise=settings.mask_noise)
 
-    def shutdown(signum, _frame):
-        robot.running = False
+        def shutdown(signum, _frame):
+            robot.running = False
 
-    signal.signal(signal.SIGTERM, shutdown)
-    signal.signal(signal.SIGINT, shutdown)
-    try:
+        signal.signal(signal.SIGTERM, shutdown)
+        signal.signal(signal.SIGINT, shutdown)
         robot.run()
-    except UserError as exc:
-        print(f"lm-mock-robot: error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+        return 0
+
+    return run_reporting_errors("lm-mock-robot", start, debug=args.debug)
 
 
 if __name__ == "__main__":

@@ -8,34 +8,35 @@ in one tree: ``--set loop.rate_hz=...`` and ``--set expert.deadband_m=...`` both
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Annotated
 from pathlib import Path
 
 from configs import default_config_path
 from configs.loader import load_config
+from configs.schema import In, checked
 from runtime.settings import RuntimeConfig
 from sim.mask_noise import MaskNoiseConfig
 
 
 @dataclass(frozen=True)
+@checked("expert")
 class ExpertConfig:
     # The expert moves along an axis while the goal is further than this (m) along it.
-    deadband_m: float = 0.05
+    deadband_m: Annotated[float, In(gt=0, le=1, unit="m")] = 0.05
     # ... and turns while the heading error exceeds this (deg).
-    deadband_deg: float = 4.0
+    deadband_deg: Annotated[float, In(gt=0, le=90, unit="deg")] = 4.0
 
-    def __post_init__(self) -> None:
-        if self.deadband_m <= 0 or self.deadband_deg <= 0:
-            raise ValueError("expert dead-bands must be positive")
 
 
 @dataclass(frozen=True)
+@checked("eval")
 class EvalConfig:
     # SR/OSR distance threshold (m): the relaxed translation tolerance.
-    success_radius_m: float = 0.30
+    success_radius_m: Annotated[float, In(gt=0, le=10, unit="m")] = 0.30
     # Wait after an episode before reading the final pose (s): the last command's TTL.
-    settle_s: float = 0.7
+    settle_s: Annotated[float, In(ge=0, le=60, unit="s")] = 0.7
     # Seconds to wait for the robot to report the reset pose and fresh frames.
-    reset_timeout_s: float = 5.0
+    reset_timeout_s: Annotated[float, In(gt=0, le=600, unit="s")] = 5.0
 
 
 @dataclass(frozen=True)

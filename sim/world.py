@@ -11,14 +11,17 @@ seat, +-90 = to its sides), and heading O (deg) relative to the goal heading.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import math
 from dataclasses import dataclass
+from typing import Annotated
 from importlib import resources
 from pathlib import Path
 
-from configs.loader import read_yaml
 from configs.errors import UserError
+from configs.loader import build_dataclass, read_yaml
+from configs.schema import In, checked
 
 TRAIN_GRID = {"R": (0.3, 0.45, 0.6, 0.9, 1.2), "A": tuple(range(-90, 91, 15)), "O": tuple(range(-150, 151, 30))}
 TEST_GRID = {"R": (0.5, 1.0), "A": (-80, -50, -25, 0, 25, 50, 80), "O": (-135, -90, -45, 0, 45, 90, 135)}
@@ -44,6 +47,28 @@ class Start:
     @property
     def label(self) -> str:
         return f"R{self.radius_m:g}_A{self.approach_deg:+g}_O{self.heading_deg:+g}"
+
+
+@dataclass(frozen=True)
+@checked("target")
+class TargetSpec:
+    body: Annotated[str, In(nonempty=True)]
+    prompt: str = ""
+
+
+@dataclass(frozen=True)
+@checked("world")
+class WorldFile:
+    """A world file's keys (sim/worlds/map1.yaml): the schema ``load_world`` reads it with."""
+
+    # The MuJoCo scene, relative to the world file.
+    scene: Annotated[str, In(nonempty=True)] = ""
+    target: TargetSpec = TargetSpec("target")
+    name: str = ""
+    # Where the target stands (x m, y m, yaw rad); null: where the scene puts it.
+    target_pose: Annotated[tuple[float, float, float], In(ge=-100, le=100, each=True)] | None = None
+    goal_distance_m: Annotated[float, In(gt=0, le=5, unit="m")] = 1.0
+    starts: Annotated[str, In(choices=("train", "test"))] = "test"
 
 
 @dataclass(frozen=True)
@@ -89,18 +114,42 @@ def world_path(name_or_path: str) -> Path:
 
 def load_world(name_or_path: str) -> World:
     path = world_path(name_or_path)
-    data = read_yaml(path)
+    data = read_yaml(path, "world file")
     try:
-        target = data["target"]
-        pose = data.get("target_pose")
-        return World(
-            name=str(data.get("name", path.stem)), path=path, scene=(path.parent / data["scene"]).resolve(),
-            target_body=str(target["body"]), prompt=str(target.get("prompt", "")),
-            target_pose=tuple(float(v) for v in pose) if pose else None,
-            goal_distance_m=float(data.get("goal_distance_m", 1.0)), starts_grid=str(data.get("starts", "test")),
-        )
-    except (KeyError, TypeError, ValueError) as exc:
-        raise UserError(f"world file {path} is incomplete ({type(exc).__name__}: {exc}): see sim/worlds/map1.yaml") from None
+        spec = build_dataclass(WorldFile, data)
+    except UserError as exc:
+        raise UserError(f"world file {path}: {exc} (see sim/worlds/map1.yaml)") from None
+    scene = (path.parent / spec.scene).resolve()
+    if not scene.is_file():
+        raise UserError(f"world file {path}: its scene {spec.scene} is not a file (paths are relative to the world file)")
+    return World(name=spec.name or path.stem, path=path, scene=scene, target_body=spec.target.body,
+                 prompt=spec.target.prompt, target_pose=spec.target_pose, goal_distance_m=spec.goal_distance_m,
+                 starts_grid=spec.starts)
+
+
+def fingerprint(world: World) -> tuple:
+    """What a world is, whatever its file is called: its scene's bytes, the target and where it stands."""
+    digest = hashlib.sha256(world.scene.read_bytes()).hexdigest()
+    pose = tuple(round(v, 3) for v in world.target_pose) if world.target_pose else None
+    return digest, world.target_body, pose, round(world.goal_distance_m, 3)
+
+
+def evaluation_world_like(world: World, grid: str) -> str | None:
+    """The held-out world that ``world`` is (by name or by content), collected on ``grid``, or None.
+
+    MAP 2 is MAP 1's room and chair from the test starts, so MAP 1's content on the train grid is
+    MAP 1 and on the test grid MAP 2; a world whose content no training world has (a moved chair, a
+    new room, a new chair) is held out whatever the grid.
+    """
+    if world.path.stem in EVALUATION_WORLDS:
+        return load_world(world.path.stem).name
+    mine = fingerprint(world)
+    training = {fingerprint(load_world(name)) for name in WORLD_NAMES if name not in EVALUATION_WORLDS}
+    for name in EVALUATION_WORLDS:
+        held_out = load_world(name)
+        if fingerprint(held_out) == mine and (mine not in training or grid == held_out.starts_grid):
+            return held_out.name
+    return None
 
 
 def spread(starts: list, count: int | None) -> list:

@@ -330,3 +330,17 @@ def pytest_terminal_summary(terminalreporter, config):
     if counts["exported"] + counts["reused"] + len(counts["unkeyed"]):
         terminalreporter.write_line(f"graph cache: {counts['exported']} graphs exported, {counts['reused']} reused, "
                                     f"{len(counts['unkeyed'])} not keyable ({'; '.join(sorted(set(counts['unkeyed'])))})")
+
+
+# -- floats as IEEE 754 has them ------------------------------------------------------------------
+@pytest.fixture
+def ieee_floats():
+    """Put the calling thread's floating-point environment back to the default: an onnxruntime
+    session with ``inference.denormals_as_zero`` leaves it flushing subnormals to zero, under which
+    hypothesis's float strategies refuse to run (and -0.0 < 0 comes out true)."""
+    import ctypes
+    import ctypes.util
+
+    libm = ctypes.CDLL(ctypes.util.find_library("m"))
+    libm.fesetenv(ctypes.c_void_p(-1))  # FE_DFL_ENV
+    yield

@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 from configs import default_config_path
-from configs.errors import UserError, run_reporting_errors
+from configs.errors import UserError, add_debug_flag, run_reporting_errors
 from configs.loader import load_config, parse_image_size
 from export.settings import CALIBRATION_METHODS, STATIC_ENCODERS
 from training.recipe import RECIPES
@@ -75,6 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--config", metavar="FILE", help="YAML file layered over configs/train.yaml")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config value, e.g. --set lr=3e-4")
+    add_debug_flag(parser)
     return parser
 
 
@@ -190,7 +191,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return run_reporting_errors("lm-train", lambda: run(args))
+    return run_reporting_errors("lm-train", lambda: run(args), debug=args.debug)
 
 
 if __name__ == "__main__":

@@ -59,7 +59,7 @@ def test_a_displacement_above_the_ceiling_is_scaled_down():
 
 
 def test_action_settings_above_the_ceilings_are_refused():
-    with pytest.raises(ValueError, match="max_linear_speed must be <= 0.5 m/s"):
+    with pytest.raises(ValueError, match=r"max_linear_speed must be in \[0, 0.5\] m/s, not 0.6: the hard ceiling"):
         ActionConfig(max_linear_speed=0.6)
     with pytest.raises(ValueError, match="step_yaw"):
         ActionConfig(step_yaw=2.0)

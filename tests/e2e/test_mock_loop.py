@@ -125,6 +125,30 @@ def test_a_dead_robot_ends_the_episode_as_link_lost(mock_robot, observer, tiny_p
     assert ended - t_dead < 3.0
 
 
+def test_hundreds_of_adversarial_commands_over_zenoh_leave_the_mock_up_and_stopped(mock_robot, observer, ieee_floats):
+    """tests/wire_payloads.py's commands (random bytes and JSON, one field mutated, deep, oversized,
+    stale), put on the live mock's cmd_vel as fast as Zenoh takes them."""
+    from hypothesis import HealthCheck, given, settings
+
+    from tests.wire_payloads import adversarial_commands
+
+    observer.state()
+    sent = []
+
+    @settings(derandomize=True, database=None, max_examples=400, deadline=None,
+              suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow, HealthCheck.data_too_large])
+    @given(adversarial_commands)
+    def send(payload):
+        observer.session.put(observer.keys.cmd_vel, payload)
+        sent.append(payload)
+
+    send()
+    time.sleep(0.5)
+    assert len(sent) == 400 and mock_robot.alive
+    state = observer.state()
+    assert not state["moving"] and state["last_seq"] == -1  # not one accepted
+
+
 def test_garbage_on_the_fault_and_command_topics_does_not_bring_the_mock_down(mock_robot, observer):
     observer.state()
     observer.session.put(observer.keys.fault, b"\xff\xfe not utf-8")

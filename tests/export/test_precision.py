@@ -380,7 +380,7 @@ def test_an_int8_near_tie_is_stepped_by_the_fp32_encoder(capsys, resnet_checkpoi
 
 
 def test_the_fallback_margin_is_checked():
-    with pytest.raises(ValueError, match="fallback_margin must be >= 0"):
+    with pytest.raises(ValueError, match="fallback_margin must be >= 0, not -0.1"):
         QuantizationConfig(fallback_margin=-0.1)
 
 

@@ -105,9 +105,9 @@ def test_a_convolution_that_gains_nothing_keeps_the_nearest_rounding(quantized, 
 
 
 def test_rounding_settings_are_checked():
-    with pytest.raises(ValueError, match="weight_rounding must be nearest or learned, not 'stochastic'"):
+    with pytest.raises(ValueError, match="weight_rounding must be one of nearest, learned, not 'stochastic'"):
         QuantizationConfig(weight_rounding="stochastic")
-    with pytest.raises(ValueError, match="rounding_lr in"):
+    with pytest.raises(ValueError, match=r"rounding_lr must be in \(0, 1\), not 0"):
         QuantizationConfig(rounding_lr=0)
     with pytest.raises(ValueError, match="rounding_images"):
         QuantizationConfig(rounding_images=0)

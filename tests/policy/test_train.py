@@ -32,7 +32,7 @@ def test_a_frozen_encoder_head_trains_and_the_best_epoch_is_kept(tiny_demos, tmp
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--token-noise", "-1"], "token noise -1.0 is negative"),
+    (["--token-noise", "-1"], "token_noise must be in [0, 100], not -1.0"),
     (["--int8-noise", "1", "--encoder", "dinov2-s", "--image-size", "28x28"], "static int8 encoder"),
     (["--set", "lr=2"], "lr must be in (0, 1)"),
     (["--set", "epoch=3"], "unknown config key epoch"),

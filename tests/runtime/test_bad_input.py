@@ -44,7 +44,7 @@ def spot(bundle, goal, *extra):
 @pytest.mark.parametrize("extra, fragment", [
     (["--cert", "/nonexistent/ca.pem"], "spot.cert '/nonexistent/ca.pem' is not a file"),
     (["--cert", "/etc/*.pem"], "is not a file"),  # the SDK would take it as a glob
-    (["--port", "70000"], "spot.port must be a TCP port"),
+    (["--port", "70000"], "spot.port must be in [0, 65,535], not 70000: a TCP port"),
     (["--report", "/nonexistent/dir/report.json"], "--report /nonexistent/dir/report.json: the directory"),
     (["--record", "/nonexistent/dir/run.mcap"], "--record /nonexistent/dir/run.mcap: the directory"),
     (["--set", "safety.max_frame_age_s=.nan"], "safety.max_frame_age_s must be a finite number"),
@@ -62,7 +62,7 @@ def test_a_report_path_that_is_a_directory_is_refused(capsys, tiny_bundle, goal_
 
 
 @pytest.mark.parametrize("change, fragment", [
-    (lambda m: m.update(graphs=list(m["graphs"].values())), "graphs must map each graph's name"),
+    (lambda m: m.update(graphs=list(m["graphs"].values())), "graphs must be a mapping"),
     (lambda m: next(iter(m["graphs"].values())).update(file="../../etc/passwd"), "outside the bundle"),
     (lambda m: next(iter(m["graphs"].values())).update(file="/etc/passwd"), "outside the bundle"),
     (lambda m: m.pop("encoder"), "is incomplete"),

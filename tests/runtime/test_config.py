@@ -29,7 +29,7 @@ def test_dotted_overrides_and_a_user_file_layer_over_the_defaults(tmp_path):
 @pytest.mark.parametrize("override, message", [
     ("loop.rate_hz=fast", "loop.rate_hz must be a number"),
     ("loop.rate_hz=0", "rate_hz must be in"),
-    ("action.mode=teleport", "velocity or displacement"),
+    ("action.mode=teleport", "action.mode must be one of velocity, displacement, not 'teleport'"),
     ("safety.max_frame_age=1", "unknown config key safety.max_frame_age"),
     ("zenoh.connect=tcp/1.2.3.4:7447", "zenoh.connect must be a list"),
     ("rate_hz", "key=value"),

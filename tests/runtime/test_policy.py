@@ -133,6 +133,12 @@ def test_a_manifest_whose_input_shape_disagrees_with_the_graph_is_refused(bundle
     manifest = json.loads((bundle_copy / "manifest.json").read_text())
     manifest["graphs"][graph]["inputs"][0]["shape"] = ["batch", 96, 96, 3]
     (bundle_copy / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(UserError, match=rf"disagrees with itself \(graph {graph} takes views of \[96, 96, 3\], the manifest's input is \[64, 64, 3\]\)"):
+        Policy.load(bundle_copy, InferenceConfig(step_graph=graph == "step"))
+    manifest["input"].update(height=96, width=96)  # consistent with itself, not with the graphs it names
+    for name in ("encoder", "step"):
+        manifest["graphs"][name]["inputs"][0]["shape"] = ["batch", 96, 96, 3]
+    (bundle_copy / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(UserError, match="manifest says"):
         Policy.load(bundle_copy, InferenceConfig(step_graph=graph == "step"))
 

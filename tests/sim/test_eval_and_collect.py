@@ -32,13 +32,39 @@ def test_the_report_summarises_and_the_plots_are_written(tmp_path):
 
 @pytest.mark.parametrize("argv, message", [
     (["--world", "nowhere", "--expert"], "neither one of map1"),
-    (["--world", "map2", "--expert", "--set", "expert.deadband_m=0"], "dead-bands must be positive"),
+    (["--world", "map2", "--expert", "--set", "expert.deadband_m=0"], "expert.deadband_m must be in (0, 1] m, not 0.0"),
     (["--world", "map2", "--model", "no/such/bundle"], "does not exist"),
-    (["--world", "map2", "--expert", "--workers", "0"], "--workers 0"),
+    (["--world", "map2", "--expert", "--workers", "0"], "argument --workers: 0 is outside [1, 64]"),
+    (["--world", "map2", "--expert", "--episodes", "-1"], "argument --episodes: -1 is outside [1, 100,000]"),
+    (["--world", "map2", "--expert", "--episodes", "0"], "argument --episodes: 0 is outside [1, 100,000]"),
+    (["--world", "map2", "--expert", "--out", __file__], "is a file: name a directory"),
     (["--world", "map2", "--expert", "--mask-noise"], "perturbs the oracle masks"),
 ])
 def test_lm_eval_refuses_bad_input_before_starting_a_mock(capsys, argv, message):
-    assert eval_main(argv) == 2
+    assert exit_code(eval_main, argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert len([line for line in err.splitlines() if line.startswith("lm-eval: error:")]) == 1
+
+
+def exit_code(main, argv) -> int:
+    """A tool's exit code, whether it returns it or argparse exits with it (a flag out of range)."""
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return exc.code
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--world", "random", "--seed", "-1"], "argument --seed: -1 is outside [0, 4,294,967,295]"),
+    (["--world", "map1", "--episodes", "0"], "argument --episodes: 0 is outside [1, 1,000,000]"),
+    (["--world", "map1", "--max-steps", "0"], "argument --max-steps: 0 is outside [1, 100,000]"),
+    (["--world", "map1", "--out", __file__], "is a file: name a directory"),
+])
+def test_lm_collect_refuses_bad_counts_and_outputs_before_any_episode(capsys, argv, message):
+    from sim.collect import main as collect_main
+
+    assert exit_code(collect_main, argv) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
 

@@ -70,7 +70,7 @@ def test_token_noise_changes_training_and_is_recorded(demonstrations, tmp_path, 
     capsys.readouterr()
     assert train_main(common + ["-o", str(tmp_path / "bad.pt"), "--token-noise", "-1"]) == 2
     err = capsys.readouterr().err
-    assert "token noise -1.0 is negative" in err and "Traceback" not in err
+    assert "token_noise must be in [0, 100], not -1.0" in err and "Traceback" not in err
 
 
 def test_int8_noise_trains_on_the_int8_encoders_own_errors_and_is_recorded(demonstrations, tmp_path, capsys):
