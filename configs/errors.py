@@ -21,18 +21,21 @@ class UserError(Exception):
 DEBUG_ENV = "LASTMETER_DEBUG"
 #: The longest error line a tool prints.
 MAX_LINE = 300
-_doing: list[str] = []
 
 
 @contextmanager
 def doing(what: str) -> Iterator[None]:
     """Name what the tool is doing (``reading the bundle manifest``), for the one line an unexpected
     error becomes: ``lm-run: error: while reading the bundle manifest: ...``."""
-    _doing.append(what)
     try:
         yield
-    finally:
-        _doing.pop()
+    except Exception as exc:
+        if not hasattr(exc, "lastmeter_while"):  # the innermost activity names it
+            try:
+                exc.lastmeter_while = what
+            except AttributeError:  # a type that takes no attributes
+                pass
+        raise
 
 
 def add_debug_flag(parser) -> None:
@@ -40,9 +43,10 @@ def add_debug_flag(parser) -> None:
                         help=f"show the traceback of an unexpected error (or set {DEBUG_ENV}=1)")
 
 
-def one_line(text: str, limit: int = MAX_LINE) -> str:
+def one_line(text: str, limit: int | None = None) -> str:
+    """``text`` on one line (its lines joined by " / "), cut to ``limit`` characters where given."""
     text = " / ".join(part.strip() for part in str(text).splitlines() if part.strip())
-    return text if len(text) <= limit else text[: limit - 3] + "..."
+    return text if limit is None or len(text) <= limit else text[: limit - 3] + "..."
 
 
 def run_reporting_errors(prog: str, action: Callable[[], int],
@@ -54,7 +58,6 @@ def run_reporting_errors(prog: str, action: Callable[[], int],
     with 2, in one line naming what the tool was doing, unless ``debug`` asks for the traceback. The
     robot is stopped before this runs: each driver's exit sends the zero command.
     """
-    _doing.clear()
     try:
         return action()
     except UserError as exc:
@@ -70,7 +73,8 @@ def run_reporting_errors(prog: str, action: Callable[[], int],
     except Exception as exc:  # noqa: BLE001 (the boundary: nothing past it but one line)
         if debug or os.environ.get(DEBUG_ENV):
             raise
-        where = f"while {_doing[-1]}: " if _doing else ""
+        activity = getattr(exc, "lastmeter_while", None)
+        where = f"while {activity}: " if activity else ""
         hint = " (--debug shows the traceback)"
         print(one_line(f"{prog}: error: {where}{type(exc).__name__}: {exc}", MAX_LINE - len(hint)) + hint, file=sys.stderr)
         return 2

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from configs import default_config_path
-from configs.errors import UserError, add_debug_flag, run_reporting_errors
+from configs.errors import UserError, add_debug_flag, doing, run_reporting_errors
 from configs.loader import load_config
 from drivers.base import VIEWS, DriverError
 from drivers.mock import MockFailed
@@ -263,7 +263,10 @@ def run(args: argparse.Namespace, config) -> int:
     if not args.mock and not args.model and not args.default_model:
         raise UserError(f"--robot {args.robot} needs --model BUNDLE: the built-in model is random and untrained "
                         "(pass --default-model to drive a robot with it anyway, for a bring-up test)")
-    model, policy = load_policy(args, config, say)
+    with doing(f"loading the bundle {args.model or 'built in'}"):
+        model, policy = load_policy(args, config, say)
+    with doing(f"reading the goal directory {args.goal}"):
+        goal = load_goal_dir(args.goal, policy.streams) if args.goal else None  # every input before any driver
     if not args.mock:
         if policy.oracle:
             raise UserError("grounding.source=oracle needs a simulator's target masks: use it with --mock or lm-eval")
@@ -272,7 +275,6 @@ def run(args: argparse.Namespace, config) -> int:
     driver = make_driver("mock" if args.mock else args.robot, with_spot_args(args, config), policy.streams,
                          connect=tuple(args.connect or ()), target_masks=policy.oracle,
                          credentials=prompt_credentials, say=say, loop_period_s=config.loop.period_s)
-    goal = load_goal_dir(args.goal, policy.streams) if args.goal else None
     loop = None
     recorder = None
     previous = {}

@@ -86,9 +86,10 @@ class InputSchema:
     UNKNOWN_KEYS = "ignore"
     height: Annotated[int, In(ge=8, le=8192, unit="px")]
     width: Annotated[int, In(ge=8, le=8192, unit="px")]
-    # 3: RGB views (uint8); 1: a geometry bundle's masks (bool).
+    # RGB views (uint8), a Grounded SAM2 head's image features (float32), a geometry bundle's masks
+    # (one channel, bool).
     channels: Annotated[int, In(choices=(1, 3))] = 3
-    dtype: Annotated[str, In(choices=("uint8", "bool"))] = "uint8"
+    dtype: Annotated[str, In(choices=("uint8", "float32", "bool"))] = "uint8"
 
 
 @dataclass(frozen=True)
@@ -142,7 +143,8 @@ def check_agreement(core: ManifestSchema) -> str | None:
         if list(encoder.outputs[0].shape[1:]) != list(core.tokens.shape[1:]):
             return f"graph encoder gives tokens of {list(encoder.outputs[0].shape[1:])}, the manifest says {list(core.tokens.shape[1:])}"
     head = core.graphs.get("head")
-    current = next((t for t in head.inputs if t.name == "current_tokens"), None) if head else None
+    image_encoder = encoder is not None and any(t.name == "views" for t in encoder.inputs)  # one token set a view
+    current = next((t for t in head.inputs if t.name == "current_tokens"), None) if head and image_encoder else None
     if current is not None and len(current.shape) > 1 and isinstance(current.shape[1], int) and current.shape[1] != len(core.views):
         return f"graph head takes {current.shape[1]} views' tokens, the manifest names {len(core.views)} views"
     if len(core.normalization.mean) != len(core.normalization.std):

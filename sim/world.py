@@ -107,7 +107,7 @@ def world_path(name_or_path: str) -> Path:
     if name_or_path.lower().replace(" ", "") in WORLD_NAMES:
         return Path(str(resources.files("sim") / "worlds" / f"{name_or_path.lower().replace(' ', '')}.yaml"))
     path = Path(name_or_path)
-    if not path.is_file():
+    if not path.exists():  # anything else there (a FIFO, a directory) read_yaml names
         raise UserError(f"world {name_or_path!r} is neither one of {', '.join(WORLD_NAMES)} nor a world file")
     return path
 

@@ -127,7 +127,14 @@ def refusal(cls, key: str, value) -> str:
 
 def test_the_settings_page_is_what_the_rules_declare():
     page = (ROOT / "docs" / "settings.md").read_text()
-    assert page == markdown(trees()), "run: python -m bench.settings_doc --out docs/settings.md"
+    assert page == markdown(trees()), "run: python -m bench.settings_doc --out docs/settings.md --safety docs/safety.md"
+
+
+def test_the_safety_pages_table_of_input_kinds_is_what_the_schemas_declare():
+    from bench.settings_doc import with_input_kinds
+
+    page = (ROOT / "docs" / "safety.md").read_text()
+    assert page == with_input_kinds(page), "run: python -m bench.settings_doc --out docs/settings.md --safety docs/safety.md"
 
 
 def test_every_default_holds_its_rule():

@@ -66,7 +66,15 @@ def test_a_report_path_that_is_a_directory_is_refused(capsys, tiny_bundle, goal_
     (lambda m: next(iter(m["graphs"].values())).update(file="../../etc/passwd"), "outside the bundle"),
     (lambda m: next(iter(m["graphs"].values())).update(file="/etc/passwd"), "outside the bundle"),
     (lambda m: m.pop("encoder"), "is incomplete"),
-], ids=["graphs-list", "graph-dotdot", "graph-absolute", "no-encoder"])
+    (lambda m: m["input"].update(height=float("inf")), "input.height must be an integer, not inf"),
+    (lambda m: m["graphs"]["encoder"].update(sha256=12345), "graphs.encoder.sha256 must be a string"),
+    (lambda m: m["graphs"]["head"]["inputs"][0].pop("shape"), "graphs.head.inputs[0].shape is missing"),
+    (lambda m: m.update(views=["front", "left"]), "graph head takes 4 views' tokens, the manifest names 2 views"),
+    (lambda m: m["tokens"].update(shape=[4, 256, 2, 2]), "graph encoder gives tokens of [512, 2, 2]"),
+    (lambda m: m["graphs"]["encoder"]["inputs"][0].update(dtype="complex"), "dtype must be one of"),
+    (lambda m: m.update(views=[]), "views must not be empty"),
+], ids=["graphs-list", "graph-dotdot", "graph-absolute", "no-encoder", "height-inf", "sha256-number",
+        "input-without-shape", "views-disagree", "tokens-disagree", "unknown-dtype", "no-views"])
 def test_a_malformed_manifest_is_one_line(capsys, broken_bundle, change, fragment):
     one_line_error(capsys, main(["--mock", "--model", str(broken_bundle(change)), "-q"]), fragment)
 

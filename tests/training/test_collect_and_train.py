@@ -86,7 +86,7 @@ def test_int8_noise_trains_on_the_int8_encoders_own_errors_and_is_recorded(demon
     assert torch.equal(plain.token_std, noisy.token_std)
     assert not torch.equal(plain.decoder[0].weight, noisy.decoder[0].weight)
     assert json.loads((tmp_path / "int8.json").read_text())["int8_noise"] == 2.0
-    for bad, message in ((["--int8-noise", "-1"], "int8 noise -1.0 is negative"),
+    for bad, message in ((["--int8-noise", "-1"], "int8_noise must be in [0, 100], not -1.0"),
                          (["--int8-noise", "1", "--train-encoder"], "drop it with --train-encoder")):
         assert train_main(common + ["-o", str(tmp_path / "bad.pt"), *bad]) == 2
         err = capsys.readouterr().err
