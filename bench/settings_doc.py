@@ -48,6 +48,7 @@ def input_kinds() -> list[tuple[str, str, str, str]]:
     from configs import loader
     from configs.schema import leaves
     from drivers import zenoh_link as wire
+    from runtime import goal
     from runtime.manifest import MAX_MANIFEST_BYTES, ManifestSchema
     from sim import mock_robot
     from sim.world import WorldFile
@@ -78,6 +79,11 @@ def input_kinds() -> list[tuple[str, str, str, str]]:
          "sha256 that is not 64 hex digits; a graph file outside the bundle; graphs that disagree with the input size, "
          "the tokens or the views; then, at load, graphs whose inputs are not the manifest's",
          "tests/runtime/test_bad_input.py, tests/runtime/test_policy.py, tests/configs/test_inputs.py"),
+        ("goal directories (`--goal DIR`)", f"`runtime.goal.GoalImageSchema`: a file per view, at most "
+         f"{goal.GOAL_IMAGE.max_bytes:,} bytes, 8-bit, {'/'.join(map(str, goal.GOAL_IMAGE.channels))} channels, "
+         f"{goal.GOAL_IMAGE.min_side} to {goal.GOAL_IMAGE.max_side} px a side",
+         "a view missing; not a regular file; not an image; 16-bit; grey, RGB or RGBA only; a side out of range: before "
+         "any driver is made", "tests/runtime/test_goal_inputs.py"),
         ("`cmd_vel` on the wire (the robot side reads it)", f"`drivers.zenoh_link.COMMAND_FIELDS`: {fields(wire.COMMAND_FIELDS)}",
          f"over {wire.MAX_MESSAGE_BYTES:,} bytes; nesting past {wire.MAX_JSON_DEPTH}; integers of more than "
          f"{wire.MAX_INT_DIGITS} digits; NaN, Infinity, 1e400; a field missing, of another type or out of range; then "

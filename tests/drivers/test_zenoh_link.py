@@ -57,3 +57,36 @@ def test_the_session_stays_on_loopback_without_multicast():
 def test_a_malformed_command_message_is_a_value_error_naming_it(payload):
     with pytest.raises(ValueError, match="bad command message"):
         CommandMessage.decode(payload)
+
+
+@pytest.fixture
+def _floats(ieee_floats):
+    """Hypothesis needs the default floating-point environment (tests/conftest.py)."""
+
+
+def test_any_frame_payload_and_attachment_decode_or_raise_value_error_only(_floats):
+    """The runtime side's reader of each camera topic, fed random payloads and attachments (random
+    JSON, oversized, deep, huge numbers, sizes that lie): a frame, or ValueError; nothing else."""
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    from tests.wire_payloads import json_values, shapes
+
+    attachments = st.one_of(shapes, st.fixed_dictionaries(
+        {"seq": json_values, "stamp": json_values, "width": st.integers(-5, 10**25) | json_values,
+         "height": st.integers(-5, 10**25) | json_values, "encoding": st.sampled_from(["rgb8", "mono8", "jpeg", "x"])}
+    ).map(lambda d: json.dumps(d).encode()))
+    decoded = []
+
+    @settings(derandomize=True, database=None, max_examples=500, deadline=None,
+              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+    @given(st.binary(max_size=300), st.none() | attachments)
+    def read(payload, attachment):
+        try:
+            image, meta = decode_frame(payload, attachment)
+        except ValueError:
+            return
+        assert image.shape[0] == meta["height"] and image.shape[1] == meta["width"]
+        decoded.append(1)
+
+    read()
