@@ -48,7 +48,7 @@ def input_kinds() -> list[tuple[str, str, str, str]]:
     from configs import loader
     from configs.schema import leaves
     from drivers import zenoh_link as wire
-    from runtime import goal
+    from runtime import goal, recording
     from runtime.manifest import MAX_MANIFEST_BYTES, ManifestSchema
     from sim import mock_robot
     from sim.world import WorldFile
@@ -84,6 +84,10 @@ def input_kinds() -> list[tuple[str, str, str, str]]:
          f"{goal.GOAL_IMAGE.min_side} to {goal.GOAL_IMAGE.max_side} px a side",
          "a view missing; not a regular file; not an image; 16-bit; grey, RGB or RGBA only; a side out of range: before "
          "any driver is made", "tests/runtime/test_goal_inputs.py"),
+        ("episode recordings (`lm-train DATA`)", "`runtime.recording.read_episode`: a regular file of at most "
+         f"{recording.MAX_EPISODE_BYTES:,} bytes, an MCAP whose images are 8-bit JPEGs, decisions three classes of "
+         f"{'/'.join(map(str, recording.DECISION_CLASSES))} (or none), poses finite",
+         "anything else: one line naming the file, before training", "tests/runtime/test_recording_inputs.py"),
         ("`cmd_vel` on the wire (the robot side reads it)", f"`drivers.zenoh_link.COMMAND_FIELDS`: {fields(wire.COMMAND_FIELDS)}",
          f"over {wire.MAX_MESSAGE_BYTES:,} bytes; nesting past {wire.MAX_JSON_DEPTH}; integers of more than "
          f"{wire.MAX_INT_DIGITS} digits; NaN, Infinity, 1e400; a field missing, of another type or out of range; then "

@@ -39,9 +39,9 @@ MAX_YAML_VALUES = 100_000
 MAX_DETAIL = 160
 
 
-def read_text(path: str | Path, what: str, max_bytes: int, fix: str = "check the path") -> str:
-    """A small UTF-8 text input, refused in one line unless it is a regular file of at most
-    ``max_bytes`` (a FIFO would block the reader, a device or a huge file would never end)."""
+def check_input_file(path: str | Path, what: str, max_bytes: int, fix: str = "check the path") -> Path:
+    """Refuse in one line an input that is not a regular file of at most ``max_bytes`` (a FIFO
+    would block the reader, a device or a huge file would never end)."""
     path = Path(path)
     try:
         info = path.stat()
@@ -55,6 +55,12 @@ def read_text(path: str | Path, what: str, max_bytes: int, fix: str = "check the
         raise UserError(f"{what} {path} is not a regular file (a FIFO, socket or device): name a file")
     if info.st_size > max_bytes:
         raise UserError(f"{what} {path} is {info.st_size:,} bytes, more than the {max_bytes:,} it may be: is it the right file?")
+    return path
+
+
+def read_text(path: str | Path, what: str, max_bytes: int, fix: str = "check the path") -> str:
+    """A small UTF-8 text input (``check_input_file``), refused in one line unless it decodes."""
+    path = check_input_file(path, what, max_bytes, fix)
     try:
         data = path.read_bytes()
     except OSError as exc:

@@ -18,6 +18,9 @@ from typing import Any
 import cv2
 import numpy as np
 
+from configs.errors import UserError
+from configs.loader import check_input_file
+
 JSON_CHANNELS = ("/decision", "/cmd_vel", "/latency", "/safety", "/episode")
 
 
@@ -173,6 +176,8 @@ class RecordedEpisode:
 
 def _decode_jpeg(data: bytes) -> np.ndarray:
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None or image.dtype != np.uint8:
+        raise ValueError("an image message is not a JPEG of 8-bit pixels")
     return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
@@ -185,8 +190,43 @@ def iter_messages(path: str | Path) -> Iterator[tuple[str, bytes, int]]:
             yield channel.topic, message.data, message.log_time
 
 
+#: The largest episode read (one of lm-collect's is a few MB; an hour of lm-run --record ~1 GB).
+MAX_EPISODE_BYTES = 8 << 30
+#: A decision's classes: one per head, each 0 (negative), 1 (none) or 2 (positive).
+DECISION_CLASSES = (0, 1, 2)
+
+
+def decision_classes(data: bytes) -> tuple[int, int, int] | None:
+    """The classes of a ``/decision`` message (None where the step held); ``ValueError`` naming what is wrong."""
+    from drivers.zenoh_link import read_json_object
+
+    decision = read_json_object(data, "a /decision message", 1 << 16)
+    classes = decision.get("classes")
+    if classes is None:
+        return None
+    if (not isinstance(classes, list) or len(classes) != 3
+            or any(isinstance(c, bool) or c not in DECISION_CLASSES for c in classes)):
+        raise ValueError(f"a /decision message has classes {str(classes)[:40]}, not three of 0, 1, 2")
+    return tuple(classes)
+
+
 def read_episode(path: str | Path, decode_images: bool = True) -> RecordedEpisode:
-    """Read an episode MCAP; the frames of step k are the ``/cam/*`` images before its decision."""
+    """Read an episode MCAP; the frames of step k are the ``/cam/*`` images before its decision.
+
+    A file that is not a regular file of at most ``MAX_EPISODE_BYTES``, not an MCAP, or holds a
+    message that does not decode (an image that is not a JPEG of 8-bit pixels, a decision that is
+    not three classes, a pose that is not finite) is refused in one line naming the file."""
+    path = check_input_file(path, "episode recording", MAX_EPISODE_BYTES)
+    try:
+        return _read_episode(path, decode_images)
+    except UserError:
+        raise
+    except Exception as exc:  # mcap's, protobuf's and our own ValueError: the file, not the code
+        raise UserError(f"{path} is not a readable episode recording ({type(exc).__name__}: "
+                        f"{str(exc)[:120]}): record it again with lm-collect") from None
+
+
+def _read_episode(path: Path, decode_images: bool) -> RecordedEpisode:
     from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
     from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
     from mcap.reader import make_reader
@@ -212,14 +252,15 @@ def read_episode(path: str | Path, decode_images: bool = True) -> RecordedEpisod
             else:
                 pending[view] = image
         elif topic == "/decision":
-            decision = json.loads(data)
+            episode.classes.append(decision_classes(data))
             episode.steps.append(pending)
             pending = {}
-            classes = decision.get("classes")
-            episode.classes.append(tuple(classes) if classes else None)
         elif topic == "/pose":
             message = PoseInFrame()
             message.ParseFromString(data)
             q = message.pose.orientation
-            episode.poses.append((message.pose.position.x, message.pose.position.y, 2 * math.atan2(q.z, q.w)))
+            pose = (message.pose.position.x, message.pose.position.y, 2 * math.atan2(q.z, q.w))
+            if not all(math.isfinite(v) for v in pose):
+                raise ValueError(f"a /pose message is {pose}, not finite")
+            episode.poses.append(pose)
     return episode

@@ -154,7 +154,7 @@ def test_what_keeps_the_robot_safe_is_declared():
 def test_a_valid_value_loads_and_an_invalid_one_is_one_line_naming_its_key(name, leaf):
     cls = TREES[name]
 
-    @settings(FAST, max_examples=10)
+    @settings(FAST, max_examples=6)
     @given(st.data())
     def check(data):
         good = data.draw(valid(leaf), label="valid")

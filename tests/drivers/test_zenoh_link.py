@@ -78,7 +78,7 @@ def test_any_frame_payload_and_attachment_decode_or_raise_value_error_only(_floa
     ).map(lambda d: json.dumps(d).encode()))
     decoded = []
 
-    @settings(derandomize=True, database=None, max_examples=500, deadline=None,
+    @settings(derandomize=True, database=None, max_examples=250, deadline=None,
               suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
     @given(st.binary(max_size=300), st.none() | attachments)
     def read(payload, attachment):

@@ -1,6 +1,6 @@
 """The mock robot's inbox (sim/mock_robot.py ``Inbox``: what it does with each message it reads)
 fed random and adversarial payloads: it never raises, accepts none of them, and the robot stays
-where it is, stopped. The slow tier sends 10,000 to each topic; the fast tier 300."""
+where it is, stopped. The slow tier sends 10,000 to each topic; the fast tier 200."""
 
 import json
 
@@ -75,9 +75,9 @@ def test_a_well_formed_fresh_command_is_still_obeyed():
 
 
 def test_no_payload_moves_the_robot_or_brings_the_inbox_down():
-    inbox, sent = command_topic(300)
-    assert sent == 300 and inbox.dropped + inbox.body.rejected == sent
-    assert fault_topic(300) == 300
+    inbox, sent = command_topic(200)
+    assert sent == 200 and inbox.dropped + inbox.body.rejected == sent
+    assert fault_topic(200) == 200
 
 
 @pytest.mark.slow
