@@ -353,3 +353,13 @@ def check_output_dir(path: str | Path, flag: str) -> Path:
         raise UserError(f"{flag} {path}: {ancestor} is not writable here")
     return path
 
+
+def check_output_file(path: str | Path, flag: str) -> Path:
+    """Refuse, before any work, an output file that cannot be written: a directory in its place, or
+    a directory for it that cannot be made."""
+    path = Path(path)
+    if path.is_dir():
+        raise UserError(f"{flag} {path} is a directory: name a file")
+    check_output_dir(path.parent if str(path.parent) else Path("."), flag)
+    return path
+

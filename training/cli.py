@@ -21,7 +21,7 @@ from pathlib import Path
 
 from configs import default_config_path
 from configs.errors import UserError, add_debug_flag, run_reporting_errors
-from configs.loader import load_config, parse_image_size
+from configs.loader import check_output_file, load_config, parse_image_size
 from export.settings import CALIBRATION_METHODS, STATIC_ENCODERS
 from training.recipe import RECIPES
 from training.settings import TrainConfig
@@ -113,7 +113,7 @@ def run_segmenter_recipe(args: argparse.Namespace, settings: TrainConfig) -> int
     missing = [p for p in args.data if not Path(p).exists()]
     if missing:
         raise UserError(f"training data {missing[0]} does not exist: pass directories of .mcap episodes with target masks")
-    out = Path(args.output)
+    out = check_output_file(args.output, "-o")
     out.parent.mkdir(parents=True, exist_ok=True)
     result = segmenter_recipe(out, settings.segmenter, lambda text: print(f"lm-train: {text}", file=sys.stderr),
                               Path(args.init) if args.init else None, [Path(p) for p in args.data])
@@ -135,7 +135,7 @@ def run_recipe(args: argparse.Namespace) -> int:
         raise UserError("--recipe collects its own data: drop the DATA arguments")
     if args.init:
         raise UserError("--init is for --recipe segmenter: drop it")
-    out = Path(args.output)
+    out = check_output_file(args.output, "-o")
     out.parent.mkdir(parents=True, exist_ok=True)
     result = object_centric(out, settings.recipe, load_sim_config(), lambda text: print(f"lm-train: {text}", file=sys.stderr))
     out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
@@ -155,13 +155,12 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("--init fine-tunes a segmenter: use it with --recipe segmenter")
     if not args.data:
         raise UserError("no training data: pass directories of .mcap episodes (lm-collect), or --recipe object-centric")
-    from policy.train import check_token_noise, load_episodes, plot_history, train
+    from policy.train import load_episodes, plot_history, train
 
     settings = load_train_config(args)
     config = PolicyConfig(encoder=args.encoder, attention=args.attention, pooling=args.pooling,
                           image_size=parse_image_size(args.image_size), object_box=not args.no_object_box)
-    check_token_noise(settings.token_noise)  # before minutes of decoding episodes
-    check_token_noise(settings.int8_noise, "int8 noise")
+    out = check_output_file(args.output, "-o")  # before minutes of decoding episodes
     if settings.int8_noise and (args.train_encoder or args.encoder not in STATIC_ENCODERS):
         raise UserError("--int8-noise models lm-export's static int8 encoder, a frozen ResNet18's: drop it with "
                         "--train-encoder or another encoder")
@@ -171,7 +170,6 @@ def run(args: argparse.Namespace) -> int:
     began = time.monotonic()
     data = load_episodes([Path(p) for p in args.data], config.views, config.image_size, settings.stride,
                          target_masks=config.encoder == "gsam2-head")
-    out = Path(args.output)
     result = train(data, config, settings.epochs, settings.batch_size, settings.lr, settings.holdout, settings.seed,
                    args.train_encoder, out, args.resnet_weights, args.dinov2_dir,
                    log=lambda text: print(f"lm-train: {text}", file=sys.stderr),

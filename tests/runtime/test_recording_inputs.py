@@ -60,3 +60,17 @@ def test_lm_train_names_the_bad_recording_in_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "episode_0000.mcap is not a readable episode recording" in err
     assert not (tmp_path / "out.pt").exists()
+
+
+def test_lm_train_refuses_an_output_it_cannot_write_before_reading_any_episode(tmp_path, capsys):
+    from training.cli import main
+
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "episode_0000.mcap").write_text("never read: the output is refused first")
+    (tmp_path / "a_file").write_text("")
+    for output, message in ((tmp_path, "is a directory: name a file"), (tmp_path / "a_file" / "out.pt", "is a file")):
+        assert main([str(data), "-o", str(output)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and message in err and "episode" not in err
+
