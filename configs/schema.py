@@ -11,6 +11,7 @@ same check when code builds the dataclass (``@checked``), the settings table of 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import re
 import typing
 from dataclasses import dataclass
@@ -124,7 +125,9 @@ def bare(tp: Any) -> Any:
     return typing.get_args(tp)[0] if typing.get_origin(tp) is typing.Annotated else tp
 
 
+@functools.lru_cache(maxsize=None)
 def hints(cls: type) -> dict[str, Any]:
+    """A class's resolved annotations, rules kept (cached: every build of a checked dataclass asks)."""
     return typing.get_type_hints(cls, include_extras=True)
 
 
