@@ -27,8 +27,9 @@ class In:
     """A setting's range (inclusive ``ge``/``le``, exclusive ``gt``/``lt``), choices, unit and meaning.
 
     ``each``: the range applies to every item of a tuple. ``key``: a concrete Zenoh key
-    expression (no wildcards, no empty chunks). ``nonempty``: a string or tuple that must hold
-    something. ``zero``: what 0 means where it is a switch ("off", "one per core").
+    expression (no wildcards, no empty chunks). ``nonempty``: a string, tuple or mapping that must
+    hold something. ``hex_digits``: a digest of that many lowercase hex digits. ``zero``: what 0
+    means where it is a switch ("off", "one per core"). ``why``: the reason, said in the error line.
     """
 
     ge: float | None = None
