@@ -112,27 +112,22 @@ def _say(args: argparse.Namespace):
 
 
 def load_policy(args: argparse.Namespace, config, say):
+    """The bundle ``--model`` names (or the built-in one), opened by its kind (runtime/bundles.py),
+    with the start-up lines that say what was loaded."""
+    from runtime.bundles import bundle_kind, open_policy
     from runtime.default_model import default_bundle
-    from runtime.manifest import verify_bundle
-    from runtime.policy import Policy
 
     model = Path(args.model) if args.model else default_bundle(log=say)
-    manifest = verify_bundle(model)
-    if manifest.encoder == "geometry":
-        from runtime.geometry_policy import GeometryPolicy
-
-        policy = GeometryPolicy.load(model, config.inference, config.grounding, config.tracking)
+    policy = open_policy(model, config)
+    kind = bundle_kind(policy.manifest)
+    if kind == "geometry":
         masks = (f"the bundle's segmenter ({', '.join(policy.segmenter.categories)})" if policy.segmenter is not None
                  else "the simulator (grounding.source=oracle)")
         say(f"loaded {model} (object geometry, {policy.spec.size} features a side, masks from {masks}) on {policy.provider}")
         return model, policy
-    if manifest.raw.get("grounding"):
-        from runtime.grounded.policy import GroundedPolicy
-
-        policy = GroundedPolicy.load(model, config.inference, config.grounding)
+    if kind == "grounded":
         say(f"loaded {model} (Grounded SAM2, {policy.manifest.attention} attention) on {policy.providers['detector']}")
         return model, policy
-    policy = Policy.load(model, config.inference)
     say(f"loaded {model} ({policy.manifest.encoder}-{policy.manifest.attention}, "
         f"{policy.image_size[0]}x{policy.image_size[1]}, {policy.manifest.precision}, "
         f"{'step + goal graphs' if policy.step_graph else 'encoder + head graphs'}) on {policy.provider}")

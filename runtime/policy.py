@@ -105,6 +105,10 @@ class BundleRunner:
     def restart(self) -> None:
         """Forget what earlier steps left behind (nothing for a plain bundle); the goal is kept."""
 
+    def at_goal(self) -> bool:
+        """The bundle's own goal check (grounding.goal_check): an image bundle has none."""
+        return False
+
 
 class Policy(BundleRunner):
     """A loaded, verified bundle ready to step; the robot side of ``lm-export``'s output.

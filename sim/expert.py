@@ -68,6 +68,13 @@ class ExpertPolicy:
     def restart(self) -> None:
         """Nothing to forget: each decision comes from the current pose alone."""
 
+    def at_goal(self) -> bool:
+        """The expert stops by its own decisions (two stops in a row), not by a goal check."""
+        return False
+
+    def reset_counts(self) -> None:
+        """Nothing counted: the expert has no fallback."""
+
     def set_goal(self, goal_views: Mapping[str, np.ndarray], prompt: str | None = None) -> None:
         self.has_goal = True
 

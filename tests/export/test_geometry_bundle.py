@@ -1,5 +1,6 @@
 """A geometry checkpoint through lm-export into a bundle the runtime steps without torch."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -52,6 +53,18 @@ def geometry_bundle(tmp_path_factory):
     loaded, _ = load_checkpoint(checkpoint)
     export_bundle(loaded, root / "bundle")
     return loaded, root / "bundle"
+
+
+def test_the_loader_opens_a_geometry_bundle_with_its_runner(geometry_bundle):
+    from runtime.bundles import open_policy
+    from runtime.geometry_policy import GeometryPolicy
+    from runtime.settings import RuntimeConfig
+    from runtime.step_policy import StepPolicy
+
+    config = RuntimeConfig()
+    oracle = dataclasses.replace(config, grounding=dataclasses.replace(config.grounding, source="oracle"))
+    policy = open_policy(geometry_bundle[1], oracle)  # no segmenter in this bundle: the mock's masks
+    assert type(policy) is GeometryPolicy and isinstance(policy, StepPolicy) and policy.oracle
 
 
 def test_the_bundle_carries_the_feature_specification_and_one_head_graph(geometry_bundle):

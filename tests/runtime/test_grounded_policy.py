@@ -32,6 +32,15 @@ def test_the_bundle_holds_every_stage_and_its_vocabulary(bundle):
     assert manifest["grounding"]["text_length"] == 12 and (bundle / manifest["grounding"]["tokenizer"]).is_file()
 
 
+def test_the_loader_opens_a_grounded_bundle_with_its_runner(bundle):
+    from runtime.bundles import open_policy
+    from runtime.settings import RuntimeConfig
+    from runtime.step_policy import StepPolicy
+
+    policy = open_policy(bundle, RuntimeConfig())
+    assert type(policy) is GroundedPolicy and isinstance(policy, StepPolicy)
+
+
 def test_a_step_grounds_every_view_and_gives_logits(bundle):
     # thresholds 0: random weights find "something" in every view, so every stage runs
     policy = GroundedPolicy.load(bundle, grounding=GroundingConfig(box_threshold=0.0, text_threshold=0.0))
