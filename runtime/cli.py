@@ -235,14 +235,20 @@ def startup_check(policy, driver, config, say, adapt_headroom: float = 0.0):
         return None, None
     images = {view: frame.image for view, frame in frames.frames.items()}
     check = check_rate(time_steps(policy, images, config.loop.startup_check_steps, config.loop.period_s), config.loop)
-    say(f"a step takes {check.median_ms:.0f} ms here (median of {check.steps}): with {check.headroom:.0%} of the "
-        f"budget for it this bundle can hold {check.safe_rate_hz:g} Hz, running at {check.rate_hz:g} Hz")
+    # One line says the rate the run will use and why, once it is decided.
+    measured = f"a step takes {check.median_ms:.0f} ms here (median of {check.steps})"
     rate = None if config.loop.budget_ms else adapted_rate(check, config.action, adapt_headroom)
     if rate is not None:
-        say(f"--mock: {check.rate_hz:g} Hz is too fast for this machine (the mock renders on its cores too): running "
-            f"at {rate:g} Hz instead (a --rate of your own is kept; mock.adapt_headroom=0 never lowers it)")
+        say(f"{measured}; --mock: {check.rate_hz:g} Hz is too fast for this machine (the mock renders on its cores "
+            f"too): running at {rate:g} Hz instead (a --rate of your own is kept; mock.adapt_headroom=0 never lowers it)")
         return check, rate
-    require_holdable(check, config.action, ", ".join(sorted(set(policy.providers.values()))))
+    try:
+        require_holdable(check, config.action, ", ".join(sorted(set(policy.providers.values()))))
+    except UserError:
+        say(measured)  # what the check measured, before the refusal says why
+        raise
+    say(f"{measured}: with {check.headroom:.0%} of the budget for it this bundle can hold {check.safe_rate_hz:g} Hz, "
+        f"running at {check.rate_hz:g} Hz")
     return check, None
 
 

@@ -169,6 +169,8 @@ def test_lm_run_mock_runs_at_the_rate_this_machine_holds_instead_of_refusing(tin
     data = json.loads(report.read_text())
     assert data["startup_check"]["rate_hz"] == 5.0 and 0 < data["rate_hz"] < 5.0
     assert "--mock: 5 Hz is too fast for this machine" in result.stderr and f"running at {data['rate_hz']:g} Hz" in result.stderr
+    rate_lines = [line for line in result.stderr.splitlines() if "a step takes" in line]
+    assert len(rate_lines) == 1 and "running at 5 Hz" not in result.stderr  # one line, the rate it runs at
     refused = lm_run("--mock", "--model", tiny_bundle, "--steps", 1, "--rate", 5, *tight)
     assert refused.returncode == 2 and "it can hold" in refused.stderr  # a rate the user chose is not changed
 
