@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import re
 import stat
 import types
@@ -66,7 +67,7 @@ def read_text(path: str | Path, what: str, max_bytes: int, fix: str = "check the
     except OSError as exc:
         raise UserError(f"cannot read {what} {path}: {exc.strerror}") from None
     try:
-        return data[: max_bytes + 1].decode("utf-8")
+        return data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise UserError(f"{what} {path} is not UTF-8 text (byte {exc.start} is 0x{data[exc.start]:02x}): "
                         "is it a binary file?") from None
@@ -339,8 +340,6 @@ def int_in(low: int, high: int):
 def check_output_dir(path: str | Path, flag: str) -> Path:
     """Refuse, before any work, an output directory that cannot be made: a file in its place or on
     its way, or a parent that is not writable."""
-    import os
-
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise UserError(f"{flag} {path} is a file: name a directory (it will hold the outputs)")
@@ -354,12 +353,20 @@ def check_output_dir(path: str | Path, flag: str) -> Path:
     return path
 
 
-def check_output_file(path: str | Path, flag: str) -> Path:
-    """Refuse, before any work, an output file that cannot be written: a directory in its place, or
-    a directory for it that cannot be made."""
+def check_output_file(path: str | Path, flag: str, make_parents: bool = False) -> Path:
+    """Refuse, before any work, an output file that cannot be written: a directory in its place, an
+    existing file that is read-only, or a directory for it that is missing (``make_parents``: that
+    cannot be made)."""
     path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
     if path.is_dir():
         raise UserError(f"{flag} {path} is a directory: name a file")
-    check_output_dir(path.parent if str(path.parent) else Path("."), flag)
+    if make_parents:
+        check_output_dir(parent, flag)  # the first directory that exists on the way must be writable
+    elif not parent.is_dir():
+        raise UserError(f"{flag} {path}: the directory {parent} does not exist: create it or pick another path")
+    elif not os.access(parent, os.W_OK):
+        raise UserError(f"{flag} {path} cannot be written here: pick a writable path")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise UserError(f"{flag} {path} cannot be written here: pick a writable path")
     return path
-

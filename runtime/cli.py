@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-import os
 import signal
 import sys
 import time
@@ -23,7 +22,7 @@ from typing import TYPE_CHECKING
 
 from configs import default_config_path
 from configs.errors import UserError, add_debug_flag, doing, run_reporting_errors
-from configs.loader import load_config
+from configs.loader import check_output_file, load_config
 from drivers.base import VIEWS, DriverError
 from drivers.mock import MockFailed
 
@@ -181,20 +180,6 @@ def with_spot_args(args: argparse.Namespace, config):
     return dataclasses.replace(config, spot=spot)
 
 
-def require_writable(path: str | None, flag: str) -> None:
-    """Refuse an output path that cannot be written before anything connects or moves."""
-    if not path:
-        return
-    target = Path(path)
-    parent = target.parent if str(target.parent) else Path(".")
-    if target.is_dir():
-        raise UserError(f"{flag} {path} is a directory: name a file")
-    if not parent.is_dir():
-        raise UserError(f"{flag} {path}: the directory {parent} does not exist: create it or pick another path")
-    if not os.access(parent, os.W_OK) or (target.exists() and not os.access(target, os.W_OK)):
-        raise UserError(f"{flag} {path} cannot be written here: pick a writable path")
-
-
 def record_goal(args: argparse.Namespace, config) -> int:
     """Save the robot's current views as a goal set: park it at the manipulation-ready pose first."""
     from drivers.factory import make_driver
@@ -259,8 +244,9 @@ def run(args: argparse.Namespace, config) -> int:
     from runtime.report import build_report, fallback_counts, format_report, write_report
 
     say = _say(args)
-    require_writable(args.report, "--report")
-    require_writable(args.record, "--record")
+    for path, flag in ((args.report, "--report"), (args.record, "--record")):
+        if path:
+            check_output_file(path, flag)  # before anything connects or moves
     if not args.mock and not args.model and not args.default_model:
         raise UserError(f"--robot {args.robot} needs --model BUNDLE: the built-in model is random and untrained "
                         "(pass --default-model to drive a robot with it anyway, for a bring-up test)")

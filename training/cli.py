@@ -113,7 +113,7 @@ def run_segmenter_recipe(args: argparse.Namespace, settings: TrainConfig) -> int
     missing = [p for p in args.data if not Path(p).exists()]
     if missing:
         raise UserError(f"training data {missing[0]} does not exist: pass directories of .mcap episodes with target masks")
-    out = check_output_file(args.output, "-o")
+    out = check_output_file(args.output, "-o", make_parents=True)
     out.parent.mkdir(parents=True, exist_ok=True)
     result = segmenter_recipe(out, settings.segmenter, lambda text: print(f"lm-train: {text}", file=sys.stderr),
                               Path(args.init) if args.init else None, [Path(p) for p in args.data])
@@ -135,7 +135,7 @@ def run_recipe(args: argparse.Namespace) -> int:
         raise UserError("--recipe collects its own data: drop the DATA arguments")
     if args.init:
         raise UserError("--init is for --recipe segmenter: drop it")
-    out = check_output_file(args.output, "-o")
+    out = check_output_file(args.output, "-o", make_parents=True)
     out.parent.mkdir(parents=True, exist_ok=True)
     result = object_centric(out, settings.recipe, load_sim_config(), lambda text: print(f"lm-train: {text}", file=sys.stderr))
     out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
@@ -160,7 +160,7 @@ def run(args: argparse.Namespace) -> int:
     settings = load_train_config(args)
     config = PolicyConfig(encoder=args.encoder, attention=args.attention, pooling=args.pooling,
                           image_size=parse_image_size(args.image_size), object_box=not args.no_object_box)
-    out = check_output_file(args.output, "-o")  # before minutes of decoding episodes
+    out = check_output_file(args.output, "-o", make_parents=True)  # before minutes of decoding episodes
     if settings.int8_noise and (args.train_encoder or args.encoder not in STATIC_ENCODERS):
         raise UserError("--int8-noise models lm-export's static int8 encoder, a frozen ResNet18's: drop it with "
                         "--train-encoder or another encoder")
