@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -136,7 +136,7 @@ def check_agreement(core: ManifestSchema) -> str | None:
     for name in ("encoder", "step"):  # a segmenter takes RGB views of its own size (its section says which)
         graph = core.graphs.get(name)
         views = next((t for t in graph.inputs if t.name == "views"), None) if graph else None
-        if views is not None and len(views.shape) == 4 and [d for d in views.shape[1:]] != size:
+        if views is not None and len(views.shape) == 4 and list(views.shape[1:]) != size:
             return f"graph {name} takes views of {list(views.shape[1:])}, the manifest's input is {size}"
     encoder = core.graphs.get("encoder")
     if encoder is not None and encoder.outputs and encoder.outputs[0].name == "tokens":
@@ -234,22 +234,12 @@ class Manifest:
         disagreement = check_agreement(core)
         if disagreement:
             raise UserError(f"{source} disagrees with itself ({disagreement}): re-export the bundle")
-        try:
-            graphs = {name: GraphSpec(**spec) for name, spec in data["graphs"].items()}
-            return cls(
-                format=fmt,
-                encoder=data["encoder"],
-                attention=data["attention"],
-                views=tuple(data["views"]),
-                image_size=(int(data["input"]["height"]), int(data["input"]["width"])),
-                token_shape=tuple(int(v) for v in data["tokens"]["shape"]),
-                mean=tuple(float(v) for v in data["normalization"]["mean"]),
-                std=tuple(float(v) for v in data["normalization"]["std"]),
-                graphs=graphs,
-                raw=data,
-            )
-        except (KeyError, TypeError, ValueError) as exc:
-            raise UserError(f"{source} is incomplete ({type(exc).__name__}: {exc}): re-export the bundle") from None
+        # The runtime reads its graphs' tensors as the manifest wrote them (dicts: name, shape, dtype).
+        graphs = {name: GraphSpec(spec["file"], spec["sha256"], spec["inputs"], spec["outputs"])
+                  for name, spec in data["graphs"].items()}
+        return cls(format=core.format, encoder=core.encoder, attention=core.attention, views=core.views,
+                   image_size=(core.input.height, core.input.width), token_shape=core.tokens.shape,
+                   mean=core.normalization.mean, std=core.normalization.std, graphs=graphs, raw=data)
 
 
 def read_manifest(bundle_dir: str | Path) -> Manifest:
