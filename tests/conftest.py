@@ -230,8 +230,9 @@ def xdist_group(item, path: str) -> str | None:
 
 
 def pytest_collection_modifyitems(config, items):
+    paths = {item.nodeid: _relative(item) for item in items}
     for item in items:
-        path = _relative(item)
+        path = paths[item.nodeid]
         parts = path.split("/")
         slow_fixture = SLOW_FIXTURES & set(getattr(item, "fixturenames", ()))
         if parts[0] in SLOW_DIRECTORIES or path in SLOW_FILES or slow_fixture:
@@ -243,7 +244,7 @@ def pytest_collection_modifyitems(config, items):
     # last one left on a worker while the other idles; ahead of them the modules that export the
     # Grounding DINO and SAM2 graphs on their own, so that the bundle fixtures find them exported
     # and no single setup pays for all of them.
-    items.sort(key=lambda item: (_relative(item) not in GROUPED_FILES, item.get_closest_marker("slow") is None))
+    items.sort(key=lambda item: (paths[item.nodeid] not in GROUPED_FILES, item.get_closest_marker("slow") is None))
 
 
 def _relative(item) -> str:
@@ -344,3 +345,16 @@ def ieee_floats():
     libm = ctypes.CDLL(ctypes.util.find_library("m"))
     libm.fesetenv(ctypes.c_void_p(-1))  # FE_DFL_ENV
     yield
+
+
+@pytest.fixture
+def no_driver(monkeypatch):
+    """Fails the test if a tool makes a driver (starts the mock, reaches a robot): for bad inputs,
+    which must be refused before that."""
+    import drivers.factory
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a driver was made for a bad input")
+
+    monkeypatch.setattr(drivers.factory, "make_driver", refuse)
+

@@ -52,16 +52,6 @@ def one_line(capsys, code: int, tool: str) -> str:
     return err
 
 
-@pytest.fixture
-def no_driver(monkeypatch):
-    import drivers.factory
-
-    def refuse(*args, **kwargs):
-        raise AssertionError("a driver was made for a bad input")
-
-    monkeypatch.setattr(drivers.factory, "make_driver", refuse)
-
-
 def test_each_kind_of_bad_yaml_file_is_refused_by_the_reader(tmp_path):
     for name, path in bad_files(tmp_path).items():
         with pytest.raises(UserError, match=REASONS[name]):
@@ -126,15 +116,3 @@ def test_an_error_nobody_foresaw_is_one_line_naming_what_was_being_done(capsys, 
     monkeypatch.setenv(DEBUG_ENV, "1")
     with pytest.raises(RuntimeError):
         run_reporting_errors("lm-run", broken)
-
-
-@pytest.mark.parametrize("argv, fragment", [
-    (["--rate", "-1"], "mock.rate_hz must be in (0, 120] Hz, not -1.0"),
-    (["--robot", "a/**"], "zenoh.robot must be a concrete key"),
-    (["--fault", "die@nan"], "the time after @ must be seconds in [0, 86400]"),
-    (["--set", "zenoh.stop_ttl_s=-1"], "zenoh.stop_ttl_s must be in (0, 5] s"),
-])
-def test_lm_mock_robot_refuses_bad_flags_in_one_line(argv, fragment, capsys):
-    from sim.mock_robot import main
-
-    assert fragment in one_line(capsys, main(argv), "lm-mock-robot")

@@ -16,16 +16,12 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-
-@pytest.fixture(autouse=True)
-def _floats(ieee_floats):
-    """Hypothesis needs the default floating-point environment (tests/conftest.py)."""
-
 from bench.settings_doc import trees
 from configs.errors import UserError
 from configs.loader import build_dataclass
 from configs.schema import In, Leaf, leaves, markdown
 
+pytestmark = pytest.mark.usefixtures("ieee_floats")  # hypothesis needs IEEE floats (tests/conftest.py)
 ROOT = Path(__file__).resolve().parents[2]
 TREES = {cls.__name__: cls for _, cls in trees()}
 LEAVES = [(name, leaf) for name, cls in TREES.items() for leaf in leaves(cls)]
@@ -207,17 +203,6 @@ def as_override(key: str, value) -> str:
     return f"{key}={text.removesuffix('...').strip()}"
 
 
-@pytest.fixture
-def no_robot(monkeypatch):
-    """Fails the test if a tool builds a driver (starts the mock, reaches a robot)."""
-    import drivers.factory
-
-    def refuse(*args, **kwargs):
-        raise AssertionError("a driver was made for a bad setting")
-
-    monkeypatch.setattr(drivers.factory, "make_driver", refuse)
-
-
 def run_refused(capsys, tool: str, module: str, argv: list[str]) -> str:
     import importlib
 
@@ -230,7 +215,7 @@ def run_refused(capsys, tool: str, module: str, argv: list[str]) -> str:
 
 
 @pytest.mark.parametrize("tool, module, base", ROBOT_TOOLS, ids=[t[0] for t in ROBOT_TOOLS])
-def test_a_bad_safety_setting_is_refused_before_any_driver_is_made(tool, module, base, capsys, no_robot, tmp_path, monkeypatch):
+def test_a_bad_safety_setting_is_refused_before_any_driver_is_made(tool, module, base, capsys, no_driver, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     for key, value in [("zenoh.stop_ttl_s", -1), ("zenoh.robot", "a/**"), ("inference.warmup_runs", 100_000_000),
                        ("eval.success_radius_m", -1), ("loop.rate_hz", 0), ("action.ttl_s", 1e400)]:
@@ -243,7 +228,7 @@ def test_a_bad_safety_setting_is_refused_before_any_driver_is_made(tool, module,
 
 @pytest.mark.slow
 @pytest.mark.parametrize("tool, module, base", ROBOT_TOOLS, ids=[t[0] for t in ROBOT_TOOLS])
-def test_every_tool_refuses_every_mutated_safety_setting_in_one_line(tool, module, base, capsys, no_robot, tmp_path, monkeypatch):
+def test_every_tool_refuses_every_mutated_safety_setting_in_one_line(tool, module, base, capsys, no_driver, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
 
     @settings(derandomize=True, database=None, max_examples=2000, deadline=None,

@@ -59,12 +59,7 @@ def test_a_malformed_command_message_is_a_value_error_naming_it(payload):
         CommandMessage.decode(payload)
 
 
-@pytest.fixture
-def _floats(ieee_floats):
-    """Hypothesis needs the default floating-point environment (tests/conftest.py)."""
-
-
-def test_any_frame_payload_and_attachment_decode_or_raise_value_error_only(_floats):
+def test_any_frame_payload_and_attachment_decode_or_raise_value_error_only(ieee_floats):
     """The runtime side's reader of each camera topic, fed random payloads and attachments (random
     JSON, oversized, deep, huge numbers, sizes that lie): a frame, or ValueError; nothing else."""
     from hypothesis import HealthCheck, given, settings

@@ -45,11 +45,9 @@ def test_a_goal_view_that_is_not_a_cameras_image_is_refused_naming_it(tmp_path, 
         load_goal_dir(goal_dir(tmp_path, make), VIEWS)
 
 
-def test_lm_run_refuses_a_bad_goal_before_any_driver_is_made(tiny_bundle, tmp_path, capsys, monkeypatch):
-    import drivers.factory
+def test_lm_run_refuses_a_bad_goal_before_any_driver_is_made(tiny_bundle, tmp_path, capsys, no_driver):
     from runtime.cli import main
 
-    monkeypatch.setattr(drivers.factory, "make_driver", lambda *a, **k: pytest.fail("a driver was made"))
     directory = goal_dir(tmp_path, BAD["16-bit"][0])
     assert main(["--mock", "--model", str(tiny_bundle), "--goal", str(directory), "-q"]) == 2
     err = capsys.readouterr().err.strip()

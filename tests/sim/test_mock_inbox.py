@@ -12,10 +12,7 @@ from sim.kinematics import PlanarBody, Pose
 from sim.mock_robot import Faults, Inbox
 from tests.wire_payloads import NOW_S, adversarial_commands, fault_payloads, well_formed
 
-
-@pytest.fixture(autouse=True)
-def _floats(ieee_floats):
-    """Hypothesis needs the default floating-point environment (tests/conftest.py)."""
+pytestmark = pytest.mark.usefixtures("ieee_floats")  # hypothesis needs IEEE floats (tests/conftest.py)
 
 
 def fuzz(examples: int):

@@ -94,11 +94,16 @@ def test_faults_are_parsed_applied_and_cleared():
     (["--image-size", "big"], "HEIGHTxWIDTH"),
     (["--world", "nowhere"], "neither one of map1"),
     (["--set", "mock.rate_hz=fast"], "mock.rate_hz must be a number"),
+    (["--rate", "-1"], "mock.rate_hz must be in (0, 120] Hz, not -1.0"),
+    (["--robot", "a/**"], "zenoh.robot must be a concrete key"),
+    (["--fault", "die@nan"], "the time after @ must be seconds in [0, 86400]"),
+    (["--set", "zenoh.stop_ttl_s=-1"], "zenoh.stop_ttl_s must be in (0, 5] s"),
 ])
 def test_bad_arguments_are_one_line_and_exit_2(capsys, argv, message):
     assert main(argv) == 2
-    err = capsys.readouterr().err
+    err = capsys.readouterr().err.strip()
     assert message in err and "Traceback" not in err
+    assert len(err.splitlines()) == 1 and err.startswith("lm-mock-robot: error: ") and len(err) <= 300
 
 
 def test_mask_noise_perturbs_the_published_masks_but_never_drops_the_goals():
