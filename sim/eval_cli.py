@@ -41,22 +41,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def evaluate_share(args: argparse.Namespace, worker: int = 0, workers: int = 1) -> dict:
+def eval_config(args: argparse.Namespace):
+    """The settings an evaluation runs with: the files and ``--set``, then ``--rate`` and ``--mask-noise``."""
+    from sim.settings import load_sim_config
+
+    rate = [f"loop.rate_hz={args.rate}"] if args.rate is not None else []
+    noise = ["mask_noise.enabled=true"] if args.mask_noise else []
+    return load_sim_config(args.config, [*args.overrides, *rate, *noise])
+
+
+def evaluate_share(args: argparse.Namespace, config, world, worker: int = 0, workers: int = 1) -> dict:
     """Evaluate every ``workers``-th start from the ``worker``-th on one mock robot of its own."""
     from drivers.factory import make_driver
     from runtime.cli import load_policy, startup_check
     from runtime.report import fallback_counts
     from sim.evaluate import SimLink, run_episode
     from sim.expert import ExpertPolicy
-    from sim.settings import load_sim_config
-    from sim.world import load_world, spread
+    from sim.world import spread
 
     prefix = f"[worker {worker + 1}/{workers}] " if workers > 1 else ""
     say = (lambda text: None) if args.quiet else (lambda text: print(f"lm-eval: {prefix}{text}", file=sys.stderr))
-    rate = [f"loop.rate_hz={args.rate}"] if args.rate is not None else []
-    noise = ["mask_noise.enabled=true"] if args.mask_noise else []
-    config = load_sim_config(args.config, [*args.overrides, *rate, *noise])
-    world = load_world(args.world)
     model_name = "expert" if args.expert else str(Path(args.model))
     policy = None if args.expert else load_policy(args, config, say)[1]
     oracle = policy is not None and policy.oracle
@@ -110,9 +114,9 @@ def evaluate_share(args: argparse.Namespace, worker: int = 0, workers: int = 1) 
 
 
 def _worker(job: tuple) -> dict:
-    args, worker, workers = job
+    args, config, world, worker, workers = job
     logging.basicConfig(level=logging.ERROR, format="lm-eval: %(levelname)s: %(message)s")
-    return evaluate_share(args, worker, workers)
+    return evaluate_share(args, config, world, worker, workers)
 
 
 def merged_fallback(parts: list[dict]) -> dict | None:
@@ -128,21 +132,19 @@ def run(args: argparse.Namespace) -> int:
     from sim.plots import plot_report
     from sim.world import load_world
 
-    from sim.settings import load_sim_config
-
     started = time.monotonic()
-    load_sim_config(args.config, args.overrides)  # every setting checked here, before any worker or mock
+    config = eval_config(args)  # every setting checked once, here, before any worker or mock
     world = load_world(args.world)
     model_name = "expert" if args.expert else str(Path(args.model))
     out_dir = Path(args.out) if args.out else Path("eval") / f"{world.path.stem}-{Path(model_name).name}"
     check_output_dir(out_dir, "--out")  # before the first episode, not after the last
     if args.workers == 1:
-        parts = [evaluate_share(args)]
+        parts = [evaluate_share(args, config, world)]
     else:
         import multiprocessing
 
         with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
-            parts = pool.map(_worker, [(args, w, args.workers) for w in range(args.workers)])
+            parts = pool.map(_worker, [(args, config, world, w, args.workers) for w in range(args.workers)])
     records = [record for _, record in sorted((pair for part in parts for pair in part["records"]), key=lambda p: p[0])]
     head = parts[0]
     report = evaluation_report(world.name, model_name, records, head["goal"], {
