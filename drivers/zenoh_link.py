@@ -386,15 +386,14 @@ class CommandMessage:
     @classmethod
     def decode(cls, payload: bytes) -> "CommandMessage":
         """A received message; ``ValueError`` naming what is wrong for anything but a well-formed one
-        (not JSON, not an object, a field missing or of the wrong type, a number that is not finite)."""
+        (``read_json_object``'s limits, then ``COMMAND_FIELDS``)."""
         try:
             data = read_json_object(payload, "the message")
             check_fields(data, COMMAND_FIELDS, "the message")
         except ValueError as exc:
             raise ValueError(f"bad command message: {exc}") from None
-        numbers = {key: data[key] for key in ("x", "y", "yaw", "ttl", "stamp")}
         return cls(
-            mode=data["mode"], x=float(numbers["x"]), y=float(numbers["y"]), yaw=float(numbers["yaw"]),
-            ttl_s=float(numbers["ttl"]), seq=data["seq"], stamp_s=float(numbers["stamp"]),
+            mode=data["mode"], x=float(data["x"]), y=float(data["y"]), yaw=float(data["yaw"]),
+            ttl_s=float(data["ttl"]), seq=data["seq"], stamp_s=float(data["stamp"]),
             extra={k: v for k, v in data.items() if k not in {"mode", "x", "y", "yaw", "ttl", "seq", "stamp"}},
         )
