@@ -46,6 +46,9 @@ recipe:
   round_epochs: 6
   batch_size: 256
   lr: 5.0e-4
+  # The head's MLP: units per hidden layer and Linear layers (the thesis: 1024 and 5).
+  hidden_dim: 1024
+  decoder_layers: 5
   # Size (height, width) of the rendered masks, and worker processes.
   image_size: [224, 224]
   workers: 2

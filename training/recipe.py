@@ -254,7 +254,8 @@ def object_centric(out: Path, recipe: RecipeConfig, sim_config, say: Callable[[s
     torch.manual_seed(recipe.seed)
     rng = np.random.default_rng(recipe.seed)
     spec = mock_geometry_spec()
-    config = PolicyConfig(encoder="geometry", geometry=spec, views=spec.views, image_size=tuple(recipe.image_size))
+    config = PolicyConfig(encoder="geometry", geometry=spec, views=spec.views, image_size=tuple(recipe.image_size),
+                          hidden_dim=recipe.hidden_dim, decoder_layers=recipe.decoder_layers)
     model = build_policy(config)
     next_seed = [recipe.seed * 100_000]
 

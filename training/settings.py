@@ -37,6 +37,9 @@ class RecipeConfig:
     round_epochs: Annotated[int, In(ge=1, le=100_000)] = 6
     batch_size: Annotated[int, In(ge=1, le=1_000_000)] = 256
     lr: Annotated[float, In(gt=0, lt=1)] = 5.0e-4
+    # The head's MLP: units per hidden layer and Linear layers (the thesis: 1024 and 5).
+    hidden_dim: Annotated[int, In(ge=1, le=65_536)] = 1024
+    decoder_layers: Annotated[int, In(ge=1, le=64)] = 5
     # Size (height, width) of the rendered masks.
     image_size: Annotated[tuple[int, int], In(ge=16, le=4096, each=True, unit="px")] = (224, 224)
     # Worker processes for collection and rollouts.
