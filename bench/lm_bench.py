@@ -16,7 +16,7 @@ sessions between its steps.
 Each at every input size. Where onnxruntime has the CUDA or TensorRT provider, (c) and (d) run on
 each of them too, with (e) an fp16 bundle; where it has OpenVINO (the onnxruntime-openvino build),
 (c) and (d) run on it too.
-Without a checkpoint it measures the built-in default model (random ResNet18-uni).
+Without a checkpoint it measures builtin:resnet18-random (random ResNet18-uni).
 """
 
 from __future__ import annotations
@@ -267,7 +267,7 @@ def load_policy(checkpoint: str | None, side: int, resnet_weights: str | None, d
         from export.default_bundle import SEED
 
         torch.manual_seed(SEED)
-        return build_policy(PolicyConfig(image_size=(side, side))).eval(), "built-in default (random ResNet18-uni)"
+        return build_policy(PolicyConfig(image_size=(side, side))).eval(), "builtin:resnet18-random (random ResNet18-uni)"
     policy, _ = load_checkpoint(checkpoint, resnet_weights=resnet_weights, dinov2_dir=dinov2_dir, image_size=(side, side))
     return policy.eval(), str(checkpoint)
 
@@ -591,7 +591,7 @@ def run(args: argparse.Namespace) -> int:
         print()
         print("\n".join(floors))
     result = {
-        "checkpoint": args.checkpoint or "built-in default (random ResNet18-uni)",
+        "checkpoint": args.checkpoint or "builtin:resnet18-random (random ResNet18-uni)",
         "frames": source, "stepped_samples": len(samples), "steps": args.steps, "warmup": args.warmup,
         "rounds": args.rounds, "steady_steps": args.steady, "steady_rate_hz": args.steady_rate,
         "threads": args.threads or os.cpu_count(), "inference": dataclasses.asdict(inference),

@@ -1,4 +1,4 @@
-"""Closed-loop latency of ``lm-run --mock`` with the built-in default model (ResNet18-uni, 224x224).
+"""Closed-loop latency of ``lm-run --mock`` (default: ``builtin:resnet18-random``, ResNet18-uni at 224x224).
 
     python -m bench.loop_latency [--steps 300] [--rate 5] [--json out.json] [-- extra lm-run args]
 
@@ -28,8 +28,10 @@ def main() -> int:
     args, extra = parser.parse_known_args()
     with tempfile.TemporaryDirectory() as tmp:
         report_path = Path(tmp) / "report.json"
-        command = [sys.executable, "-m", "runtime.cli", "--mock", "--steps", str(args.steps), "--rate", str(args.rate),
-                   "--report", str(report_path), "--quiet", *[a for a in extra if a != "--"]]
+        extra = [a for a in extra if a != "--"]
+        model = [] if "--model" in extra else ["--model", "builtin:resnet18-random"]  # a random policy never stops early
+        command = [sys.executable, "-m", "runtime.cli", "--mock", *model, "--steps", str(args.steps), "--rate", str(args.rate),
+                   "--report", str(report_path), "--quiet", *extra]
         result = subprocess.run(command, cwd=ROOT)
         if result.returncode != 0 or not report_path.is_file():
             print(f"lm-run failed with exit code {result.returncode}", file=sys.stderr)

@@ -7,8 +7,8 @@ Three processes, each measured by its own peak RSS (``getrusage``):
    robot is another process and not counted): the figure the robot's computer must spare.
 2. The bundle alone in onnxruntime (``runtime.policy.Policy``), stepping the same number of times.
 3. torch eager stepping the policy with the goal cached (the authors' stack, without their
-   re-encoding), from the checkpoint or the built-in default's seeded random weights.
-Without --model it uses the built-in default bundle (random ResNet18-uni, 224x224).
+   re-encoding), from the checkpoint or builtin:resnet18-random's seeded random weights.
+Without --model it uses builtin:resnet18-random (random ResNet18-uni, 224x224).
 """
 
 from __future__ import annotations
@@ -65,14 +65,14 @@ def python(code: str, *args: str) -> float:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", help="bundle (default: the built-in default, exported on first use)")
+    parser.add_argument("--model", help="bundle (default: builtin:resnet18-random, exported on first use)")
     parser.add_argument("--checkpoint", default="", help="checkpoint of the same policy for the torch figure")
     parser.add_argument("--steps", type=int, default=50)
     args = parser.parse_args()
     if args.model is None:
-        from runtime.default_model import default_bundle
+        from runtime.default_model import random_resnet_bundle
 
-        args.model = str(default_bundle())
+        args.model = str(random_resnet_bundle())
     with tempfile.TemporaryDirectory() as tmp:
         report = Path(tmp) / "report.json"
         subprocess.run([sys.executable, "-m", "runtime.cli", "--mock", "--model", args.model, "--steps", str(args.steps),

@@ -319,6 +319,17 @@ def parse_image_size(text: str, flag: str = "--image-size") -> tuple[int, int]:
     return height, width
 
 
+def parse_triple(text: str, what: str, form: str) -> tuple[float, float, float]:
+    """Three finite numbers separated by commas (``--start-pose x,y,yaw``, ``--start R,A,O``)."""
+    try:
+        a, b, c = (float(v) for v in text.split(","))
+    except ValueError:
+        raise UserError(f"{what} {text[:60]!r} is not {form}") from None
+    if not all(math.isfinite(v) for v in (a, b, c)):
+        raise UserError(f"{what} {text[:60]!r} has a value that is not a finite number: give {form}")
+    return a, b, c
+
+
 def int_in(low: int, high: int):
     """An argparse ``type`` for a count or seed flag: an integer in [low, high], or argparse's one
     error line (exit 2) naming the flag and the range."""

@@ -138,8 +138,20 @@ mock:
   image_size: [224, 224]
   # Seconds to wait for lm-mock-robot to come up.
   start_timeout_s: 30.0
-  # Start pose (x m, y m, yaw rad).
-  start_pose: [-0.6, 0.4, 0.5]
+  # The world lm-run --mock drives in (map1 ... map5, or a world YAML file): MAP 5, a new chair
+  # in a new room.
+  world: map5
+  # Where the first episode starts, as the thesis gives its starts around the goal pose
+  # (lm-run --start R,A,O): the chair behind the robot, to its side.
+  start:
+    # R: metres from the goal position.
+    radius_m: 1.0
+    # A: approach angle from the target's front (0: straight out from the seat, +-90: beside it).
+    approach_deg: 50.0
+    # O: heading from the goal heading (0: facing the target as at the goal, 180: away from it).
+    heading_deg: 135.0
+  # A start pose in the world's own frame (x m, y m, yaw rad) instead of start; null: start.
+  start_pose: null
   # Steps of `lm-run --mock` when neither --steps nor loop.max_steps is set (30 s at 5 Hz).
   default_steps: 150
   # The mock renders its cameras on the runtime's own cores, so its steps' tail is longer than on

@@ -36,14 +36,14 @@ class DriverSettings(Protocol):
 
 
 def make_driver(robot: str, settings: DriverSettings, cameras: tuple[str, ...], *, connect: tuple[str, ...] = (),
-                world: str = "map1", target_masks: bool = False, connect_timeout_s: float | None = None,
+                world: str | None = None, target_masks: bool = False, connect_timeout_s: float | None = None,
                 credentials: Callable[[], tuple[str, str] | None] | None = None,
                 say: Callable[[str], None] = lambda text: None, cameras_only: bool = False,
                 mock_args: tuple[str, ...] = (), loop_period_s: float | None = None) -> RobotDriver:
     """The driver for ``robot``, not yet connected (``with driver:`` or ``driver.connect()``).
 
     - ``mock``: with ``connect`` endpoints, a running ``lm-mock-robot`` reached there; without,
-      one started in a process of its own on ``world`` (and its target masks with ``target_masks``),
+      one started in a process of its own on ``world`` (default ``mock.world``; and its target masks with ``target_masks``),
       stopped when the driver closes; ``mock_args`` are more ``lm-mock-robot`` arguments.
     - ``spot``: a Spot through bosdyn-client (``cameras_only``: no e-stop, lease or power).
 
@@ -56,7 +56,7 @@ def make_driver(robot: str, settings: DriverSettings, cameras: tuple[str, ...], 
             return ZenohRobot(dataclasses.replace(settings.zenoh, connect=tuple(connect)), cameras,
                               connect_timeout_s=timeout)
         mock = dataclasses.replace(settings.mock, start_timeout_s=timeout)
-        return MockRobot(settings.zenoh, mock, cameras, world=world, target_masks=target_masks, say=say,
+        return MockRobot(settings.zenoh, mock, cameras, world=world or mock.world, target_masks=target_masks, say=say,
                          extra_args=mock_args)
     if robot == "spot":
         return SpotRobot(settings.spot, credentials=credentials, say=say, cameras_only=cameras_only,

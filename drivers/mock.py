@@ -15,18 +15,37 @@ import socket
 import subprocess
 import sys
 import tempfile
+import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Annotated
 from pathlib import Path
 
 from configs.schema import In, checked
 from drivers.base import DriverError, PersistentDriverError
-from drivers.zenoh_link import ZenohConfig
+from drivers.zenoh_link import ZenohConfig, read_json_object
 from drivers.zenoh_robot import ZenohRobot
 
 #: The module that ``lm-mock-robot`` runs (``python -m``), so the launcher needs no installed script.
 MOCK_MODULE = "sim.mock_robot"
+
+
+@dataclass(frozen=True)
+@checked("mock.start")
+class StartSpec:
+    """A start around the goal pose, as the thesis gives its start grids (sim/world.py)."""
+
+    # R: metres from the goal position.
+    radius_m: Annotated[float, In(gt=0, le=20, unit="m")] = 1.0
+    # A: the approach angle from the target's front direction (0: straight out from the seat,
+    # +-90: beside it).
+    approach_deg: Annotated[float, In(ge=-180, le=180, unit="deg")] = 50.0
+    # O: the heading from the goal heading (0: facing the target as at the goal, 180: away from it).
+    heading_deg: Annotated[float, In(ge=-180, le=180, unit="deg")] = 135.0
+
+    @property
+    def values(self) -> tuple[float, float, float]:
+        return self.radius_m, self.approach_deg, self.heading_deg
 
 
 @dataclass(frozen=True)
@@ -40,8 +59,14 @@ class MockConfig:
     image_size: Annotated[tuple[int, int], In(ge=16, le=4096, each=True, unit="px")] = (224, 224)
     # Seconds to wait for the mock robot to come up.
     start_timeout_s: Annotated[float, In(gt=0, le=600, unit="s")] = 30.0
-    # Start pose of the mock robot (x m, y m, yaw rad) in its world.
-    start_pose: tuple[float, float, float] = (-0.6, 0.4, 0.5)
+    # The world lm-run --mock drives in (map1 ... map5, or a world YAML file): MAP 5, a new chair in
+    # a new room, by default.
+    world: Annotated[str, In(nonempty=True)] = "map5"
+    # Where the first episode starts, as the thesis' starts are given around the world's goal pose
+    # (lm-run --start R,A,O). The default has the chair behind the robot, to its side.
+    start: StartSpec = field(default_factory=StartSpec)
+    # A start pose in the world's own frame (x m, y m, yaw rad) instead of ``start``; null: ``start``.
+    start_pose: tuple[float, float, float] | None = None
     # Steps of `lm-run --mock` when neither --steps nor loop.max_steps says otherwise.
     default_steps: Annotated[int, In(ge=1, le=10_000_000)] = 150
     # `lm-run --mock` lowers loop.rate_hz (not given, budget one period) to where the start-up
@@ -62,7 +87,7 @@ class MockRobotProcess:
     def __init__(self, robot: str = "lastmeter/mock", rate_hz: float = 15.0,
                  image_size: tuple[int, int] = (224, 224), start_pose: tuple[float, float, float] | None = None,
                  faults: list[str] | None = None, extra_args: list[str] | None = None, world: str = "map1",
-                 log_file: str | Path | None = None) -> None:
+                 log_file: str | Path | None = None, start: tuple[float, float, float] | None = None) -> None:
         self.port = free_loopback_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.robot = robot
@@ -70,6 +95,8 @@ class MockRobotProcess:
                 "--rate", str(rate_hz), "--image-size", f"{image_size[0]}x{image_size[1]}", "--world", world]
         if start_pose is not None:
             args.append("--start-pose=" + ",".join(str(v) for v in start_pose))  # "=": it may start with "-"
+        elif start is not None:
+            args.append("--start=" + ",".join(str(v) for v in start))
         for fault in faults or []:
             args += ["--fault", fault]
         self.args = args + list(extra_args or [])
@@ -132,7 +159,7 @@ class MockRobot(ZenohRobot):
                  target_masks: bool = False, say: Callable[[str], None] = lambda text: None,
                  extra_args: tuple[str, ...] = ()) -> None:
         self.process = MockRobotProcess(robot=zenoh.robot, rate_hz=mock.rate_hz, image_size=mock.image_size,
-                                        start_pose=mock.start_pose, world=world,
+                                        start_pose=mock.start_pose, start=mock.start.values, world=world,
                                         extra_args=(["--target-masks"] if target_masks else []) + list(extra_args))
         self.say = say
         super().__init__(dataclasses.replace(zenoh, connect=(self.process.endpoint,)), cameras,
@@ -153,6 +180,45 @@ class MockRobot(ZenohRobot):
             if failure:
                 raise MockFailed(failure) from None
             raise
+
+    def episode(self, timeout_s: float = 10.0) -> dict:
+        """How the running episode stands, from the simulator (``sim/info``'s ``outcome``: its start,
+        the distance and angle from the goal pose, the strict and relaxed criteria)."""
+        import zenoh
+
+        if self._session is None:
+            raise DriverError("the mock is not connected")
+        for reply in self._session.get(self.keys.sim_info, zenoh.handlers.FifoChannel(4), timeout=timeout_s):
+            if reply.ok is not None:
+                try:
+                    info = read_json_object(reply.ok.payload.to_bytes(), "the mock's sim/info")
+                except ValueError as exc:
+                    raise DriverError(str(exc)) from None
+                outcome = info.get("outcome")
+                if not isinstance(outcome, dict):
+                    raise DriverError("the mock's sim/info has no outcome: is it an older lm-mock-robot?")
+                return outcome
+        raise DriverError(f"the mock did not answer {self.keys.sim_info} within {timeout_s:g} s")
+
+    def start_episode(self, index: int, timeout_s: float = 10.0) -> dict:
+        """Put the mock at episode ``index``'s start over the simulator's side channel (no real robot
+        has it), stopped, and wait until every camera has sent a frame rendered there."""
+        if self._session is None:
+            raise DriverError("the mock is not connected")
+        self.stop()
+        self._session.put(self.keys.fault, f"episode:{index}".encode())
+        deadline = time.monotonic() + timeout_s
+        while (outcome := self.episode(timeout_s)).get("episode") != index:
+            if time.monotonic() > deadline:
+                raise DriverError(f"the mock did not start episode {index} within {timeout_s:g} s")
+            time.sleep(0.02)
+        placed = time.time()
+        while time.monotonic() < deadline:
+            frames = self.latest_frames().frames
+            if set(frames) >= set(self.cameras) and all(f.stamp_s > placed for f in frames.values()):
+                return outcome
+            time.sleep(0.01)
+        raise DriverError(f"the mock sent no frames from episode {index}'s start within {timeout_s:g} s")
 
     def close(self) -> None:
         try:

@@ -1,4 +1,4 @@
-"""The built-in default model: a seeded, randomly initialised ResNet18-uni at 224x224.
+"""``builtin:resnet18-random``: a seeded, randomly initialised ResNet18-uni at 224x224.
 
 It is untrained: good for measuring latency and exercising the loop, not for navigating.
 ``lm-run`` exports it on first use by running this module in a subprocess, so the runtime
@@ -24,7 +24,7 @@ def build_default_bundle(out_dir: str | Path, quiet: bool = False) -> Path:
 
     torch.manual_seed(SEED)
     policy = build_policy(PolicyConfig()).eval()
-    export_bundle(policy, out_dir, source={"checkpoint": f"built-in default: random ResNet18-uni, seed {SEED}"},
+    export_bundle(policy, out_dir, source={"checkpoint": f"builtin:resnet18-random: random ResNet18-uni, seed {SEED}"},
                   progress=Progress(quiet=quiet))
     return Path(out_dir)
 

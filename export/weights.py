@@ -65,6 +65,21 @@ def _point_at(tensor: onnx.TensorProto, offset: int, length: int) -> None:
     tensor.data_location = onnx.TensorProto.EXTERNAL
 
 
+#: Node metadata the exporter fills with the Python call stack, absolute paths of the machine that
+#: exported included: dropped, so that a graph is the same bytes wherever it was exported.
+SOURCE_PATH_KEYS = frozenset({"pkg.torch.onnx.stack_trace"})
+
+
+def drop_source_paths(model: onnx.ModelProto) -> None:
+    """Remove ``SOURCE_PATH_KEYS`` from every node of ``model`` (its functions' nodes too)."""
+    for nodes in [model.graph.node, *(function.node for function in model.functions)]:
+        for node in nodes:
+            kept = [prop for prop in node.metadata_props if prop.key not in SOURCE_PATH_KEYS]
+            if len(kept) != len(node.metadata_props):
+                del node.metadata_props[:]
+                node.metadata_props.extend(kept)
+
+
 def store_weights_once(graphs: dict[str, Path]) -> StoredWeights:
     """Move the large initializers of ``graphs`` (inline ONNX files, all in one directory) into
     that directory's ``weights.bin``, one copy of each distinct tensor, and rewrite each graph to
@@ -79,6 +94,7 @@ def store_weights_once(graphs: dict[str, Path]) -> StoredWeights:
     with open(weights, "wb") as out:
         for path in graphs.values():
             model = onnx.load(str(path))
+            drop_source_paths(model)
             for tensor in model.graph.initializer:
                 if tensor.data_type == onnx.TensorProto.STRING:
                     continue

@@ -1,12 +1,13 @@
 """``lm-run``: run a model bundle in the fixed-rate control loop and report its latency.
 
-    lm-run --mock [--model BUNDLE] [--steps N] [--report out.json]
+    lm-run --mock [--world W] [--start R,A,O] [--episodes N] [--plot FILE.png] [--model BUNDLE]
     lm-run --robot spot --hostname HOST --goal DIR [--model BUNDLE]
     lm-run --robot spot --hostname HOST --record-goal DIR
 
 ``--mock`` starts ``lm-mock-robot`` (or uses one given by ``--connect``) and drives it over
-Zenoh on loopback; ``--robot spot`` drives a Spot through bosdyn-client. Every exit path sends
-a zero-velocity command first.
+Zenoh on loopback: by default the shipped object-centric bundle, one episode in MAP 5 from a start
+with the chair behind the robot, and a line saying how it ended; ``--robot spot`` drives a Spot
+through bosdyn-client. Every exit path sends a zero-velocity command first.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from typing import TYPE_CHECKING
 
 from configs import default_config_path
 from configs.errors import UserError, add_debug_flag, doing, run_reporting_errors
-from configs.loader import check_output_file, load_config
+from configs.loader import check_output_file, int_in, load_config, parse_triple
 from drivers.base import VIEWS, DriverError
 from drivers.mock import MockFailed
 
@@ -38,14 +39,22 @@ def build_parser() -> argparse.ArgumentParser:
     target = parser.add_mutually_exclusive_group(required=True)
     target.add_argument("--mock", action="store_true", help="drive the mock robot over Zenoh")
     target.add_argument("--robot", choices=["spot"], help="drive a real robot")
-    parser.add_argument("--model", metavar="BUNDLE", help="bundle directory from lm-export (default with --mock: the built-in model)")
-    parser.add_argument("--default-model", action="store_true",
-                        help="with --robot: drive with the built-in model, which is random and untrained (bring-up tests only)")
+    parser.add_argument("--model", metavar="BUNDLE",
+                        help="bundle directory from lm-export, or builtin:object-centric (the default with --mock: "
+                             "trained, shipped) or builtin:resnet18-random (untrained, for latency work)")
     parser.add_argument("--connect", metavar="ENDPOINT", action="append",
                         help="with --mock: use a running lm-mock-robot at ENDPOINT (repeatable)")
     parser.add_argument("--goal", metavar="DIR", help="goal views as images named by view (default with --mock: rendered by the mock)")
     parser.add_argument("--prompt", help="text naming the target object (used by Grounded SAM2 bundles)")
     parser.add_argument("--record-goal", metavar="DIR", help="save the current views as a goal set in DIR, then exit")
+    mock = parser.add_argument_group("the mock (with --mock, when lm-run starts it)")
+    mock.add_argument("--world", help="map1 ... map5 or a world YAML file (mock.world; default MAP 5: a new chair in a new room)")
+    mock.add_argument("--start", metavar="R,A,O", help="the first episode's start around the goal pose: R m, approach "
+                      "A deg from the target's front, heading O deg from the goal's (mock.start); every episode starts there")
+    mock.add_argument("--episodes", type=int_in(1, 10_000), default=1,
+                      help="episodes to run, the later ones from the world's other starts with the target beside or "
+                           "behind the robot (default 1)")
+    mock.add_argument("--plot", metavar="FILE.png", help="draw every episode's path over the room's plan")
     spot = parser.add_argument_group("Spot (with --robot spot)")
     spot.add_argument("--hostname", help="robot hostname or IP (spot.hostname)")
     spot.add_argument("--port", type=int, help="secure-channel port, for a robot behind a forwarded port (spot.port)")
@@ -76,6 +85,9 @@ def load_runtime_config(args: argparse.Namespace):
         overrides.append(f"loop.rate_hz={args.rate}")
     if args.budget_ms is not None:
         overrides.append(f"loop.budget_ms={args.budget_ms}")
+    if args.start is not None:
+        values = parse_triple(args.start, "--start", "R,A,O (m, deg, deg)")
+        overrides += [f"mock.start.{key}={value!r}" for key, value in zip(("radius_m", "approach_deg", "heading_deg"), values)]
     config = load_config(RuntimeConfig, default_config_path("runtime"), args.config, overrides)
     if args.mock and args.steps is None and config.loop.max_steps == 0:
         config = dataclasses.replace(config, loop=dataclasses.replace(config.loop, max_steps=config.mock.default_steps))
@@ -114,9 +126,9 @@ def load_policy(args: argparse.Namespace, config, say):
     """The bundle ``--model`` names (or the built-in one), opened by its kind (runtime/bundles.py),
     with the start-up lines that say what was loaded."""
     from runtime.bundles import bundle_kind, open_policy
-    from runtime.default_model import default_bundle
+    from runtime.default_model import resolve_model
 
-    model = Path(args.model) if args.model else default_bundle(log=say)
+    model = resolve_model(args.model, log=say)
     policy = open_policy(model, config)
     kind = bundle_kind(policy.manifest)
     if kind == "geometry":
@@ -237,19 +249,49 @@ def startup_check(policy, driver, config, say, adapt_headroom: float = 0.0):
     return check, None
 
 
+def check_mock_flags(args: argparse.Namespace) -> None:
+    """The mock's own flags need a mock that lm-run starts; refuse them elsewhere in one line."""
+    given = [flag for flag, value in (("--world", args.world), ("--start", args.start), ("--plot", args.plot),
+                                      ("--episodes", args.episodes if args.episodes != 1 else None)) if value]
+    if given and not args.mock:
+        raise UserError(f"{', '.join(given)} choose what the mock simulates: use them with --mock")
+    if given and args.connect:
+        raise UserError(f"{', '.join(given)} apply to a mock that lm-run starts: drop --connect, or pass them to "
+                        "the lm-mock-robot you started")
+
+
+def outcome_line(number: int, outcome: dict, result) -> str:
+    """How one mock episode ended, in one line: reached or not, the pose error, both criteria, the time."""
+    strict_m, strict_deg = outcome["strict_limits"]
+    relaxed_m, relaxed_deg = outcome["relaxed_limits"]
+    reached = outcome["relaxed"] and result.outcome == "reached"
+    verdict = (f"reached the {outcome.get('target') or 'target'}" if reached else
+               "stopped, but not at the goal pose" if result.outcome == "reached" else
+               f"{result.outcome} ({result.reason})" if result.reason else result.outcome)
+    return (f"episode {number} in {outcome['world']} from {outcome['start']['label']}: {verdict}: "
+            f"{outcome['translation_m']:.2f} m and {abs(outcome['rotation_deg']):.1f} deg from the goal pose; "
+            f"strict ({strict_m * 100:g} cm, {strict_deg:g} deg) {'yes' if outcome['strict'] else 'no'}, "
+            f"relaxed ({relaxed_m * 100:g} cm, {relaxed_deg:g} deg) {'yes' if outcome['relaxed'] else 'no'}; "
+            f"{result.step_count} steps in {result.duration_s:.1f} s, {outcome['path_m']:.1f} m driven")
+
+
 def run(args: argparse.Namespace, config) -> int:
     from drivers.factory import make_driver
+    from drivers.mock import MockRobot
     from runtime.goal import load_goal_dir
     from runtime.loop import ControlLoop
-    from runtime.report import build_report, fallback_counts, format_report, write_report
+    from runtime.report import build_report, fallback_counts, format_report, merge_results, write_report
 
+    began = time.monotonic()
     say = _say(args)
-    for path, flag in ((args.report, "--report"), (args.record, "--record")):
+    check_mock_flags(args)
+    for path, flag in ((args.report, "--report"), (args.record, "--record"), (args.plot, "--plot")):
         if path:
             check_output_file(path, flag)  # before anything connects or moves
-    if not args.mock and not args.model and not args.default_model:
-        raise UserError(f"--robot {args.robot} needs --model BUNDLE: the built-in model is random and untrained "
-                        "(pass --default-model to drive a robot with it anyway, for a bring-up test)")
+    if not args.mock and not args.model:
+        raise UserError(f"--robot {args.robot} needs --model BUNDLE: the shipped bundle was trained on the mock's "
+                        "cameras, not Spot's (pass --model builtin:object-centric to drive a robot with it anyway, "
+                        "for a bring-up test)")
     with doing(f"loading the bundle {args.model or 'built in'}"):
         model, policy = load_policy(args, config, say)
     with doing(f"reading the goal directory {args.goal}"):
@@ -259,14 +301,21 @@ def run(args: argparse.Namespace, config) -> int:
             raise UserError("grounding.source=oracle needs a simulator's target masks: use it with --mock or lm-eval")
         if not args.goal:
             raise UserError("--robot spot needs --goal DIR (record one with --record-goal DIR at the goal pose)")
+    mock_args = (["--plot", str(Path(args.plot).resolve())] if args.plot else []) + (["--one-start"] if args.start else [])
     driver = make_driver("mock" if args.mock else args.robot, with_spot_args(args, config), policy.streams,
-                         connect=tuple(args.connect or ()), target_masks=policy.oracle,
-                         credentials=prompt_credentials, say=say, loop_period_s=config.loop.period_s)
+                         connect=tuple(args.connect or ()), world=args.world, target_masks=policy.oracle,
+                         credentials=prompt_credentials, say=say, loop_period_s=config.loop.period_s,
+                         mock_args=tuple(mock_args))
+    episodes = isinstance(driver, MockRobot)  # a mock lm-run started: it knows the world, the goal, the score
     loop = None
     recorder = None
     previous = {}
+    stopping: list[str] = []
+    results = []
+    first_motion: list[float] = []
 
     def on_signal(signum, _frame):
+        stopping.append(signal.Signals(signum).name)
         if loop is not None:
             loop.request_stop(signal.Signals(signum).name)
         else:
@@ -279,12 +328,14 @@ def run(args: argparse.Namespace, config) -> int:
         say(f"connected to {driver}")
         if not driver.wait_for_frames(config.connect_timeout_s):
             say("not every camera has sent a frame yet: the loop starts, and holds the robot until they do")
+        outcome = driver.episode() if episodes else None
         if goal is None:
             frames = driver.goal_frames()
             if frames is None or set(frames.frames) < set(policy.streams):
                 raise UserError("the robot provided no goal views: pass --goal DIR")
             goal = {view: frame.image for view, frame in frames.frames.items()}
-        policy.set_goal(goal, args.prompt)
+        prompt = args.prompt or (outcome.get("target") if outcome else None)
+        policy.set_goal(goal, prompt)
         rate_chosen = args.rate is not None or any(o.startswith("loop.rate_hz=") for o in args.overrides)
         rate_check, rate = startup_check(policy, driver, config, say,
                                          adapt_headroom=config.mock.adapt_headroom if args.mock and not rate_chosen else 0.0)
@@ -295,24 +346,45 @@ def run(args: argparse.Namespace, config) -> int:
             from runtime.recording import EpisodeRecorder
 
             recorder = EpisodeRecorder(args.record, metadata={"model": str(model), "robot": "mock" if args.mock else "spot",
-                                                              "prompt": args.prompt or ""})
+                                                              "prompt": prompt or ""})
             recorder.views("goal", goal, time.time())
         progress = ProgressLine(args.quiet)
-        loop = ControlLoop(policy, driver, config, on_step=progress, recorder=recorder)
-        result = loop.run()
-        progress.done()
+
+        def on_step(record) -> None:
+            if not first_motion and record.command is not None and not record.command.is_zero:
+                first_motion.append(time.monotonic() - began)
+                say(f"first motion {first_motion[0]:.1f} s after the command")
+            progress(record)
+
+        for number in range(args.episodes if episodes else 1):
+            if number:
+                driver.start_episode(number, config.connect_timeout_s)
+                policy.restart()
+            loop = ControlLoop(policy, driver, config, on_step=on_step, recorder=recorder)
+            result = loop.run()
+            progress.done()
+            results.append(result)
+            if episodes:
+                driver.stop()
+                time.sleep(config.action.ttl_s)  # the last command runs out its TTL before the pose is scored
+                print(outcome_line(number + 1, driver.episode(), result), flush=True)
+            if stopping or (result.outcome == "aborted" and not episodes):
+                break
     finally:
         driver.stop()
         driver.close()
         if recorder is not None:
             recorder.close()
             say(f"recorded {args.record}")
+        if args.plot and Path(args.plot).is_file():
+            say(f"plotted the path{'s' if len(results) > 1 else ''} in {args.plot}")
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+    result = merge_results(results)
     report = build_report(result, str(model), policy.providers, {
         "robot": "mock" if args.mock else "spot", "rate_hz": config.loop.rate_hz, "budget_ms": config.loop.budget_s * 1e3,
         "startup_check": rate_check.to_dict() if rate_check else None,
-        "fallback": fallback_counts(policy)})
+        "fallback": fallback_counts(policy), "first_motion_s": first_motion[0] if first_motion else None})
     print(format_report(report))
     if args.report:
         write_report(report, args.report)

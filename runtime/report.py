@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +38,37 @@ def max_rss_mb() -> float | None:
     return peak / (1 << 20) if sys.platform == "darwin" else peak / 1024
 
 
+def merge_results(results: list[EpisodeResult]) -> EpisodeResult:
+    """One result for several episodes of a run: their steps, counts, time and stops added up; the
+    outcome is "reached" when every episode reached, else the first one's that did not."""
+    if len(results) == 1:
+        return results[0]
+    merged = EpisodeResult(outcome="reached" if results else "running")
+    maxlen = results[0].steps.maxlen if results else None
+    merged.steps = deque((s for r in results for s in r.steps), maxlen=maxlen)
+    for result in results:
+        merged.step_count += result.step_count
+        merged.duration_s += result.duration_s
+        merged.deadline_misses += result.deadline_misses
+        for key, count in result.safety_stops.items():
+            merged.safety_stops[key] = merged.safety_stops.get(key, 0) + count
+        if merged.outcome == "reached" and result.outcome != "reached":
+            merged.outcome, merged.reason = result.outcome, result.reason
+    return merged
+
+
+def loop_rate_hz(steps) -> float:
+    """Steps per second over the kept steps, episode by episode (a step's index restarts at 0 with
+    each episode, and the time between episodes is not the loop's)."""
+    intervals, span, previous = 0, 0.0, None
+    for step in steps:
+        if previous is not None and step.index > previous.index:
+            intervals += 1
+            span += step.stamp_s - previous.stamp_s
+        previous = step
+    return intervals / span if span > 0 else 0.0
+
+
 def build_report(result: EpisodeResult, model: str, providers: dict[str, str], extra: dict[str, Any] | None = None) -> dict[str, Any]:
     steps = result.steps
     latency = {}
@@ -46,8 +78,7 @@ def build_report(result: EpisodeResult, model: str, providers: dict[str, str], e
         else:
             values = [s.timings_ms[key] for s in steps if key in s.timings_ms]
         latency[key] = percentiles(values)
-    span = steps[-1].stamp_s - steps[0].stamp_s if len(steps) > 1 else 0.0
-    loop_hz = (len(steps) - 1) / span if span > 0 else 0.0  # over the kept steps
+    loop_hz = loop_rate_hz(steps)  # over the kept steps
     overhead = [s.timings_ms["total"] - s.timings_ms["infer"] for s in steps if "infer" in s.timings_ms]
     report = {
         "steps": result.step_count,

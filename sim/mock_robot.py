@@ -10,11 +10,14 @@ queries, and injects faults on request (``<robot>/sim/fault``, or ``--fault`` at
 - ``corrupt:VIEW``: that camera's frames are truncated;
 - ``die``: the process exits at once, without closing anything;
 - ``clear``: back to normal;
-- ``reset:X,Y,YAW``: put the robot at a pose, stopped (how ``lm-eval`` starts each episode).
+- ``reset:X,Y,YAW``: put the robot at a pose, stopped (how ``lm-eval`` starts each episode);
+- ``episode:K``: put the robot at episode K's start, stopped (how ``lm-run --mock`` starts its
+  episodes after the first: ``sim/mock_episodes.py``).
 
-``<robot>/sim/info`` answers with the world, the goal and target poses, the current pose, and
-the centre of mass of the target's mask (MuJoCo segmentation) in the current and the goal front
-views, which ``lm-eval`` scores.
+``<robot>/sim/info`` answers with the world, the goal and target poses, the current pose, the
+centre of mass of the target's mask (MuJoCo segmentation) in the current and the goal front
+views, which ``lm-eval`` scores, and the running episode's start and error from the goal pose,
+which ``lm-run --mock`` reports.
 """
 
 from __future__ import annotations
@@ -23,7 +26,6 @@ import argparse
 import dataclasses
 import json
 import logging
-import math
 import os
 import signal
 import sys
@@ -33,12 +35,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from configs.errors import UserError, add_debug_flag, run_reporting_errors
-from configs.loader import parse_image_size
+from configs.loader import check_output_file, parse_image_size, parse_triple
 from drivers.base import VIEWS, target_stream
 from drivers.zenoh_link import CommandMessage, Keys, ZenohConfig, encode_frame, open_session
 from runtime.rate import RateKeeper
 from sim.kinematics import PlanarBody, Pose
 from sim.mask_noise import MaskNoiseConfig, noisy_mask
+from sim.mock_episodes import EpisodeLog, start_list
 from sim.settings import load_sim_config
 
 log = logging.getLogger("lm-mock-robot")
@@ -79,6 +82,8 @@ class Faults:
 #: The longest delay a fault may put on the frames, and the longest fault message read.
 MAX_FAULT_DELAY_S = 60.0
 MAX_FAULT_BYTES = 256
+#: The highest episode number ``episode:K`` takes.
+MAX_EPISODE = 1_000_000
 #: Every stream a fault may name: the views and their oracle masks.
 STREAMS = VIEWS + tuple(target_stream(v) for v in VIEWS)
 
@@ -92,9 +97,10 @@ class Inbox:
     hook (``die`` ends the process on purpose); a malformed one is logged and ignored.
     """
 
-    def __init__(self, body: PlanarBody, faults: Faults) -> None:
+    def __init__(self, body: PlanarBody, faults: Faults, episodes: EpisodeLog | None = None) -> None:
         self.body = body
         self.faults = faults
+        self.episodes = episodes
         self.dropped = 0
 
     def command(self, payload: bytes, now_s: float) -> bool:
@@ -120,8 +126,17 @@ class Inbox:
             except UserError as exc:
                 log.error("%s", exc)
                 return True
-            self.body.stop()
-            self.body.pose.x, self.body.pose.y, self.body.pose.yaw = x, y, yaw
+            self._place((x, y, yaw))
+            return True
+        if spec.startswith("episode:") and self.episodes is not None:
+            try:
+                index = int(spec.partition(":")[2])
+                if not 0 <= index <= MAX_EPISODE:
+                    raise ValueError
+            except ValueError:
+                log.error("episode %r is not a whole number in [0, %d]", spec.partition(":")[2][:40], MAX_EPISODE)
+                return True
+            self._place(self.episodes.begin(index))
             return True
         log.warning("fault injected: %r", spec[:80])
         try:
@@ -130,24 +145,27 @@ class Inbox:
             log.error("%s", exc)
             return True
 
+    def _place(self, pose: tuple[float, float, float]) -> None:
+        self.body.stop()
+        self.body.pose.x, self.body.pose.y, self.body.pose.yaw = pose
+
 
 def parse_pose(text: str) -> tuple[float, float, float]:
-    try:
-        x, y, yaw = (float(v) for v in text.split(","))
-    except ValueError:
-        raise UserError(f"pose {text!r} is not x,y,yaw (metres, metres, radians)") from None
-    if not all(math.isfinite(v) for v in (x, y, yaw)):
-        raise UserError(f"pose {text!r} has a value that is not a finite number: give x,y,yaw as numbers")
-    return x, y, yaw
+    return parse_triple(text, "pose", "x,y,yaw (metres, metres, radians)")
 
 
 class SimulatedRobot:
     """The mock robot's main loop: commands -> kinematics -> render -> publish."""
 
     def __init__(self, zenoh_config: ZenohConfig, listen: tuple[str, ...], rate_hz: float,
-                 image_size: tuple[int, int], start_pose: tuple[float, float, float], world: str = "map1",
+                 image_size: tuple[int, int], start_pose: tuple[float, float, float] | None, world: str = "map1",
                  scheduled_faults: list[tuple[float, str]] | None = None, target_masks: bool = False,
-                 mask_noise: MaskNoiseConfig | None = None) -> None:
+                 mask_noise: MaskNoiseConfig | None = None, start: tuple[float, float, float] = (1.0, 50.0, 135.0),
+                 one_start: bool = False, plot: str | None = None) -> None:
+        """``start_pose`` (the world's frame) or else ``start`` (R m, A deg, O deg around the goal
+        pose) is where the first episode starts; later ones (``episode:K``) start there too with
+        ``one_start`` or a given pose, else at the world's other hard test starts. ``plot``: a PNG
+        of every episode's path, written when the mock stops."""
         from sim.scene import SceneRenderer
         from sim.world import load_world
 
@@ -161,9 +179,13 @@ class SimulatedRobot:
                                       target_body=self.world.target_body)
         self.target_pose = self.renderer.body_pose(self.world.target_body)
         self.goal_pose = self.world.goal_pose(self.target_pose)
-        self.body = PlanarBody(Pose(*start_pose))
+        self.episodes = EpisodeLog(start_list(self.world, self.goal_pose, start, start_pose,
+                                              repeat=one_start), self.goal_pose,
+                                   self.world.name, self.world.prompt)
+        self.body = PlanarBody(Pose(*self.episodes.start.pose))
+        self.plot = plot
         self.faults = Faults()
-        self.inbox = Inbox(self.body, self.faults)
+        self.inbox = Inbox(self.body, self.faults, self.episodes)
         self.scheduled = sorted(scheduled_faults or [])
         # The simulator's oracle: each view's target mask as one more camera stream, "<view>_target".
         self.target_masks = target_masks
@@ -204,6 +226,7 @@ class SimulatedRobot:
                 while (sample := commands.try_recv()) is not None:
                     self.inbox.command(sample.payload.to_bytes(), time.time())
                 self.body.advance(time.time())
+                self.episodes.record(self._pose())
                 while (query := goal.try_recv()) is not None:
                     self._answer_goal(query)
                 while (query := info.try_recv()) is not None:
@@ -218,7 +241,23 @@ class SimulatedRobot:
                 except Exception:  # noqa: BLE001
                     pass
             session.close()
+            self._write_plot()
             self.renderer.close()
+
+    def _pose(self) -> tuple[float, float, float]:
+        return self.body.pose.x, self.body.pose.y, self.body.pose.yaw
+
+    def _write_plot(self) -> None:
+        if not self.plot:
+            return
+        try:
+            written = self.episodes.plot(self.plot, self.world.name, self.renderer.footprints(), self.target_pose,
+                                         self._pose())
+        except Exception as exc:  # noqa: BLE001 - a plot that fails must not hide how the run ended
+            log.error("could not write the plot %s: %s", self.plot, str(exc)[:200])
+            return
+        log.info("plotted %s" if written else "no plot %s: matplotlib is missing (pip install 'lastmeter[sim]')",
+                 self.plot)
 
     def _state(self) -> dict:
         pose = self.body.pose
@@ -256,6 +295,7 @@ class SimulatedRobot:
             "world": self.world.name, "prompt": self.world.prompt, "goal_pose": list(self.goal_pose),
             "target_pose": list(self.target_pose), "pose": [pose.x, pose.y, pose.yaw],
             "front_com_px": achieved, "goal_front_com_px": goal, "front_width_px": self.renderer.image_size[1],
+            "outcome": self.episodes.outcome(self._pose()),
         }
         query.reply(self.keys.sim_info, json.dumps(info).encode())
         query.drop()
@@ -305,8 +345,12 @@ def build_parser() -> argparse.ArgumentParser:
                         help="endpoint to listen on (default: zenoh.connect, where lm-run connects)")
     parser.add_argument("--rate", type=float, help="frames per second per camera (mock.rate_hz)")
     parser.add_argument("--image-size", help="HEIGHTxWIDTH of the camera images (mock.image_size)")
-    parser.add_argument("--start-pose", help="x,y,yaw in m, m, rad (mock.start_pose)")
-    parser.add_argument("--world", default="map1", help="map1 ... map5, or a world YAML file (sim/worlds/)")
+    parser.add_argument("--start-pose", help="x,y,yaw in m, m, rad in the world's frame (mock.start_pose)")
+    parser.add_argument("--start", metavar="R,A,O", help="the first episode's test start around the goal pose: R m, "
+                        "approach A deg, heading O deg (mock.start)")
+    parser.add_argument("--one-start", action="store_true", help="every episode (episode:K) starts at the first start")
+    parser.add_argument("--world", help="map1 ... map5, or a world YAML file (sim/worlds/; default mock.world)")
+    parser.add_argument("--plot", metavar="FILE.png", help="draw every episode's path over the room's plan when the mock stops")
     parser.add_argument("--encoding", choices=["raw", "jpeg"], help="frames on the wire (zenoh.encoding)")
     parser.add_argument("--target-masks", action="store_true",
                         help="also publish each view's target mask (the renderer's segmentation) as '<view>_target'")
@@ -328,6 +372,11 @@ def main(argv: list[str] | None = None) -> int:
     def start() -> int:
         flags = [f"mock.rate_hz={args.rate!r}"] if args.rate is not None else []  # the setting's own rule
         flags += ["mask_noise.enabled=true"] if args.mask_noise else []
+        if args.start:
+            values = parse_triple(args.start, "--start", "R,A,O (m, deg, deg)")
+            flags += [f"mock.start.{key}={value!r}" for key, value in zip(("radius_m", "approach_deg", "heading_deg"), values)]
+        if args.plot:
+            check_output_file(args.plot, "--plot")
         settings = load_sim_config(args.config, [*args.overrides, *flags])
         mock, zenoh = settings.mock, settings.zenoh
         image_size = parse_image_size(args.image_size) if args.image_size else mock.image_size
@@ -339,8 +388,9 @@ def main(argv: list[str] | None = None) -> int:
             faults = [parse_fault(f) for f in args.fault]
         except ValueError as exc:
             raise UserError(str(exc)) from None
-        robot = SimulatedRobot(config, listen, mock.rate_hz, image_size, start_pose, args.world, faults,
-                               target_masks=args.target_masks, mask_noise=settings.mask_noise)
+        robot = SimulatedRobot(config, listen, mock.rate_hz, image_size, start_pose, args.world or mock.world, faults,
+                               target_masks=args.target_masks, mask_noise=settings.mask_noise, start=mock.start.values,
+                               one_start=args.one_start, plot=args.plot)
 
         def shutdown(signum, _frame):
             robot.running = False

@@ -140,6 +140,29 @@ class SceneRenderer:
         w, _, _, z = self.data.xquat[body]
         return float(x), float(y), float(2 * math.atan2(z, w))
 
+    def footprints(self) -> list[dict]:
+        """The room's plan: every box, cylinder and sphere of the scene seen from above (the robot
+        and the floor left out), as ``{"shape", "x", "y", "yaw", "size", "rgba", "target"}``."""
+        mujoco = self._mujoco
+        mujoco.mj_kinematics(self.model, self.data)
+        robot = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "robot")
+        shapes = {int(mujoco.mjtGeom.mjGEOM_BOX): "box", int(mujoco.mjtGeom.mjGEOM_CYLINDER): "circle",
+                  int(mujoco.mjtGeom.mjGEOM_SPHERE): "circle", int(mujoco.mjtGeom.mjGEOM_CAPSULE): "circle"}
+        out = []
+        for geom in range(self.model.ngeom):
+            shape = shapes.get(int(self.model.geom_type[geom]))
+            body = int(self.model.geom_bodyid[geom])
+            if shape is None or (robot >= 0 and (body == robot or int(self.model.body_rootid[body]) == robot)):
+                continue
+            matrix = self.data.geom_xmat[geom].reshape(3, 3)
+            size = self.model.geom_size[geom]
+            out.append({"shape": shape, "x": float(self.data.geom_xpos[geom][0]), "y": float(self.data.geom_xpos[geom][1]),
+                        "yaw": float(math.atan2(matrix[1, 0], matrix[0, 0])),
+                        "size": [float(size[0]), float(size[1] if shape == "box" else size[0])],
+                        "rgba": [float(v) for v in self.model.geom_rgba[geom]],
+                        "target": bool(np.isin(geom, self._target_geoms))})
+        return out
+
     def target_mask(self, view: str, x: float, y: float, yaw: float) -> np.ndarray:
         """Boolean mask of the target's pixels in one view at a pose (MuJoCo segmentation)."""
         mujoco = self._mujoco

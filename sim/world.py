@@ -92,15 +92,16 @@ class World:
         if grid not in ("train", "test"):
             raise UserError(f"start grid {grid!r} must be train or test")
         params = TRAIN_GRID if grid == "train" else TEST_GRID
-        gx, gy, gyaw = goal
-        front = gyaw + math.pi  # from the goal pose, away from the target
-        out = []
-        for r, a, o in itertools.product(params["R"], params["A"], params["O"]):
-            angle = front + math.radians(a)
-            yaw = gyaw + math.radians(o)
-            pose = (gx + r * math.cos(angle), gy + r * math.sin(angle), math.atan2(math.sin(yaw), math.cos(yaw)))
-            out.append(Start(r, a, o, pose))
-        return out
+        return [start_at(goal, r, a, o) for r, a, o in itertools.product(params["R"], params["A"], params["O"])]
+
+
+def start_at(goal: tuple[float, float, float], radius_m: float, approach_deg: float, heading_deg: float) -> Start:
+    """The start R m from the goal position, A deg from the target's front, heading O deg from the goal's."""
+    gx, gy, gyaw = goal
+    angle = gyaw + math.pi + math.radians(approach_deg)  # from the goal pose, away from the target
+    yaw = gyaw + math.radians(heading_deg)
+    pose = (gx + radius_m * math.cos(angle), gy + radius_m * math.sin(angle), math.atan2(math.sin(yaw), math.cos(yaw)))
+    return Start(radius_m, approach_deg, heading_deg, pose)
 
 
 def world_path(name_or_path: str) -> Path:

@@ -18,6 +18,9 @@ def float_keys(cls, prefix=""):
         if not field.init:
             continue
         tp, args = hints[field.name], typing.get_args(hints[field.name])
+        if type(None) in args and len(args) == 2:  # optional: its value, when one is given
+            tp = next(a for a in args if a is not type(None))
+            args = typing.get_args(tp)
         if dataclasses.is_dataclass(tp):
             yield from float_keys(tp, f"{prefix}{field.name}.")
         elif tp is float or (float in args and typing.get_origin(tp) is not tuple):
@@ -31,7 +34,7 @@ CASES = [(cls, names, key, items) for cls, names in TOOLS for key, items in floa
 
 def test_every_tool_has_float_settings_to_check():
     assert {case[0] for case in CASES} == {cls for cls, _ in TOOLS}
-    assert {"safety.max_frame_age_s", "mock.start_pose"} <= {case[2] for case in CASES}
+    assert {"safety.max_frame_age_s", "mock.start_pose", "mock.start.heading_deg"} <= {case[2] for case in CASES}
 
 
 @pytest.mark.parametrize("value", [".nan", ".inf", "-.inf"])

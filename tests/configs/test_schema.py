@@ -9,6 +9,7 @@ hundred cases, the slow tier (``test_every_tool_refuses_*``) a few thousand with
 from __future__ import annotations
 
 import math
+import typing
 from pathlib import Path
 
 import pytest
@@ -66,6 +67,10 @@ def valid(leaf: Leaf):
         if rule and rule.key:
             return st.lists(st.from_regex(r"[a-z0-9_-]{1,8}", fullmatch=True), min_size=1, max_size=4).map("/".join)
         return st.text(st.characters(codec="utf-8", exclude_categories=["Cs", "Cc"]), min_size=1 if rule and rule.nonempty else 0, max_size=30)
+    if type(None) in typing.get_args(tp):  # optional: null, or a value of the other type
+        inner = next(a for a in typing.get_args(tp) if a is not type(None))
+        example = (0,) * len(typing.get_args(inner)) if typing.get_origin(inner) is tuple else None
+        return st.one_of(st.none(), valid(Leaf(leaf.key, inner, rule, example)))
     if isinstance(leaf.default, tuple):
         args = getattr(tp, "__args__", ())
         if len(args) == 2 and args[1] is Ellipsis:

@@ -95,6 +95,24 @@ def assert_refused(result, fragment):
     assert "started lm-mock-robot" not in result.stderr  # refused before anything could move
 
 
+@pytest.mark.slow
+def test_lm_run_mock_with_no_flags_drives_the_shipped_bundle_to_the_chair_and_says_so(tmp_path):
+    """The README's first command: MAP 5, the chair behind the robot, the shipped bundle, no torch."""
+    report, plot = tmp_path / "report.json", tmp_path / "path.png"
+    result = lm_run("--mock", "--episodes", 2, "--report", report, "--plot", plot,
+                    "--set", f"zenoh.robot=test/{tmp_path.name}", timeout=240, env={**os.environ, "HOME": str(tmp_path)})
+    assert result.returncode == 0, result.stderr[-3000:]
+    lines = [line for line in result.stdout.splitlines() if line.startswith("episode ")]
+    assert len(lines) == 2, result.stdout
+    assert lines[0].startswith("episode 1 in MAP 5 from R 1 m, A +50 deg, O +135 deg: reached the blue chair: ")
+    assert "relaxed (30 cm, 10 deg) yes" in lines[0]
+    assert lines[1].startswith("episode 2 in MAP 5 from R ")  # the next hard start, from the simulator's reset
+    data = json.loads(report.read_text())
+    assert data["model"].endswith("object-centric") and data["first_motion_s"] > 0
+    assert plot.stat().st_size > 10_000 and "first motion" in result.stderr
+    assert not (tmp_path / ".cache" / "lastmeter").exists()  # nothing exported: the bundle is shipped
+
+
 def test_a_missing_bundle_is_refused(tmp_path):
     assert_refused(lm_run("--mock", "--model", tmp_path / "nope"), "does not exist")
 
@@ -183,7 +201,7 @@ def test_lm_run_mock_grounds_on_the_simulators_masks_with_oracle_grounding(tiny_
     result = lm_run("--mock", "--model", tiny_gsam2_bundle, "--prompt", "green chair", "--steps", 6,
                     "--report", report, "--record", recording, "--set", f"zenoh.robot=test/{tmp_path.name}",
                     "--set", "grounding.source=oracle", "--set", "grounding.box_threshold=1.0",
-                    "--set", "mock.start_pose=[0.0,0.3,0.0]", timeout=180)  # the chair ahead, in the front view
+                    "--world", "map1", "--set", "mock.start_pose=[0.0,0.3,0.0]", timeout=180)  # the chair ahead
     assert result.returncode == 0 and "Traceback" not in result.stderr, result.stderr
     data = json.loads(report.read_text())
     assert data["steps"] == 6 and "target_lost" not in json.dumps(data["safety_stops"]), data
