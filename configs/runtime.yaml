@@ -147,9 +147,9 @@ mock:
     # R: metres from the goal position.
     radius_m: 1.0
     # A: approach angle from the target's front (0: straight out from the seat, +-90: beside it).
-    approach_deg: 50.0
+    approach_deg: 25.0
     # O: heading from the goal heading (0: facing the target as at the goal, 180: away from it).
-    heading_deg: 135.0
+    heading_deg: -135.0
   # A start pose in the world's own frame (x m, y m, yaw rad) instead of start; null: start.
   start_pose: null
   # Steps of `lm-run --mock` when neither --steps nor loop.max_steps is set (30 s at 5 Hz).

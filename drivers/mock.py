@@ -39,9 +39,9 @@ class StartSpec:
     radius_m: Annotated[float, In(gt=0, le=20, unit="m")] = 1.0
     # A: the approach angle from the target's front direction (0: straight out from the seat,
     # +-90: beside it).
-    approach_deg: Annotated[float, In(ge=-180, le=180, unit="deg")] = 50.0
+    approach_deg: Annotated[float, In(ge=-180, le=180, unit="deg")] = 25.0
     # O: the heading from the goal heading (0: facing the target as at the goal, 180: away from it).
-    heading_deg: Annotated[float, In(ge=-180, le=180, unit="deg")] = 135.0
+    heading_deg: Annotated[float, In(ge=-180, le=180, unit="deg")] = -135.0
 
     @property
     def values(self) -> tuple[float, float, float]:

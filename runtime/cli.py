@@ -275,14 +275,15 @@ def outcome_line(number: int, outcome: dict, result) -> str:
             f"{result.step_count} steps in {result.duration_s:.1f} s, {outcome['path_m']:.1f} m driven")
 
 
-def run(args: argparse.Namespace, config) -> int:
+def run(args: argparse.Namespace, config, began: float | None = None) -> int:
+    """``began``: when the command started (time.monotonic()), for the first motion's line."""
     from drivers.factory import make_driver
     from drivers.mock import MockRobot
     from runtime.goal import load_goal_dir
     from runtime.loop import ControlLoop
     from runtime.report import build_report, fallback_counts, format_report, merge_results, write_report
 
-    began = time.monotonic()
+    began = time.monotonic() if began is None else began
     say = _say(args)
     check_mock_flags(args)
     for path, flag in ((args.report, "--report"), (args.record, "--record"), (args.plot, "--plot")):
@@ -394,12 +395,13 @@ def run(args: argparse.Namespace, config) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    began = time.monotonic()
     logging.basicConfig(level=logging.WARNING, format="lm-run: %(levelname)s: %(message)s")
     args = build_parser().parse_args(argv)
 
     def action() -> int:
         config = load_runtime_config(args)
-        return record_goal(args, config) if args.record_goal else run(args, config)
+        return record_goal(args, config) if args.record_goal else run(args, config, began)
 
     return run_reporting_errors("lm-run", action, {MockFailed: "", DriverError: "robot link: "}, debug=args.debug)
 

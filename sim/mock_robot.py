@@ -160,7 +160,7 @@ class SimulatedRobot:
     def __init__(self, zenoh_config: ZenohConfig, listen: tuple[str, ...], rate_hz: float,
                  image_size: tuple[int, int], start_pose: tuple[float, float, float] | None, world: str = "map1",
                  scheduled_faults: list[tuple[float, str]] | None = None, target_masks: bool = False,
-                 mask_noise: MaskNoiseConfig | None = None, start: tuple[float, float, float] = (1.0, 50.0, 135.0),
+                 mask_noise: MaskNoiseConfig | None = None, start: tuple[float, float, float] = (1.0, 25.0, -135.0),
                  one_start: bool = False, plot: str | None = None) -> None:
         """``start_pose`` (the world's frame) or else ``start`` (R m, A deg, O deg around the goal
         pose) is where the first episode starts; later ones (``episode:K``) start there too with

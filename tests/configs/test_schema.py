@@ -51,6 +51,13 @@ def bounds(rule: In | None, integer: bool) -> tuple[float, float, bool, bool]:
     return low, high, gt is not None, lt is not None
 
 
+def non_null(leaf: Leaf) -> Leaf:
+    """An optional setting's leaf as its other type (a tuple's default stands for its length)."""
+    inner = next(a for a in typing.get_args(leaf.type) if a is not type(None))
+    example = (0,) * len(typing.get_args(inner)) if typing.get_origin(inner) is tuple else None
+    return Leaf(leaf.key, inner, leaf.rule, example)
+
+
 def valid(leaf: Leaf):
     """Values the rule allows."""
     tp, rule = leaf.type, leaf.rule
@@ -68,9 +75,7 @@ def valid(leaf: Leaf):
             return st.lists(st.from_regex(r"[a-z0-9_-]{1,8}", fullmatch=True), min_size=1, max_size=4).map("/".join)
         return st.text(st.characters(codec="utf-8", exclude_categories=["Cs", "Cc"]), min_size=1 if rule and rule.nonempty else 0, max_size=30)
     if type(None) in typing.get_args(tp):  # optional: null, or a value of the other type
-        inner = next(a for a in typing.get_args(tp) if a is not type(None))
-        example = (0,) * len(typing.get_args(inner)) if typing.get_origin(inner) is tuple else None
-        return st.one_of(st.none(), valid(Leaf(leaf.key, inner, rule, example)))
+        return st.one_of(st.none(), valid(non_null(leaf)))
     if isinstance(leaf.default, tuple):
         args = getattr(tp, "__args__", ())
         if len(args) == 2 and args[1] is Ellipsis:
@@ -82,6 +87,8 @@ def valid(leaf: Leaf):
 
 def invalid(leaf: Leaf):
     """Values that must be refused: of another type, out of range, not finite, huge, nested."""
+    if type(None) in typing.get_args(leaf.type):  # optional: what the other type refuses, null aside
+        return invalid(non_null(leaf)).filter(lambda value: value is not None)
     tp, rule = leaf.type, leaf.rule
     wrong_kind = st.sampled_from([[1, 2], {"a": 1}, {"deep": [[[1]]]}, None] + (["text", "1,5"] if tp is not str else [3, 2.5, True]))
     options = [wrong_kind]

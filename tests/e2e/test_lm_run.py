@@ -104,7 +104,7 @@ def test_lm_run_mock_with_no_flags_drives_the_shipped_bundle_to_the_chair_and_sa
     assert result.returncode == 0, result.stderr[-3000:]
     lines = [line for line in result.stdout.splitlines() if line.startswith("episode ")]
     assert len(lines) == 2, result.stdout
-    assert lines[0].startswith("episode 1 in MAP 5 from R 1 m, A +50 deg, O +135 deg: reached the blue chair: ")
+    assert lines[0].startswith("episode 1 in MAP 5 from R 1 m, A +25 deg, O -135 deg: reached the blue chair: ")
     assert "relaxed (30 cm, 10 deg) yes" in lines[0]
     assert lines[1].startswith("episode 2 in MAP 5 from R ")  # the next hard start, from the simulator's reset
     data = json.loads(report.read_text())
