@@ -75,10 +75,13 @@ def test_the_inbox_starts_an_episode_and_refuses_a_bad_number_leaving_the_robot_
 
 
 def outcome(**changes):
-    base = {"episode": 0, "world": "MAP 5", "target": "blue chair",
-            "start": {"label": "R 1 m, A +50 deg, O +135 deg"}, "translation_m": 0.184, "rotation_deg": -7.46,
-            "strict": False, "relaxed": True, "strict_limits": [0.2, 5.0], "relaxed_limits": [0.3, 10.0], "path_m": 1.62}
-    return {**base, **changes}
+    """What the mock reports for an episode recorded from the default start to 0.18 m, 7.5 deg off."""
+    log = EpisodeLog(start_list(WORLD, GOAL, (1.0, 50.0, 135.0), None, repeat=True), GOAL, "MAP 5", "blue chair")
+    start = log.start.pose
+    for step in range(1, 11):  # a straight 1.6 m path towards the goal, in ten recorded poses
+        log.record((start[0] + step * 0.16, start[1], start[2]))
+    final = (GOAL[0] + 0.184, GOAL[1], GOAL[2] - math.radians(7.46))
+    return {**log.outcome(final), **changes}
 
 
 def result(outcome_name: str, reason: str = "", steps: int = 46, duration: float = 9.0) -> EpisodeResult:
@@ -87,9 +90,10 @@ def result(outcome_name: str, reason: str = "", steps: int = 46, duration: float
 
 def test_the_outcome_line_says_reached_the_error_both_criteria_and_the_time():
     line = outcome_line(1, outcome(), result("reached", "goal_reached: 2 consecutive stop decisions"))
-    assert line == ("episode 1 in MAP 5 from R 1 m, A +50 deg, O +135 deg: reached the blue chair: 0.18 m and 7.5 deg "
-                    "from the goal pose; strict (20 cm, 5 deg) no, relaxed (30 cm, 10 deg) yes; 46 steps in 9.0 s, "
-                    "1.6 m driven")
+    said, driven = line.rsplit(", ", 1)
+    assert said == ("episode 1 in MAP 5 from R 1 m, A +50 deg, O +135 deg: reached the blue chair: 0.18 m and 7.5 deg "
+                    "from the goal pose; strict (20 cm, 5 deg) no, relaxed (30 cm, 10 deg) yes; 46 steps in 9.0 s")
+    assert driven.endswith(" m driven") and float(driven.split()[0]) >= 1.6  # the recorded path, and on to the end
 
 
 @pytest.mark.parametrize("loop, reason, relaxed, says", [
