@@ -36,12 +36,12 @@ def main() -> int:
     from drivers.spot import SpotRobot
     from drivers.spot_images import FRONT_LEFT, FRONT_RIGHT
     from drivers.spot import SpotConfig
-    from tests.fake_spot.certs import make_certs
-    from tests.fake_spot.server import FakeSpot
+    from sim.spot_certs import make_certs
+    from sim.spot_robot import SimulatedSpot
 
     with tempfile.TemporaryDirectory() as tmp:
         certs = make_certs(Path(tmp))
-        with FakeSpot(certs) as spot:
+        with SimulatedSpot(certs) as spot:
             config = SpotConfig(hostname="127.0.0.1", port=spot.port, cert=str(certs.ca_cert), power_on_and_stand=False)
             robot = SpotRobot(config, poll_period_s=1.0)
             robot.connect()

@@ -28,12 +28,11 @@ import numpy as np
 from configs.schema import In, checked
 from drivers.base import (VIEWS, Command, CommandMode, Frame, FrameSet, PersistentDriverError, RetryableDriverError,
                           RobotDriver, guard_command)
-from drivers.spot_images import (FRONT_LEFT, FRONT_RIGHT, SOURCES, UPRIGHT_DEG, FrontStitcher, PinholeCamera,
-                                 decode_raw, rotate_upright, side_by_side)
+from drivers.spot_images import (CAMERA_SOURCES, FRONT_LEFT, FRONT_RIGHT, SINGLE_SOURCES, SOURCES, FrontStitcher,
+                                 PinholeCamera, assemble_views, decode_raw)
 
 log = logging.getLogger(__name__)
 
-CAMERA_SOURCES = tuple(SOURCES)
 
 
 @dataclass(frozen=True)
@@ -108,6 +107,8 @@ class SpotRobot(RobotDriver):
         self._rgb = True
         self._stitcher: FrontStitcher | None = None
         self._stitch_checked = False
+        # Each body camera's intrinsics and mount, from the first image responses (read_calibration).
+        self.calibration: dict[str, PinholeCamera] = {}
         self._frames = FrameSet()
         self._frames_lock = threading.Lock()
         self._poller: threading.Thread | None = None
@@ -300,45 +301,21 @@ class SpotRobot(RobotDriver):
         if not self._stitch_checked:
             self._stitcher = self._build_stitcher(responses)
             self._stitch_checked = True
-        frames: dict[str, Frame] = {}
-        for name in ("left_fisheye_image", "right_fisheye_image", "back_fisheye_image"):
-            if name in images:
-                frames[SOURCES[name]] = Frame(rotate_upright(images[name], UPRIGHT_DEG[name]), stamps[name])
-        if FRONT_LEFT in images and FRONT_RIGHT in images:
-            if self._stitcher is not None:
-                front = self._stitcher.stitch(images[FRONT_LEFT], images[FRONT_RIGHT])
-            else:
-                front = side_by_side(images[FRONT_LEFT], images[FRONT_RIGHT])
-            frames["front"] = Frame(front, min(stamps[FRONT_LEFT], stamps[FRONT_RIGHT]))
+        views = assemble_views(images, self._stitcher)
+        view_stamps = {SOURCES[name]: stamps[name] for name in SINGLE_SOURCES if name in stamps}
+        if "front" in views:
+            view_stamps["front"] = min(stamps[FRONT_LEFT], stamps[FRONT_RIGHT])
+        frames = {view: Frame(image, view_stamps[view]) for view, image in views.items()}
         return FrameSet(frames=frames, invalid=invalid)
 
     def _build_stitcher(self, responses) -> FrontStitcher | None:
-        from bosdyn.client.frame_helpers import BODY_FRAME_NAME, get_a_tform_b
-
-        cameras = {}
-        for response in responses:
-            name = response.source.name
-            if name not in (FRONT_LEFT, FRONT_RIGHT):
-                continue
-            intrinsics = response.source.pinhole.intrinsics
-            if not response.source.HasField("pinhole") or intrinsics.focal_length.x <= 0:
-                log.warning("no pinhole intrinsics for %s: front view is rotate-and-concatenate", name)
-                return None
-            body_tform_sensor = get_a_tform_b(response.shot.transforms_snapshot, BODY_FRAME_NAME,
-                                              response.shot.frame_name_image_sensor)
-            if body_tform_sensor is None:
-                log.warning("no body-to-sensor transform for %s: front view is rotate-and-concatenate", name)
-                return None
-            cameras[name] = PinholeCamera(
-                fx=intrinsics.focal_length.x, fy=intrinsics.focal_length.y,
-                cx=intrinsics.principal_point.x, cy=intrinsics.principal_point.y,
-                rows=response.shot.image.rows, cols=response.shot.image.cols,
-                body_R_sensor=np.asarray(body_tform_sensor.rotation.to_matrix()),
-                body_t_sensor=np.array([body_tform_sensor.x, body_tform_sensor.y, body_tform_sensor.z]),
-            )
-        if len(cameras) != 2:
+        self.calibration = read_calibration(responses)
+        missing = [name for name in (FRONT_LEFT, FRONT_RIGHT) if name not in self.calibration]
+        if missing:
+            log.warning("no pinhole intrinsics or body-to-sensor transform for %s: front view is rotate-and-concatenate",
+                        ", ".join(missing))
             return None
-        return FrontStitcher(cameras[FRONT_LEFT], cameras[FRONT_RIGHT], self.config.front_size,
+        return FrontStitcher(self.calibration[FRONT_LEFT], self.calibration[FRONT_RIGHT], self.config.front_size,
                              self.config.front_fov_deg, self.config.front_plane_m)
 
     def _poll_images(self) -> None:
@@ -465,6 +442,30 @@ class SpotRobot(RobotDriver):
                 log.warning("e-stop shutdown failed: %s", _first_line(exc))
             self._estop_keepalive = None
         self._command_client = None
+
+
+def read_calibration(responses) -> dict[str, PinholeCamera]:
+    """Each camera's intrinsics and body-to-sensor transform, as the image responses report them
+    (the source's pinhole model, the shot's frame tree snapshot); a camera without either is left out."""
+    from bosdyn.client.frame_helpers import BODY_FRAME_NAME, get_a_tform_b
+
+    cameras = {}
+    for response in responses:
+        intrinsics = response.source.pinhole.intrinsics
+        if not response.source.HasField("pinhole") or intrinsics.focal_length.x <= 0:
+            continue
+        body_tform_sensor = get_a_tform_b(response.shot.transforms_snapshot, BODY_FRAME_NAME,
+                                          response.shot.frame_name_image_sensor)
+        if body_tform_sensor is None:
+            continue
+        cameras[response.source.name] = PinholeCamera(
+            fx=intrinsics.focal_length.x, fy=intrinsics.focal_length.y,
+            cx=intrinsics.principal_point.x, cy=intrinsics.principal_point.y,
+            rows=response.shot.image.rows, cols=response.shot.image.cols,
+            body_R_sensor=np.asarray(body_tform_sensor.rotation.to_matrix()),
+            body_t_sensor=np.array([body_tform_sensor.x, body_tform_sensor.y, body_tform_sensor.z]),
+        )
+    return cameras
 
 
 def _first_line(exc: BaseException) -> str:

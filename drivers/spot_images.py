@@ -23,6 +23,10 @@ SOURCES = {
     FRONT_LEFT: "front", FRONT_RIGHT: "front",
     "left_fisheye_image": "left", "right_fisheye_image": "right", "back_fisheye_image": "back",
 }
+#: The five sources, in the order the driver asks for them.
+CAMERA_SOURCES = tuple(SOURCES)
+#: The sources that are a view each, rotated upright (the front view is the two front ones stitched).
+SINGLE_SOURCES = ("left_fisheye_image", "right_fisheye_image", "back_fisheye_image")
 #: Rotation (degrees, counter-clockwise positive as in OpenCV) that makes each camera upright.
 UPRIGHT_DEG = {FRONT_LEFT: -78.0, FRONT_RIGHT: -102.0, "right_fisheye_image": 180.0,
                "left_fisheye_image": 0.0, "back_fisheye_image": 0.0}
@@ -120,3 +124,16 @@ def side_by_side(front_left: np.ndarray, front_right: np.ndarray) -> np.ndarray:
         return cv2.resize(image, (int(round(image.shape[1] * height / image.shape[0])), height))
 
     return np.concatenate([fit(right), fit(left)], axis=1)
+
+
+def assemble_views(images: dict[str, np.ndarray], stitcher: FrontStitcher | None) -> dict[str, np.ndarray]:
+    """The five cameras' images -> lastmeter's four views: the side and back cameras rotated
+    upright, the front pair stitched (or, without a stitcher, put side by side). Views whose
+    cameras are missing are left out. The driver and the simulated Spot's rig both make their
+    views here, so the simulator's views are the robot's by construction."""
+    views = {SOURCES[name]: rotate_upright(images[name], UPRIGHT_DEG[name]) for name in SINGLE_SOURCES if name in images}
+    if FRONT_LEFT in images and FRONT_RIGHT in images:
+        views["front"] = (stitcher.stitch(images[FRONT_LEFT], images[FRONT_RIGHT]) if stitcher is not None
+                          else side_by_side(images[FRONT_LEFT], images[FRONT_RIGHT]))
+    return views
+

@@ -340,6 +340,8 @@ def parse_fault(text: str) -> tuple[float, str]:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="lm-mock-robot", description=__doc__.splitlines()[0])
+    parser.add_argument("--spot", action="store_true",
+                        help="run a simulated Spot for lm-run --robot spot instead (lm-mock-robot --spot --help)")
     parser.add_argument("--robot", help="key prefix of the robot's topics (zenoh.robot)")
     parser.add_argument("--listen", action="append", default=[],
                         help="endpoint to listen on (default: zenoh.connect, where lm-run connects)")
@@ -364,6 +366,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if "--spot" in argv:  # a simulated Spot over gRPC instead: its own flags (sim/spot_robot.py)
+        from sim.spot_robot import main as spot_main
+
+        return spot_main([a for a in argv if a != "--spot"])
     logging.basicConfig(level=logging.INFO, format="lm-mock-robot: %(message)s")
     parser = build_parser()
     add_debug_flag(parser)

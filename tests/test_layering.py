@@ -9,7 +9,7 @@ Packages form layers; each may import only the layers below it:
     policy                     PyTorch models, checkpoints, the training loop
     export                     torch -> ONNX bundles, lm-export
     training                   lm-train (the training loop with lm-export's int8 encoder)
-    bench                      benchmarks and lm-bench (anything, and the tests' fake Spot)
+    bench                      benchmarks and lm-bench (anything)
 
 The robot side (configs, drivers, runtime) and the simulation never import torch, torchvision or
 transformers; no module imports another module's private name; no import cycle between modules.

@@ -7,8 +7,8 @@ import dataclasses
 import pytest
 
 from drivers.spot import SpotConfig
-from tests.fake_spot.certs import make_certs
-from tests.fake_spot.server import FakeSpot, FakeSpotState
+from sim.spot_certs import make_certs
+from sim.spot_robot import SimulatedSpot, SpotState
 
 
 @pytest.fixture(scope="session")
@@ -24,12 +24,12 @@ def credentials(monkeypatch):
 
 @pytest.fixture
 def fake_state():
-    return FakeSpotState()
+    return SpotState()
 
 
 @pytest.fixture
 def fake_spot(certs, fake_state):
-    with FakeSpot(certs, fake_state) as spot:
+    with SimulatedSpot(certs, fake_state) as spot:
         yield spot
 
 

@@ -83,10 +83,10 @@ def test_no_estop_needs_an_endpoint_that_someone_else_holds(fake_spot, certs, cr
 
 
 def test_greyscale_only_cameras_fall_back_to_three_channel_frames(certs, credentials, fake_state):
-    from tests.fake_spot.server import FakeSpot
+    from sim.spot_robot import SimulatedSpot
 
     fake_state.greyscale_only = True
-    with FakeSpot(certs, fake_state) as spot:
+    with SimulatedSpot(certs, fake_state) as spot:
         robot = SpotRobot(spot_config(spot, certs, power_on_and_stand=False))
         robot.connect()
         try:

@@ -1,11 +1,14 @@
-"""A fake Spot that the unmodified ``bosdyn.client.Robot`` accepts, on 127.0.0.1 over TLS.
+"""A simulated Spot that the unmodified ``bosdyn.client.Robot`` accepts, on 127.0.0.1 over TLS.
 
 It serves the ``bosdyn.api`` services the lastmeter driver uses (auth, directory, robot-id,
 time-sync, estop, lease, power, robot-state, robot-command, image) with the robot's rules:
 its clock runs ``clock_skew_s`` ahead of ours, velocity commands move it only until their
 ``end_time`` and are rejected when already expired or too far away, commands need the current
 lease and an un-stopped e-stop, and power is cut when the e-stop endpoint stops checking in.
-Every command is recorded with its end time. Images are rendered by the mock robot's scene.
+Every command is recorded with its end time. Its five body cameras are Spot's rig
+(``sim/spot_rig.py``): each image rendered by MuJoCo in a world, sent with the intrinsics and the
+body-to-sensor transform the rig describes, greyscale or RGB as asked. The tests drive the driver
+against it (``tests/spot/``); ``python -m sim.spot_robot`` runs one for ``lm-run --robot spot``.
 """
 
 from __future__ import annotations
@@ -17,7 +20,6 @@ from concurrent import futures
 from dataclasses import dataclass, field
 
 import grpc
-import numpy as np
 from bosdyn.api import (auth_pb2, auth_service_pb2_grpc, directory_pb2, directory_service_pb2_grpc, estop_pb2,
                         estop_service_pb2_grpc, image_pb2, image_service_pb2_grpc, lease_pb2, lease_service_pb2_grpc,
                         power_pb2, power_service_pb2_grpc, robot_command_pb2, robot_command_service_pb2_grpc,
@@ -25,9 +27,12 @@ from bosdyn.api import (auth_pb2, auth_service_pb2_grpc, directory_pb2, director
                         time_sync_pb2, time_sync_service_pb2_grpc, geometry_pb2)
 from bosdyn.client.server_util import populate_response_header
 
-from sim.kinematics import PlanarBody, Pose
 from drivers.base import Command, CommandMode
-from tests.fake_spot.certs import Certs
+from drivers.spot_images import PinholeCamera
+from sim.kinematics import PlanarBody, Pose
+from configs.errors import UserError
+from sim.spot_certs import Certs
+from sim.spot_rig import SPOT_FOCAL_PX, SPOT_IMAGE_SIZE, SpotRig, greyscale, rotation_quat
 
 SERVICES = {
     "auth": ("bosdyn.api.AuthService", "auth.spot.robot"),
@@ -65,11 +70,12 @@ class RecordedCommand:
 
 
 @dataclass
-class FakeSpotState:
+class SpotState:
     username: str = "user"
     password: str = "secret"
     clock_skew_s: float = 3.25
     greyscale_only: bool = False
+    # Rows and columns of each body camera's image (a real Spot's are 480 x 640; smaller is faster).
     image_size: tuple[int, int] = (240, 320)
     lease_holder: str | None = None
     lease_epoch: str = "epoch-1"
@@ -99,9 +105,10 @@ class _Servicers(auth_service_pb2_grpc.AuthServiceServicer, directory_service_pb
                  robot_command_service_pb2_grpc.RobotCommandServiceServicer, image_service_pb2_grpc.ImageServiceServicer):
     """All services in one object (unserved RPCs answer UNIMPLEMENTED), sharing one lock."""
 
-    def __init__(self, state: FakeSpotState, render) -> None:
+    def __init__(self, state: SpotState, render, calibration: dict[str, PinholeCamera]) -> None:
         self.state = state
         self.render = render
+        self.calibration = calibration
         self.lock = threading.RLock()
 
     # -- auth, directory, id, time --------------------------------------------------------
@@ -396,7 +403,7 @@ class _Servicers(auth_service_pb2_grpc.AuthServiceServicer, directory_service_pb
         for name in CAMERAS:
             source = response.image_sources.add(name=name, rows=rows, cols=cols)
             if self.state.intrinsics:
-                _set_intrinsics(source.pinhole.intrinsics, rows, cols)
+                _set_intrinsics(source.pinhole.intrinsics, self.calibration[name])
             source.pixel_formats.append(image_pb2.Image.PIXEL_FORMAT_GREYSCALE_U8)
             if not self.state.greyscale_only:
                 source.pixel_formats.append(image_pb2.Image.PIXEL_FORMAT_RGB_U8)
@@ -430,16 +437,16 @@ class _Servicers(auth_service_pb2_grpc.AuthServiceServicer, directory_service_pb
             reply = response.image_responses.add(status=image_pb2.ImageResponse.STATUS_OK)
             reply.source.name, reply.source.rows, reply.source.cols = name, rows, cols
             if self.state.intrinsics:
-                _set_intrinsics(reply.source.pinhole.intrinsics, rows, cols)
+                _set_intrinsics(reply.source.pinhole.intrinsics, self.calibration[name])
             reply.shot.acquisition_time.CopyFrom(_ts(captured))
             reply.shot.frame_name_image_sensor = name
             if rgb:
                 pixels, fmt = image, image_pb2.Image.PIXEL_FORMAT_RGB_U8
             else:
-                pixels, fmt = image.mean(axis=2).astype(np.uint8), image_pb2.Image.PIXEL_FORMAT_GREYSCALE_U8
+                pixels, fmt = greyscale(image), image_pb2.Image.PIXEL_FORMAT_GREYSCALE_U8
             reply.shot.image.CopyFrom(image_pb2.Image(rows=rows, cols=cols, data=pixels.tobytes(),
                                                        format=image_pb2.Image.FORMAT_RAW, pixel_format=fmt))
-            _set_body_to_sensor(reply.shot.transforms_snapshot, name)
+            _set_body_to_sensor(reply.shot.transforms_snapshot, name, self.calibration[name])
         populate_response_header(response, request)
         return response
 
@@ -472,75 +479,42 @@ def _describe(command) -> tuple[str, tuple[float, float, float] | None, float | 
     return "other", None, None
 
 
-#: The fake's body cameras: position (m, body frame), yaw the optical axis points to, and the
-#: roll about it (degrees). The front pair looks across the midline and is rolled like Spot's,
-#: so frontleft needs -78 and frontright -102 degrees to be upright; right is upside down.
-CAMERA_RIG = {
-    "frontleft_fisheye_image": ((0.42, 0.06, 0.55), -25.0, 78.0),
-    "frontright_fisheye_image": ((0.42, -0.06, 0.55), 25.0, 102.0),
-    "left_fisheye_image": ((0.0, 0.12, 0.55), 90.0, 0.0),
-    "right_fisheye_image": ((0.0, -0.12, 0.55), -90.0, 180.0),
-    "back_fisheye_image": ((-0.45, 0.0, 0.55), 180.0, 0.0),
-}
-CAMERA_FOVY_DEG = 70.0
+def _set_intrinsics(intrinsics, camera: PinholeCamera) -> None:
+    intrinsics.focal_length.x = camera.fx
+    intrinsics.focal_length.y = camera.fy
+    intrinsics.principal_point.x = camera.cx
+    intrinsics.principal_point.y = camera.cy
 
 
-def optical_rotation(yaw_deg: float, roll_deg: float) -> np.ndarray:
-    """body_R_sensor of a level camera (optical frame: z forward, x right, y down)."""
-    psi, roll = math.radians(yaw_deg), math.radians(roll_deg)
-    z = np.array([math.cos(psi), math.sin(psi), 0.0])
-    x = np.array([math.sin(psi), -math.cos(psi), 0.0])
-    y = np.cross(z, x)
-    return np.stack([math.cos(roll) * x + math.sin(roll) * y, -math.sin(roll) * x + math.cos(roll) * y, z], axis=1)
-
-
-def _quat(rotation: np.ndarray) -> tuple[float, float, float, float]:
-    import mujoco
-
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(rotation).flatten())
-    return tuple(float(v) for v in quat)
-
-
-def camera_specs():
-    from sim.scene import CameraSpec
-
-    # MuJoCo cameras look along -z with y up: the optical frame with y and z flipped.
-    return tuple(CameraSpec(name, pos, _quat(optical_rotation(yaw, roll) @ np.diag([1.0, -1.0, -1.0])), CAMERA_FOVY_DEG)
-                 for name, (pos, yaw, roll) in CAMERA_RIG.items())
-
-
-def _set_intrinsics(intrinsics, rows: int, cols: int) -> None:
-    focal = (rows / 2) / math.tan(math.radians(CAMERA_FOVY_DEG) / 2)
-    intrinsics.focal_length.x = focal
-    intrinsics.focal_length.y = focal
-    intrinsics.principal_point.x = cols / 2
-    intrinsics.principal_point.y = rows / 2
-
-
-def _set_body_to_sensor(snapshot, name: str) -> None:
-    pos, yaw, roll = CAMERA_RIG[name]
-    w, x, y, z = _quat(optical_rotation(yaw, roll))
+def _set_body_to_sensor(snapshot, name: str, camera: PinholeCamera) -> None:
+    """The frame tree edge body -> sensor (``parent_tform_child`` = body_tform_sensor)."""
+    w, x, y, z = rotation_quat(camera.body_R_sensor)
     edge = snapshot.child_to_parent_edge_map[name]
     edge.parent_frame_name = "body"
-    edge.parent_tform_child.position.CopyFrom(geometry_pb2.Vec3(x=pos[0], y=pos[1], z=pos[2]))
+    position = camera.body_t_sensor
+    edge.parent_tform_child.position.CopyFrom(geometry_pb2.Vec3(x=float(position[0]), y=float(position[1]), z=float(position[2])))
     edge.parent_tform_child.rotation.CopyFrom(geometry_pb2.Quaternion(w=w, x=x, y=y, z=z))
     snapshot.child_to_parent_edge_map["body"].parent_frame_name = ""
 
 
-class FakeSpot:
-    """``with FakeSpot(certs) as spot: spot.port`` -> a TLS gRPC server on 127.0.0.1."""
+class SimulatedSpot:
+    """``with SimulatedSpot(certs) as spot: spot.port`` -> a TLS gRPC server on 127.0.0.1.
 
-    def __init__(self, certs: Certs, state: FakeSpotState | None = None) -> None:
-        from sim.scene import SceneRenderer
+    ``world`` (a ``sim.world.World``; None: the mock's default room) is what its cameras see."""
 
+    def __init__(self, certs: Certs, state: SpotState | None = None, world=None, port: int = 0) -> None:
         self.certs = certs
-        self.state = state or FakeSpotState()
+        self.state = state or SpotState()
+        rows, cols = self.state.image_size
+        self.rig = SpotRig(image_size=(rows, cols), focal_px=SPOT_FOCAL_PX * cols / SPOT_IMAGE_SIZE[1])
+        self.world = world
+        placed = {world.target_body: world.target_pose} if world is not None and world.target_pose else None
+        scene_args = dict(body_poses=placed, target_body=world.target_body) if world is not None else {}
         # MuJoCo's GL context belongs to the thread that made it: one thread renders everything.
         self._render_pool = futures.ThreadPoolExecutor(max_workers=1)
-        self.renderer = self._render_pool.submit(
-            SceneRenderer, image_size=self.state.image_size, views=CAMERAS, extra_cameras=camera_specs()).result()
-        self.servicers = _Servicers(self.state, self._render)
+        self.renderer = self._render_pool.submit(self.rig.renderer, world.scene if world is not None else None,
+                                                 **scene_args).result()
+        self.servicers = _Servicers(self.state, self._render, self.rig.calibration)
         self.server = grpc.server(futures.ThreadPoolExecutor(max_workers=8))
         for adder in (auth_service_pb2_grpc.add_AuthServiceServicer_to_server,
                       directory_service_pb2_grpc.add_DirectoryServiceServicer_to_server,
@@ -554,12 +528,14 @@ class FakeSpot:
                       image_service_pb2_grpc.add_ImageServiceServicer_to_server):
             adder(self.servicers, self.server)
         credentials = grpc.ssl_server_credentials([(certs.server_key.read_bytes(), certs.server_cert.read_bytes())])
-        self.port = self.server.add_secure_port("127.0.0.1:0", credentials)
+        self.port = self.server.add_secure_port(f"127.0.0.1:{port}", credentials)
+        if not self.port:
+            raise UserError(f"port {port} on 127.0.0.1 is taken: pick another with --port, or 0 for a free one")
 
-    def __enter__(self) -> "FakeSpot":
+    def __enter__(self) -> "SimulatedSpot":
         self.server.start()
         self._watchdog_stop = threading.Event()
-        threading.Thread(target=self._watchdog, name="fake-spot-estop", daemon=True).start()
+        threading.Thread(target=self._watchdog, name="simulated-spot-estop", daemon=True).start()
         return self
 
     def _watchdog(self) -> None:
@@ -571,6 +547,19 @@ class FakeSpot:
     def _render(self, x: float, y: float, yaw: float) -> dict:
         return self._render_pool.submit(self.renderer.render, x, y, yaw).result()
 
+    def on_render_thread(self, function, *args):
+        """``function(*args)`` on the thread that owns the renderer's GL context."""
+        return self._render_pool.submit(function, *args).result()
+
+    def views_at(self, pose: tuple[float, float, float]) -> dict:
+        """The four views at ``pose`` as the driver makes them (RGB unless the cameras are greyscale only)."""
+        from drivers.spot_images import assemble_views
+
+        images = self._render(*pose)
+        if self.state.greyscale_only:
+            images = {name: greyscale(image) for name, image in images.items()}
+        return assemble_views(images, self.rig.stitcher)
+
     def __exit__(self, *exc: object) -> None:
         self._watchdog_stop.set()
         self.server.stop(grace=0.5).wait()
@@ -581,3 +570,92 @@ class FakeSpot:
     def estop_cut(self) -> bool:
         self.servicers._estop_tick()
         return self.state.estop_cut
+
+
+def build_parser():
+    import argparse
+
+    from configs.loader import int_in
+
+    parser = argparse.ArgumentParser(prog="lm-mock-robot --spot",
+                                     description="A simulated Spot on 127.0.0.1 for lm-run --robot spot.")
+    parser.add_argument("--world", help="map1 ... map5, or a world YAML file (default mock.world)")
+    parser.add_argument("--start", metavar="R,A,O", help="where the body starts around the goal pose (default mock.start)")
+    parser.add_argument("--port", type=int_in(0, 65535), default=0, help="TCP port on 127.0.0.1 (0: a free one)")
+    parser.add_argument("--certs", metavar="DIR", help="write the CA and server certificate here (default: a temporary "
+                                                       "directory, removed at exit)")
+    parser.add_argument("--goal-out", metavar="DIR", help="write the world's goal views here, as the driver makes them")
+    parser.add_argument("--image-size", default="480x640", help="HEIGHTxWIDTH of each body camera (default 480x640)")
+    parser.add_argument("--greyscale-only", action="store_true", help="cameras without RGB, as on most Spot units")
+    parser.add_argument("--clock-skew", type=float, default=3.25, help="seconds the robot's clock runs ahead of ours")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``lm-mock-robot --spot``: serve until SIGINT or SIGTERM, saying how to reach it."""
+    import os
+    import signal
+    import tempfile
+    from pathlib import Path
+
+    from configs.errors import add_debug_flag, run_reporting_errors
+    from configs.loader import check_output_dir, parse_image_size, parse_triple
+    from sim.mock_episodes import start_list
+    from sim.settings import load_sim_config
+    from sim.spot_certs import make_certs
+    from sim.world import load_world
+
+    parser = build_parser()
+    add_debug_flag(parser)
+    args = parser.parse_args(argv)
+
+    def serve() -> int:
+        from runtime.goal import save_goal_dir
+
+        flags = []
+        if args.start:
+            values = parse_triple(args.start, "--start", "R,A,O (m, deg, deg)")
+            flags = [f"mock.start.{k}={v!r}" for k, v in zip(("radius_m", "approach_deg", "heading_deg"), values)]
+        mock = load_sim_config(None, flags).mock
+        if not math.isfinite(args.clock_skew) or abs(args.clock_skew) > 3600:
+            raise UserError(f"--clock-skew {args.clock_skew!r} must be seconds in [-3600, 3600]")
+        for path, flag in ((args.certs, "--certs"), (args.goal_out, "--goal-out")):
+            if path:
+                check_output_dir(path, flag)
+        world = load_world(args.world or mock.world)
+        size = parse_image_size(args.image_size)
+        temporary = None if args.certs else tempfile.TemporaryDirectory(prefix="lastmeter-spot-")
+        certs = make_certs(Path(args.certs or temporary.name))
+        state = SpotState(username=os.environ.get("BOSDYN_CLIENT_USERNAME", "user"),
+                          password=os.environ.get("BOSDYN_CLIENT_PASSWORD", "secret"), clock_skew_s=args.clock_skew,
+                          greyscale_only=args.greyscale_only, image_size=size)
+        stopping = threading.Event()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stopping.set())
+        try:
+            with SimulatedSpot(certs, state, world, port=args.port) as spot:
+                target = spot.on_render_thread(spot.renderer.body_pose, world.target_body)
+                goal = world.goal_pose(target)
+                start = start_list(world, goal, mock.start.values, mock.start_pose, repeat=True)[0]
+                with spot.servicers.lock:
+                    state.body = PlanarBody(Pose(*start.pose))
+                if args.goal_out:
+                    save_goal_dir(spot.views_at(goal), args.goal_out)
+                print(f"simulated Spot in {world.name} on 127.0.0.1:{spot.port}: lm-run --robot spot --hostname "
+                      f"127.0.0.1 --port {spot.port} --cert {certs.ca_cert}"
+                      + (f" --goal {args.goal_out}" if args.goal_out else "")
+                      + f" --model BUNDLE (user {state.username!r}, password from BOSDYN_CLIENT_PASSWORD or "
+                        f"'secret'; Ctrl-C stops it)", flush=True)
+                stopping.wait()
+        finally:
+            if temporary is not None:
+                temporary.cleanup()
+        return 0
+
+    return run_reporting_errors("lm-mock-robot --spot", serve, debug=args.debug)
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())

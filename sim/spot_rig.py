@@ -1,0 +1,144 @@
+"""Spot's body-camera rig in the simulator, beside the mock's four ideal cameras (``sim/rig.py``).
+
+Five cameras at Spot's mount positions (frontleft, frontright, left, right, back), 640x480, pinhole,
+described as the Spot SDK reports them: an ImageSource pinhole model (focal length, principal
+point) and a body-to-sensor transform from the frame tree (``drivers.spot_images.PinholeCamera``,
+the optical frame: z forward, x right, y down). The two front cameras look across the nose and
+are rolled by 78 and 102 degrees, the right camera is mounted upside down, as on the robot. The
+numbers are rounded values of the kind a Spot reports, not one robot's calibration: a real robot's
+own calibration is read from its image responses at start-up.
+
+The views are made from the rendered cameras by the driver's own code (``assemble_views``: the
+front view stitched by ``FrontStitcher``, never rendered directly), and the geometry features'
+cameras come from the same calibration (``runtime.spot_rig.spot_view_geometry``), so what the
+simulator trains on is what the robot computes. Greyscale by default, as most Spot units' body
+cameras are; RGB as an option.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from drivers.spot import SpotConfig
+from drivers.spot_images import CAMERA_SOURCES, FRONT_LEFT, FRONT_RIGHT, FrontStitcher, PinholeCamera, assemble_views
+from runtime.geometry import GeometrySpec
+from runtime.spot_rig import spot_view_geometry
+
+#: Rows and columns of every body camera's image, and its focal length (px).
+SPOT_IMAGE_SIZE = (480, 640)
+SPOT_FOCAL_PX = 330.0
+#: The body frame's origin above the floor with the robot standing (m).
+SPOT_BODY_HEIGHT_M = 0.52
+
+
+@dataclass(frozen=True)
+class SpotMount:
+    """One body camera: position in the body frame (m), where its optical axis points (heading
+    and tilt below the horizon, deg) and its roll about that axis (deg)."""
+
+    source: str
+    position: tuple[float, float, float]
+    yaw_deg: float
+    pitch_deg: float
+    roll_deg: float
+
+
+SPOT_MOUNTS = (
+    SpotMount(FRONT_LEFT, (0.42, 0.04, 0.03), -22.0, 20.0, 78.0),
+    SpotMount(FRONT_RIGHT, (0.42, -0.04, 0.03), 22.0, 20.0, 102.0),
+    SpotMount("left_fisheye_image", (-0.10, 0.11, 0.0), 90.0, 15.0, 0.0),
+    SpotMount("right_fisheye_image", (-0.10, -0.11, 0.0), -90.0, 15.0, 180.0),
+    SpotMount("back_fisheye_image", (-0.43, 0.0, 0.03), 180.0, 15.0, 0.0),
+)
+
+
+def body_R_sensor(mount: SpotMount) -> np.ndarray:
+    """The optical frame's axes (columns: x right, y down, z forward) in the body frame."""
+    yaw, pitch, roll = (math.radians(v) for v in (mount.yaw_deg, mount.pitch_deg, mount.roll_deg))
+    forward = np.array([math.cos(pitch) * math.cos(yaw), math.cos(pitch) * math.sin(yaw), -math.sin(pitch)])
+    right = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
+    down = np.cross(forward, right)
+    # Rolled by ``roll`` about the optical axis: the image's right turns towards its down.
+    return np.stack([math.cos(roll) * right + math.sin(roll) * down,
+                     -math.sin(roll) * right + math.cos(roll) * down, forward], axis=1)
+
+
+def spot_calibration(image_size: tuple[int, int] = SPOT_IMAGE_SIZE, focal_px: float = SPOT_FOCAL_PX) -> dict[str, PinholeCamera]:
+    """Each body camera as the simulated Spot reports it (and the renderer places it)."""
+    rows, cols = image_size
+    return {mount.source: PinholeCamera(fx=focal_px, fy=focal_px, cx=cols / 2, cy=rows / 2, rows=rows, cols=cols,
+                                        body_R_sensor=body_R_sensor(mount), body_t_sensor=np.array(mount.position))
+            for mount in SPOT_MOUNTS}
+
+
+def mujoco_quat(rotation: np.ndarray) -> tuple[float, float, float, float]:
+    """MuJoCo orientation (w, x, y, z) of a camera with optical axes ``rotation`` (a MuJoCo camera
+    looks along its -z with y up: the optical frame with y and z flipped)."""
+    return rotation_quat(rotation @ np.diag([1.0, -1.0, -1.0]))
+
+
+def rotation_quat(matrix: np.ndarray) -> tuple[float, float, float, float]:
+    """The unit quaternion (w, x, y, z) of a rotation matrix."""
+    w = math.sqrt(max(0.0, 1 + np.trace(matrix))) / 2
+    x = math.copysign(math.sqrt(max(0.0, 1 + matrix[0, 0] - matrix[1, 1] - matrix[2, 2])) / 2, matrix[2, 1] - matrix[1, 2])
+    y = math.copysign(math.sqrt(max(0.0, 1 - matrix[0, 0] + matrix[1, 1] - matrix[2, 2])) / 2, matrix[0, 2] - matrix[2, 0])
+    z = math.copysign(math.sqrt(max(0.0, 1 - matrix[0, 0] - matrix[1, 1] + matrix[2, 2])) / 2, matrix[1, 0] - matrix[0, 1])
+    return (w, x, y, z)
+
+
+class SpotRig:
+    """The five cameras, their stitcher and the geometry features' description of the four views."""
+
+    def __init__(self, spot: SpotConfig | None = None, greyscale: bool = True,
+                 image_size: tuple[int, int] = SPOT_IMAGE_SIZE, focal_px: float = SPOT_FOCAL_PX,
+                 body_height_m: float = SPOT_BODY_HEIGHT_M) -> None:
+        spot = spot or SpotConfig()
+        self.greyscale = greyscale
+        self.image_size = image_size
+        self.body_height_m = body_height_m
+        self.calibration = spot_calibration(image_size, focal_px)
+        self.stitcher = FrontStitcher(self.calibration[FRONT_LEFT], self.calibration[FRONT_RIGHT], spot.front_size,
+                                      spot.front_fov_deg, spot.front_plane_m)
+        self.spec = GeometrySpec(cameras=spot_view_geometry(self.calibration, spot.front_fov_deg, body_height_m))
+
+    def camera_specs(self):
+        """The body cameras for ``sim.scene.SceneRenderer`` (``extra_cameras``), placed above the floor."""
+        from sim.scene import CameraSpec
+
+        rows = self.image_size[0]
+        fovy = math.degrees(2 * math.atan((rows / 2) / self.calibration[FRONT_LEFT].fy))
+        return tuple(CameraSpec(name, (float(c.body_t_sensor[0]), float(c.body_t_sensor[1]),
+                                       float(c.body_t_sensor[2]) + self.body_height_m),
+                                mujoco_quat(c.body_R_sensor), fovy)
+                     for name, c in self.calibration.items())
+
+    def renderer(self, scene, **kwargs):
+        """A ``SceneRenderer`` of the five body cameras in ``scene``."""
+        from sim.scene import SceneRenderer
+
+        return SceneRenderer(scene, self.image_size, views=CAMERA_SOURCES, extra_cameras=self.camera_specs(), **kwargs)
+
+    def camera_images(self, renderer, x: float, y: float, yaw: float) -> dict[str, np.ndarray]:
+        """The five cameras' images at a pose, as the image service sends them (greyscale: (H, W))."""
+        images = renderer.render(x, y, yaw)
+        if self.greyscale:
+            return {name: greyscale(image) for name, image in images.items()}
+        return images
+
+    def views(self, renderer, x: float, y: float, yaw: float) -> dict[str, np.ndarray]:
+        """The four views at a pose, made as the driver makes them."""
+        return assemble_views(self.camera_images(renderer, x, y, yaw), self.stitcher)
+
+    def target_masks(self, renderer, x: float, y: float, yaw: float) -> dict[str, np.ndarray]:
+        """Each view's boolean target mask (the simulator's segmentation), through the same assembly."""
+        masks = {name: renderer.target_mask(name, x, y, yaw).astype(np.uint8) * 255 for name in CAMERA_SOURCES}
+        return {view: mask > 127 for view, mask in assemble_views(masks, self.stitcher).items()}
+
+
+def greyscale(image: np.ndarray) -> np.ndarray:
+    """An RGB render as a greyscale body camera gives it: one channel, ITU-R BT.601 luma."""
+    weights = np.array([0.299, 0.587, 0.114], dtype=np.float32)
+    return np.clip(image.astype(np.float32) @ weights + 0.5, 0, 255).astype(np.uint8)

@@ -1,0 +1,53 @@
+"""``lm-mock-robot --spot``: a simulated Spot started by one command, driven by ``lm-run --robot spot`` unchanged."""
+
+import os
+import re
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sim.spot_robot import main
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.parametrize("flags, says", [
+    (["--port", "70000"], "argument --port: 70000 is outside [0, 65,535]"),
+    (["--clock-skew", "nan"], "--clock-skew nan must be seconds"),
+    (["--image-size", "big"], "--image-size 'big' is not HEIGHTxWIDTH"),
+    (["--start", "1,2"], "--start '1,2' is not R,A,O"),
+    (["--world", "map9"], "map9"),
+])
+def test_bad_flags_are_one_line_before_anything_serves(capsys, flags, says):
+    try:
+        code = main(flags)
+    except SystemExit as exit_info:  # argparse's own one line
+        code = exit_info.code
+    err = capsys.readouterr().err
+    last = err.strip().splitlines()[-1]  # argparse's usage may stand above its one error line
+    assert code == 2 and says in last and last.startswith("lm-mock-robot --spot: error: ") and "Traceback" not in err, err
+
+
+@pytest.mark.slow
+def test_one_command_starts_it_and_lm_run_drives_it_through_bosdyn_client(tmp_path):
+    env = {**os.environ, "BOSDYN_CLIENT_USERNAME": "user", "BOSDYN_CLIENT_PASSWORD": "secret", "HOME": str(tmp_path)}
+    spot = subprocess.Popen([sys.executable, "-m", "sim.mock_robot", "--spot", "--world", "map5", "--image-size", "240x320",
+                             "--certs", str(tmp_path / "certs"), "--goal-out", str(tmp_path / "goal")],
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        said = spot.stdout.readline()
+        port = re.search(r"--port (\d+)", said)
+        assert port, said + spot.stderr.read() if spot.poll() is not None else said
+        assert sorted(p.name for p in (tmp_path / "goal").iterdir()) == ["back.png", "front.png", "left.png", "right.png"]
+        run = subprocess.run([sys.executable, "-m", "runtime.cli", "--robot", "spot", "--hostname", "127.0.0.1",
+                              "--port", port.group(1), "--cert", str(tmp_path / "certs" / "ca.crt"),
+                              "--goal", str(tmp_path / "goal"), "--model", "builtin:object-centric", "--steps", "8"],
+                             cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+        assert run.returncode == 0, run.stderr[-2000:]
+        assert "lease returned" in run.stderr and "8 steps" in run.stdout
+    finally:
+        spot.send_signal(signal.SIGTERM)
+        assert spot.wait(15) == 0
