@@ -184,6 +184,13 @@ spot:
   front_size: [240, 480]
   front_fov_deg: 120.0
   front_plane_m: 2.0
+  # The body frame's origin above the floor with the robot standing (m): where the geometry
+  # features' camera heights start.
+  body_height_m: 0.52
+  # A geometry bundle whose cameras differ from the robot's own calibration (intrinsics and frame
+  # tree): robot = compute the features with the robot's (and say so); refuse = end the start-up in
+  # one line naming the camera and the difference.
+  calibration: robot
   # Timeout of one RPC (s).
   rpc_timeout_s: 1.0
   # How often the background thread asks for the five body-camera images (Hz; they run at ~15).

@@ -65,6 +65,13 @@ class SpotConfig:
     front_size: Annotated[tuple[int, int], In(ge=16, le=4096, each=True, unit="px")] = (240, 480)
     front_fov_deg: Annotated[float, In(gt=0, lt=180, unit="deg")] = 120.0
     front_plane_m: Annotated[float, In(gt=0, le=100, unit="m")] = 2.0
+    # The body frame's origin above the floor with the robot standing (m): where the geometry
+    # features' camera heights start.
+    body_height_m: Annotated[float, In(gt=0, le=2, unit="m")] = 0.52
+    # A geometry bundle whose cameras differ from the robot's own calibration (the image responses'
+    # intrinsics and the frame tree): "robot" computes the features with the robot's (and says so),
+    # "refuse" ends the start-up in one line naming the camera and the difference.
+    calibration: Annotated[str, In(choices=("robot", "refuse"))] = "robot"
     # Timeout of one RPC (s).
     rpc_timeout_s: Annotated[float, In(gt=0, le=60, unit="s")] = 1.0
     # How often the background thread asks for the five body-camera images (Hz; the cameras run at ~15).

@@ -29,6 +29,8 @@ from configs.loader import build_dataclass, to_dict
 
 #: Bumped whenever the features change meaning or order: a bundle with another version is refused.
 GEOMETRY_VERSION = 1
+#: The camera rigs a geometry specification may describe.
+RIGS = ("mock", "spot")
 
 
 @dataclass(frozen=True)
@@ -66,6 +68,9 @@ class GeometrySpec:
     # Ranges are clipped here (m) and divided by it.
     max_range_m: float = 6.0
     version: int = GEOMETRY_VERSION
+    # Which robot's cameras ``cameras`` describes: the mock's four ideal ones, or Spot's body cameras
+    # (sim/spot_rig.py). The manifest records it; lm-run --robot spot compares the cameras with the robot's.
+    rig: str = "mock"
     _columns_cache: dict = field(default_factory=dict, compare=False, repr=False, init=False)
 
     def __post_init__(self) -> None:
@@ -73,6 +78,8 @@ class GeometrySpec:
             raise ValueError("geometry: columns >= 1, bearing_bins >= 4 and max_range_m > 0")
         if len({c.view for c in self.cameras}) != len(self.cameras):
             raise ValueError("geometry: each view may have one camera only")
+        if self.rig not in RIGS:
+            raise ValueError(f"geometry: rig {self.rig!r} is not one of {', '.join(RIGS)}")
 
     @property
     def views(self) -> tuple[str, ...]:

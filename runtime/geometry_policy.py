@@ -13,6 +13,8 @@ masks, from either, are followed over steps
 
 from __future__ import annotations
 
+import dataclasses
+
 from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
@@ -124,6 +126,16 @@ class GeometryPolicy(BundleRunner):
         if not any_found(self.goal):
             raise UserError("the goal views do not show the target: pick goal views in which it is visible")
         self.restart()
+
+    def use_cameras(self, cameras) -> None:
+        """Compute the features with these cameras (the robot's own calibration, one per view the
+        bundle has) from the next goal on: the feature layout stays the bundle's."""
+        if tuple(c.view for c in cameras) != self.spec.views:
+            raise UserError(f"the robot's cameras {', '.join(c.view for c in cameras)} are not the bundle's "
+                            f"{', '.join(self.spec.views)}")
+        self.spec = dataclasses.replace(self.spec, cameras=tuple(cameras))
+        self.tracker = TargetTracker(self.spec, self.tracker.config)
+        self.goal = None
 
     def restart(self) -> None:
         self.last_features = None

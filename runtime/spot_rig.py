@@ -89,3 +89,31 @@ def spot_view_geometry(calibration: Mapping[str, PinholeCamera], front_fov_deg: 
                for name in SINGLE_SOURCES}
     front = front_view_geometry(calibration[FRONT_LEFT], calibration[FRONT_RIGHT], front_fov_deg, body_height_m)
     return (front, singles["left"], singles["right"], singles["back"])
+
+
+#: How far a robot's camera may be from the bundle's before the features use the robot's own.
+ANGLE_TOLERANCE_DEG = 2.0
+PLACE_TOLERANCE_M = 0.03
+
+
+def camera_differences(bundle: tuple[CameraGeometry, ...], robot: tuple[CameraGeometry, ...]) -> list[str]:
+    """What differs between the bundle's cameras and the robot's beyond the tolerances, one text a
+    camera (e.g. "left: pitch 15.0 deg on the robot, 7.0 in the bundle")."""
+    robot_by_view = {camera.view: camera for camera in robot}
+    out = []
+    for mine in bundle:
+        theirs = robot_by_view.get(mine.view)
+        if theirs is None:
+            out.append(f"{mine.view}: no such camera on the robot")
+            continue
+        parts = []
+        for name, unit, tolerance in (("yaw_deg", "deg", ANGLE_TOLERANCE_DEG), ("hfov_deg", "deg", ANGLE_TOLERANCE_DEG),
+                                      ("pitch_deg", "deg", ANGLE_TOLERANCE_DEG), ("height_m", "m", PLACE_TOLERANCE_M),
+                                      ("x_m", "m", PLACE_TOLERANCE_M), ("y_m", "m", PLACE_TOLERANCE_M)):
+            a, b = getattr(theirs, name), getattr(mine, name)
+            gap = abs(math.remainder(a - b, 360.0)) if name == "yaw_deg" else abs(a - b)
+            if gap > tolerance:
+                parts.append(f"{name.rsplit('_', 1)[0]} {a:.2f} {unit} on the robot, {b:.2f} in the bundle")
+        if parts:
+            out.append(f"{mine.view}: " + ", ".join(parts))
+    return out

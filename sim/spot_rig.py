@@ -30,8 +30,6 @@ from runtime.spot_rig import spot_view_geometry
 #: Rows and columns of every body camera's image, and its focal length (px).
 SPOT_IMAGE_SIZE = (480, 640)
 SPOT_FOCAL_PX = 330.0
-#: The body frame's origin above the floor with the robot standing (m).
-SPOT_BODY_HEIGHT_M = 0.52
 
 
 @dataclass(frozen=True)
@@ -93,16 +91,17 @@ class SpotRig:
     """The five cameras, their stitcher and the geometry features' description of the four views."""
 
     def __init__(self, spot: SpotConfig | None = None, greyscale: bool = True,
-                 image_size: tuple[int, int] = SPOT_IMAGE_SIZE, focal_px: float = SPOT_FOCAL_PX,
-                 body_height_m: float = SPOT_BODY_HEIGHT_M) -> None:
+                 image_size: tuple[int, int] = SPOT_IMAGE_SIZE, focal_px: float = SPOT_FOCAL_PX) -> None:
+        """``spot``: the driver's settings (the stitched front view's size and width, the body's
+        height above the floor), so that the rig makes the views and features the driver does."""
         spot = spot or SpotConfig()
         self.greyscale = greyscale
         self.image_size = image_size
-        self.body_height_m = body_height_m
+        body_height_m = self.body_height_m = spot.body_height_m
         self.calibration = spot_calibration(image_size, focal_px)
         self.stitcher = FrontStitcher(self.calibration[FRONT_LEFT], self.calibration[FRONT_RIGHT], spot.front_size,
                                       spot.front_fov_deg, spot.front_plane_m)
-        self.spec = GeometrySpec(cameras=spot_view_geometry(self.calibration, spot.front_fov_deg, body_height_m))
+        self.spec = GeometrySpec(cameras=spot_view_geometry(self.calibration, spot.front_fov_deg, body_height_m), rig="spot")
 
     def camera_specs(self):
         """The body cameras for ``sim.scene.SceneRenderer`` (``extra_cameras``), placed above the floor."""

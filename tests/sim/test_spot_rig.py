@@ -11,7 +11,10 @@ import pytest
 from drivers.spot_images import FRONT_LEFT, FRONT_RIGHT, SINGLE_SOURCES
 from runtime.geometry import geometry_features
 from runtime.spot_rig import spot_view_geometry
-from sim.spot_rig import SPOT_BODY_HEIGHT_M, SPOT_MOUNTS, SpotRig, body_R_sensor, spot_calibration
+from drivers.spot import SpotConfig
+from sim.spot_rig import SPOT_MOUNTS, SpotRig, body_R_sensor, spot_calibration
+
+SPOT_BODY_HEIGHT_M = SpotConfig().body_height_m
 
 SCENE = """<mujoco>
   <visual><headlight ambient="0.6 0.6 0.6"/></visual>

@@ -48,6 +48,8 @@ def test_one_command_starts_it_and_lm_run_drives_it_through_bosdyn_client(tmp_pa
                              cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
         assert run.returncode == 0, run.stderr[-2000:]
         assert "lease returned" in run.stderr and "8 steps" in run.stdout
+        # the shipped bundle was trained on the mock's cameras: its features use the robot's own calibration
+        assert "the features use the robot's own camera calibration, which differs from the bundle's mock rig" in run.stderr
     finally:
         spot.send_signal(signal.SIGTERM)
         assert spot.wait(15) == 0
