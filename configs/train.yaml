@@ -49,8 +49,13 @@ recipe:
   # The head's MLP: units per hidden layer and Linear layers (the thesis: 1024 and 5).
   hidden_dim: 1024
   decoder_layers: 5
-  # Size (height, width) of the rendered masks, and worker processes.
+  # Size (height, width) of the rendered masks (the mock rig's cameras), and worker processes.
   image_size: [224, 224]
+  # The cameras the head learns from: mock (the mock's four) or spot (Spot's five body cameras made
+  # into four views as the driver makes them; lm-train --rig spot), and each Spot camera's image
+  # size there (a real Spot's are 480 x 640; the features do not depend on it).
+  rig: mock
+  spot_image_size: [240, 320]
   workers: 2
   seed: 0
 

@@ -14,7 +14,9 @@
    relaxed, then strict success over both is written.
 
 Masks are followed over steps (``runtime.target_track``, the ``tracking:`` settings of
-configs/runtime.yaml) exactly as ``GeometryPolicy`` does on the robot.
+configs/runtime.yaml) exactly as ``GeometryPolicy`` does on the robot. With ``rig: spot``
+(``lm-train --rig spot``) every mask comes from Spot's five body cameras, made into the four views
+by the driver's own code (``sim/spot_rig.py``), and the checkpoint's geometry records that rig.
 
 MAPs 2-5 are never touched: not for collection, statistics or selection.
 """
@@ -66,7 +68,7 @@ def _init_worker(sim_config, recipe: RecipeConfig, spec, policy_bytes: bytes | N
     import torch
 
     torch.set_num_threads(1)
-    _WORKER.update(config=sim_config, recipe=recipe, spec=spec, renderers={}, policy=None)
+    _WORKER.update(config=sim_config, recipe=recipe, spec=spec, renderers={}, policy=None, rig=recipe_rig(recipe))
     if policy_bytes is not None:
         from policy.checkpoint import load_checkpoint
 
@@ -76,10 +78,34 @@ def _init_worker(sim_config, recipe: RecipeConfig, spec, policy_bytes: bytes | N
             _WORKER["policy"] = load_checkpoint(path)[0]
 
 
+def recipe_rig(recipe: RecipeConfig):
+    """Spot's rig (``sim.spot_rig.SpotRig``) at the recipe's camera size, or None for the mock's."""
+    if recipe.rig != "spot":
+        return None
+    from sim.spot_rig import SPOT_FOCAL_PX, SPOT_IMAGE_SIZE, SpotRig
+
+    rows, cols = recipe.spot_image_size
+    return SpotRig(image_size=(rows, cols), focal_px=SPOT_FOCAL_PX * cols / SPOT_IMAGE_SIZE[1])
+
+
+def recipe_spec(recipe: RecipeConfig):
+    """The geometry features' cameras the head learns from: the mock's or Spot's rig."""
+    from sim.rig import mock_geometry_spec
+
+    rig = recipe_rig(recipe)
+    return rig.spec if rig is not None else mock_geometry_spec()
+
+
 def _renderer(kind: str):
     """(renderer, world) for ``map1`` or ``random`` episodes, one per worker process."""
-    size = tuple(_WORKER["recipe"].image_size)
+    size, rig = tuple(_WORKER["recipe"].image_size), _WORKER["rig"]
     if kind != "map1":
+        if rig is not None:
+            if "random" not in _WORKER["renderers"]:
+                from sim.procedural import scene_path
+
+                _WORKER["renderers"]["random"] = (rig.renderer(scene_path()), None)
+            return _WORKER["renderers"]["random"]
         from sim.procedural import procedural_renderer
 
         return procedural_renderer(size), None
@@ -88,7 +114,9 @@ def _renderer(kind: str):
         from sim.world import load_world
 
         world = load_world("map1")
-        _WORKER["renderers"][kind] = (SceneRenderer(world.scene, size, target_body=world.target_body), world)
+        renderer = (rig.renderer(world.scene, target_body=world.target_body) if rig is not None
+                    else SceneRenderer(world.scene, size, target_body=world.target_body))
+        _WORKER["renderers"][kind] = (renderer, world)
     return _WORKER["renderers"][kind]
 
 
@@ -131,7 +159,9 @@ def run_episode(task: tuple) -> dict:
     acting = mode.startswith("policy")
 
     def masks_at(pose, goal_views: bool = False) -> dict:
-        masks = {view: renderer.target_mask(view, *pose) for view in spec.views}
+        rig = _WORKER["rig"]
+        masks = (rig.target_masks(renderer, *pose) if rig is not None
+                 else {view: renderer.target_mask(view, *pose) for view in spec.views})
         if noise:  # as lm-eval --mask-noise: the goal views' masks are never dropped
             masks = noisy_masks(masks, replace(config.mask_noise, drop_view_p=0.0) if goal_views else config.mask_noise, rng)
         return {v: m if m.any() else None for v, m in masks.items()}
@@ -248,12 +278,10 @@ def object_centric(out: Path, recipe: RecipeConfig, sim_config, say: Callable[[s
     from policy.checkpoint import save_checkpoint
     from policy.config import PolicyConfig
     from policy.model import build_policy
-    from sim.rig import mock_geometry_spec
-
     began = time.monotonic()
     torch.manual_seed(recipe.seed)
     rng = np.random.default_rng(recipe.seed)
-    spec = mock_geometry_spec()
+    spec = recipe_spec(recipe)
     config = PolicyConfig(encoder="geometry", geometry=spec, views=spec.views, image_size=tuple(recipe.image_size),
                           hidden_dim=recipe.hidden_dim, decoder_layers=recipe.decoder_layers)
     model = build_policy(config)

@@ -40,8 +40,14 @@ class RecipeConfig:
     # The head's MLP: units per hidden layer and Linear layers (the thesis: 1024 and 5).
     hidden_dim: Annotated[int, In(ge=1, le=65_536)] = 1024
     decoder_layers: Annotated[int, In(ge=1, le=64)] = 5
-    # Size (height, width) of the rendered masks.
+    # Size (height, width) of the rendered masks (the mock rig's cameras).
     image_size: Annotated[tuple[int, int], In(ge=16, le=4096, each=True, unit="px")] = (224, 224)
+    # The cameras the head learns from: the mock's four (mock) or Spot's five body cameras made
+    # into four views as the driver makes them (spot, sim/spot_rig.py; lm-train --rig spot), and
+    # the size of each Spot camera's image there (a real Spot's are 480 x 640; the features do
+    # not depend on it, so the recipe renders smaller).
+    rig: Annotated[str, In(choices=("mock", "spot"))] = "mock"
+    spot_image_size: Annotated[tuple[int, int], In(ge=16, le=4096, each=True, unit="px")] = (240, 320)
     # Worker processes for collection and rollouts.
     workers: Annotated[int, In(ge=1, le=256)] = 2
     seed: Annotated[int, In(ge=0, le=2**32 - 1)] = 0

@@ -19,6 +19,8 @@ from training.settings import TrainConfig
 
 SHIPPED = shipped_bundle()
 MANIFEST = json.loads((SHIPPED / MANIFEST_NAME).read_text())
+#: Recipe settings added after the shipped bundle was made, at the values that keep its recipe.
+SETTINGS_SINCE = {"rig": "mock", "spot_image_size": [240, 320]}
 #: The issue's ceiling on the shipped bundle's size.
 MAX_BYTES = 5_000_000
 
@@ -82,8 +84,10 @@ def test_the_recorded_recipe_is_todays_recipe_with_its_overrides():
     """A change to the recipe's settings (configs/train.yaml) makes the shipped bundle stale: remake it
     (docs/shipped-bundle.md) in the same change."""
     recipe = MANIFEST["source"]["recipe"]
-    today = load_config(TrainConfig, default_config_path("train"), None, recipe_overrides(recipe["command"]))
-    assert to_dict(today.recipe) == recipe["settings"]
+    today = to_dict(load_config(TrainConfig, default_config_path("train"), None, recipe_overrides(recipe["command"])).recipe)
+    assert {key: today[key] for key in recipe["settings"]} == recipe["settings"]
+    # Settings added since, each at the value that does what the recipe did before it existed.
+    assert {key: value for key, value in today.items() if key not in recipe["settings"]} == SETTINGS_SINCE
 
 
 def test_the_recorded_commit_is_in_this_repositorys_history():

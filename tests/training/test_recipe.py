@@ -33,3 +33,21 @@ def test_the_recipe_takes_no_data_arguments(tmp_path, capsys):
     assert main(["data", "--recipe", "object-centric", "-o", str(tmp_path / "x.pt")]) == 2
     err = capsys.readouterr().err
     assert "drop the DATA" in err and "Traceback" not in err
+
+
+def test_the_recipe_on_spots_rig_learns_from_views_made_as_the_driver_makes_them(tmp_path, capsys):
+    out = tmp_path / "spot.pt"
+    tiny = [o for o in TINY if not o.startswith("recipe.dagger_rounds")] + ["recipe.dagger_rounds=0",
+                                                                          "recipe.spot_image_size=[96, 128]"]
+    assert main(["--recipe", "object-centric", "--rig", "spot", "-o", str(out), *[f"--set={o}" for o in tiny]]) == 0
+    _, config = load_checkpoint(out)
+    assert config.geometry.rig == "spot" and config.geometry.views == ("front", "left", "right", "back")
+    front = config.geometry.camera("front")
+    assert (front.yaw_deg, front.pitch_deg, front.hfov_deg) == (0.0, 0.0, 120.0)  # the stitcher's virtual camera
+    result = json.loads(out.with_suffix(".json").read_text())
+    assert result["settings"]["rig"] == "spot" and result["history"][0]["samples"] > 100
+
+
+def test_rig_is_a_flag_of_the_object_centric_recipe_only(tmp_path, capsys):
+    assert main(["--recipe", "segmenter", "--rig", "spot", "-o", str(tmp_path / "s.pt")]) == 2
+    assert "--rig chooses the cameras of --recipe object-centric" in capsys.readouterr().err
