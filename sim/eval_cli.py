@@ -2,6 +2,7 @@
 
     lm-eval --world map2 --model BUNDLE [--episodes N] [--out DIR]
     lm-eval --world map2 --expert            # checks the harness: must score 100% relaxed
+    lm-eval --robot spot --world map5 --model BUNDLE   # through the Spot driver and a simulated Spot
 """
 
 from __future__ import annotations
@@ -32,6 +33,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", metavar="DIR", help="report.json, trajectories.png, com.png (default eval/<world>-<model>)")
     parser.add_argument("--mask-noise", action="store_true",
                         help="with oracle masks: the mock publishes imperfect ones (mask_noise: in configs/sim.yaml)")
+    parser.add_argument("--robot", choices=["mock", "spot"], default="mock",
+                        help="mock: lm-mock-robot over Zenoh; spot: the Spot driver over bosdyn-client against a "
+                             "simulated Spot with Spot's body cameras (sim/spot_eval.py)")
+    parser.add_argument("--rgb", action="store_true", help="--robot spot: colour body cameras (default greyscale, "
+                                                          "as on most Spot units)")
+    parser.add_argument("--spot-image-size", default="480x640",
+                        help="--robot spot: HEIGHTxWIDTH of each body camera (default 480x640, a real Spot's)")
     parser.add_argument("--workers", type=int_in(1, 64), default=1,
                         help="evaluate in this many processes, each with its own mock robot (default 1)")
     parser.add_argument("--config", metavar="FILE", help="YAML file layered over configs/runtime.yaml and sim.yaml")
@@ -51,24 +59,31 @@ def eval_config(args: argparse.Namespace):
 
 
 def evaluate_share(args: argparse.Namespace, config, world, worker: int = 0, workers: int = 1) -> dict:
-    """Evaluate every ``workers``-th start from the ``worker``-th on one mock robot of its own."""
-    from drivers.factory import make_driver
-    from runtime.cli import load_policy, startup_check
-    from runtime.report import fallback_counts
-    from sim.evaluate import SimLink, run_episode
-    from sim.expert import ExpertPolicy
-    from sim.world import spread
+    """Evaluate every ``workers``-th start from the ``worker``-th on a robot of its own (a mock, or a
+    simulated Spot driven through the Spot driver)."""
+    from runtime.cli import load_policy
 
     prefix = f"[worker {worker + 1}/{workers}] " if workers > 1 else ""
     say = (lambda text: None) if args.quiet else (lambda text: print(f"lm-eval: {prefix}{text}", file=sys.stderr))
-    model_name = "expert" if args.expert else str(Path(args.model))
     policy = None if args.expert else load_policy(args, config, say)[1]
     oracle = policy is not None and policy.oracle
     if args.mask_noise and not oracle:
         raise UserError("--mask-noise perturbs the oracle masks: evaluate a bundle with --set grounding.source=oracle")
+    if args.robot == "spot":
+        if oracle:
+            raise UserError("--robot spot has no simulator masks: evaluate a bundle with its own segmenter "
+                            "(grounding.source=auto or segmenter)")
+        return _spot_share(args, config, world, policy, worker, workers, say)
+    return _mock_share(args, config, world, policy, worker, workers, say)
+
+
+def _mock_share(args, config, world, policy, worker, workers, say) -> dict:
+    from drivers.factory import make_driver
+    from sim.evaluate import SimLink
+
+    oracle = policy is not None and policy.oracle
     robot = f"lastmeter/eval-{os.getpid()}"
     config = dataclasses.replace(config, zenoh=dataclasses.replace(config.zenoh, robot=robot))
-    records, rate_check = [], None
     mock_args = ("--mask-noise", f"--set=mask_noise.seed={config.mask_noise.seed + worker}") if args.mask_noise else ()
     driver = make_driver("mock", config, policy.streams if policy is not None else VIEWS, world=str(world.path),
                          target_masks=oracle, mock_args=mock_args)
@@ -80,33 +95,81 @@ def evaluate_share(args: argparse.Namespace, config, world, worker: int = 0, wor
             raise UserError(str(exc)) from None
         link = SimLink(driver.endpoint, robot)
         info = link.info()
-        goal = tuple(info["goal_pose"])
-        if policy is None:
-            policy = ExpertPolicy(goal, link.pose, config.expert)
-        def set_goal() -> None:
-            policy.set_goal({v: f.image for v, f in driver.goal_frames().frames.items()}, world.prompt)
 
-        set_goal()
-        if not args.expert:  # a bundle too slow for the rate would only collect too_many_misses
-            rate_check, _ = startup_check(policy, driver, config, say)  # an evaluation keeps its rate
-            policy.reset_counts()
-        starts = spread(world.starts(goal, args.grid), args.episodes)
-        mine = list(range(worker, len(starts), workers))
-        say(f"{world.name}: {len(mine)} of {len(starts)} starts, goal {tuple(round(v, 2) for v in goal)}, model {model_name}")
-        for done, index in enumerate(mine, 1):
-            start = starts[index]
-            if args.mask_noise and done > 1:
-                set_goal()  # the goal's masks get their own noise each episode, as its views would from a segmenter
-            record = run_episode(policy, driver, link, config, start, goal)
-            records.append((index, record))
-            ok = sum(r.score.relaxed for _, r in records)
-            say(f"[{done}/{len(mine)}] {start.label}: {record.outcome}, T {record.score.translation_m * 100:.1f} cm, "
-                f"R {record.score.rotation_deg:+.1f} deg, {record.steps} steps; relaxed {ok}/{done}")
+        def goal_views() -> dict:
+            return {v: f.image for v, f in driver.goal_frames().frames.items()}
+
+        return _episodes(args, config, world, policy, driver, link, tuple(info["goal_pose"]), goal_views, info,
+                         worker, workers, say)
     finally:
         driver.stop()
         driver.close()
         if link is not None:
             link.close()
+
+
+def _spot_share(args, config, world, policy, worker, workers, say) -> dict:
+    from configs.loader import parse_image_size
+    from drivers.factory import make_driver
+    from runtime.bundles import bundle_kind
+    from runtime.cli import apply_robot_calibration
+    from sim.spot_eval import SpotSimLink, simulated_spot
+
+    size = parse_image_size(args.spot_image_size, "--spot-image-size")
+    with simulated_spot(world, config, args.rgb, size) as (config, spot, goal):
+        credentials = (spot.state.username, spot.state.password)
+        driver = make_driver("spot", config, policy.streams if policy is not None else VIEWS,
+                             credentials=lambda: credentials, say=say, loop_period_s=config.loop.period_s)
+        link = SpotSimLink(spot, goal)
+        try:
+            try:
+                driver.connect()
+            except DriverError as exc:
+                raise UserError(f"the simulated Spot: {exc}") from None
+            if not driver.wait_for_frames(config.connect_timeout_s):
+                raise UserError("the simulated Spot sent no frames from every camera")
+            if policy is not None and bundle_kind(policy.manifest) == "geometry":
+                apply_robot_calibration(policy, driver, config, say)
+            info = link.info() | {"target_pose": list(spot.on_render_thread(spot.renderer.body_pose, world.target_body))}
+            return _episodes(args, config, world, policy, driver, link, goal, link.goal_views, info, worker, workers, say)
+        finally:
+            driver.stop()
+            driver.close()
+
+
+def _episodes(args, config, world, policy, driver, link, goal, goal_views, info, worker, workers, say) -> dict:
+    """This share's episodes on a connected robot: the goal set, the start-up check, then each start."""
+    from runtime.cli import startup_check
+    from runtime.report import fallback_counts
+    from sim.evaluate import run_episode
+    from sim.expert import ExpertPolicy
+    from sim.world import spread
+
+    model_name = "expert" if args.expert else str(Path(args.model))
+    records, rate_check = [], None
+    if policy is None:
+        policy = ExpertPolicy(goal, link.pose, config.expert)
+
+    def set_goal() -> None:
+        policy.set_goal(goal_views(), world.prompt)
+
+    set_goal()
+    if not args.expert:  # a bundle too slow for the rate would only collect too_many_misses
+        rate_check, _ = startup_check(policy, driver, config, say)  # an evaluation keeps its rate
+        policy.reset_counts()
+    starts = spread(world.starts(goal, args.grid), args.episodes)
+    mine = list(range(worker, len(starts), workers))
+    say(f"{world.name}: {len(mine)} of {len(starts)} starts, goal {tuple(round(v, 2) for v in goal)}, model {model_name}"
+        + (" (through the Spot driver)" if args.robot == "spot" else ""))
+    for done, index in enumerate(mine, 1):
+        start = starts[index]
+        if args.mask_noise and done > 1:
+            set_goal()  # the goal's masks get their own noise each episode, as its views would from a segmenter
+        record = run_episode(policy, driver, link, config, start, goal)
+        records.append((index, record))
+        ok = sum(r.score.relaxed for _, r in records)
+        say(f"[{done}/{len(mine)}] {start.label}: {record.outcome}, T {record.score.translation_m * 100:.1f} cm, "
+            f"R {record.score.rotation_deg:+.1f} deg, {record.steps} steps; relaxed {ok}/{done}")
     return {"records": records, "info": info, "goal": goal, "rate_hz": config.loop.rate_hz,
             "precision": None if args.expert else policy.manifest.precision,
             "startup_check": rate_check.to_dict() if rate_check else None,
@@ -134,6 +197,12 @@ def run(args: argparse.Namespace) -> int:
 
     started = time.monotonic()
     config = eval_config(args)  # every setting checked once, here, before any worker or mock
+    if args.robot != "spot" and (args.rgb or args.spot_image_size != "480x640"):
+        raise UserError("--rgb and --spot-image-size choose the simulated Spot's cameras: use them with --robot spot")
+    if args.robot == "spot":
+        from configs.loader import parse_image_size
+
+        parse_image_size(args.spot_image_size, "--spot-image-size")
     world = load_world(args.world)
     model_name = "expert" if args.expert else str(Path(args.model))
     out_dir = Path(args.out) if args.out else Path("eval") / f"{world.path.stem}-{Path(model_name).name}"
@@ -151,7 +220,8 @@ def run(args: argparse.Namespace) -> int:
         "target_pose": head["info"]["target_pose"], "world_file": str(world.path), "rate_hz": head["rate_hz"],
         "wall_time_s": time.monotonic() - started, "precision": head["precision"],
         "startup_check": head["startup_check"], "fallback": merged_fallback(parts), "workers": args.workers,
-        "mask_noise": args.mask_noise})
+        "mask_noise": args.mask_noise, "robot": args.robot, "spot_cameras": (
+            ("rgb" if args.rgb else "greyscale") + f" {args.spot_image_size}" if args.robot == "spot" else None)})
     if report.get("fallback"):
         print(f"lm-eval: int8 near ties stepped in fp32: {report['fallback']['fallback_steps']} of "
               f"{report['fallback']['steps']} steps", file=sys.stderr)

@@ -53,3 +53,37 @@ def test_one_command_starts_it_and_lm_run_drives_it_through_bosdyn_client(tmp_pa
     finally:
         spot.send_signal(signal.SIGTERM)
         assert spot.wait(15) == 0
+
+
+@pytest.mark.slow
+def test_lm_eval_through_the_spot_driver_scores_the_expert_as_the_harness_check(tmp_path, capsys):
+    from sim.eval_cli import main as lm_eval
+
+    assert lm_eval(["--robot", "spot", "--world", "map5", "--expert", "--episodes", "2", "--spot-image-size", "240x320",
+                    "--out", str(tmp_path / "eval"), "-q"]) == 0
+    import json
+
+    report = json.loads((tmp_path / "eval" / "report.json").read_text())
+    assert report["robot"] == "spot" and report["spot_cameras"] == "greyscale 240x320"
+    assert report["summary"]["episodes"] == 2 and report["summary"]["relaxed_pct"] == 100.0
+
+
+@pytest.mark.parametrize("flags, says", [
+    (["--rgb"], "--rgb and --spot-image-size choose the simulated Spot's cameras: use them with --robot spot"),
+    (["--robot", "spot", "--spot-image-size", "huge"], "--spot-image-size 'huge' is not HEIGHTxWIDTH"),
+])
+def test_lm_evals_spot_flags_are_checked_before_anything_starts(capsys, tmp_path, flags, says):
+    from sim.eval_cli import main as lm_eval
+
+    assert lm_eval(["--world", "map5", "--expert", "--out", str(tmp_path / "e"), *flags]) == 2
+    err = capsys.readouterr().err
+    assert says in err and "Traceback" not in err and not (tmp_path / "e").exists()
+
+
+def test_lm_eval_through_spot_refuses_the_simulators_masks(capsys, tmp_path):
+    from sim.eval_cli import main as lm_eval
+
+    assert lm_eval(["--robot", "spot", "--world", "map5", "--model", "builtin:object-centric", "--set",
+                    "grounding.source=oracle", "--out", str(tmp_path / "e"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "--robot spot has no simulator masks" in err and "Traceback" not in err
