@@ -91,6 +91,8 @@ class SpotState:
     stale_images_s: float = 0.0
     # A robot that stops answering: command and image RPCs hang this long (s) before they answer.
     silent_s: float = 0.0
+    # An image service that answers this long (s) after it captured the images.
+    image_delay_s: float = 0.0
     commands: list[RecordedCommand] = field(default_factory=list)
     body: PlanarBody = field(default_factory=lambda: PlanarBody(Pose(-0.6, 0.3, 0.4)))
 
@@ -430,6 +432,8 @@ class _Servicers(auth_service_pb2_grpc.AuthServiceServicer, directory_service_pb
             pose = self.state.body.pose
             captured = self.state.robot_now() - self.state.stale_images_s
             views = self.render(pose.x, pose.y, pose.yaw)
+        if self.state.image_delay_s:
+            time.sleep(self.state.image_delay_s)
         rows, cols = self.state.image_size
         for image_request, rgb in zip(request.image_requests, wants_rgb):
             name = image_request.image_source_name
@@ -495,6 +499,27 @@ def _set_body_to_sensor(snapshot, name: str, camera: PinholeCamera) -> None:
     edge.parent_tform_child.position.CopyFrom(geometry_pb2.Vec3(x=float(position[0]), y=float(position[1]), z=float(position[2])))
     edge.parent_tform_child.rotation.CopyFrom(geometry_pb2.Quaternion(w=w, x=x, y=y, z=z))
     snapshot.child_to_parent_edge_map["body"].parent_frame_name = ""
+
+
+#: The faults ``SimulatedSpot.inject`` takes, with their default seconds (None: no argument).
+FAULTS = {"image_slow": 0.3, "image_error": None, "clock_jump": 2.0, "rpc_timeout": 3.0, "lease_taken": None,
+          "estop": None, "power_off": None, "clear": None}
+
+
+def parse_spot_fault(spec: str) -> tuple[str, float | None]:
+    """``kind[:seconds]`` -> (kind, seconds or the kind's default); ValueError naming what is wrong."""
+    kind, _, arg = spec.partition(":")
+    if kind not in FAULTS:
+        raise ValueError(f"unknown fault {spec[:60]!r}: one of {', '.join(FAULTS)}")
+    if arg and FAULTS[kind] is None:
+        raise ValueError(f"fault {kind} takes no argument")
+    try:
+        value = float(arg) if arg else FAULTS[kind]
+    except ValueError:
+        raise ValueError(f"fault {spec[:60]!r}: {arg[:20]!r} is not a number of seconds") from None
+    if value is not None and not (math.isfinite(value) and abs(value) <= 3600):
+        raise ValueError(f"fault {spec[:60]!r}: seconds must be finite, at most 3600")
+    return kind, value
 
 
 class SimulatedSpot:
@@ -566,6 +591,30 @@ class SimulatedSpot:
         self._render_pool.submit(self.renderer.close).result()
         self._render_pool.shutdown()
 
+    def inject(self, spec: str) -> None:
+        """A fault on the robot, as ``kind[:arg]`` (``FAULTS``): what a real Spot can do to a run."""
+        kind, value = parse_spot_fault(spec)
+        state = self.state
+        with self.servicers.lock:
+            if kind == "image_slow":
+                state.image_delay_s = value
+            elif kind == "image_error":
+                state.image_error = True
+            elif kind == "clock_jump":
+                state.clock_skew_s += value
+            elif kind == "rpc_timeout":
+                state.silent_s = value
+            elif kind == "lease_taken":
+                state.lease_holder, state.lease_sequence = "tablet", state.lease_sequence + 1
+            elif kind == "estop":
+                state.estop_cut, state.powered = True, False
+                state.body.stop()
+            elif kind == "power_off":
+                state.powered = False
+                state.body.stop()
+            elif kind == "clear":
+                state.image_delay_s, state.image_error, state.silent_s = 0.0, False, 0.0
+
     @property
     def estop_cut(self) -> bool:
         self.servicers._estop_tick()
@@ -588,6 +637,8 @@ def build_parser():
     parser.add_argument("--image-size", default="480x640", help="HEIGHTxWIDTH of each body camera (default 480x640)")
     parser.add_argument("--greyscale-only", action="store_true", help="cameras without RGB, as on most Spot units")
     parser.add_argument("--clock-skew", type=float, default=3.25, help="seconds the robot's clock runs ahead of ours")
+    parser.add_argument("--fault", action="append", default=[], metavar="KIND[:S][@T]",
+                        help=f"inject a fault T seconds after start (one of {', '.join(FAULTS)}), e.g. image_slow:0.3@5")
     return parser
 
 
@@ -601,6 +652,7 @@ def main(argv: list[str] | None = None) -> int:
     from configs.errors import add_debug_flag, run_reporting_errors
     from configs.loader import check_output_dir, parse_image_size, parse_triple
     from sim.mock_episodes import start_list
+    from sim.mock_robot import parse_fault
     from sim.settings import load_sim_config
     from sim.spot_certs import make_certs
     from sim.world import load_world
@@ -622,6 +674,12 @@ def main(argv: list[str] | None = None) -> int:
         for path, flag in ((args.certs, "--certs"), (args.goal_out, "--goal-out")):
             if path:
                 check_output_dir(path, flag)
+        try:
+            faults = [parse_fault(text) for text in args.fault]
+            for _, spec in faults:
+                parse_spot_fault(spec)
+        except ValueError as exc:
+            raise UserError(f"--fault: {exc}") from None
         world = load_world(args.world or mock.world)
         size = parse_image_size(args.image_size)
         temporary = None if args.certs else tempfile.TemporaryDirectory(prefix="lastmeter-spot-")
@@ -646,6 +704,10 @@ def main(argv: list[str] | None = None) -> int:
                       + (f" --goal {args.goal_out}" if args.goal_out else "")
                       + f" --model BUNDLE (user {state.username!r}, password from BOSDYN_CLIENT_PASSWORD or "
                         f"'secret'; Ctrl-C stops it)", flush=True)
+                for at, spec in faults:
+                    timer = threading.Timer(at, spot.inject, (spec,))
+                    timer.daemon = True
+                    timer.start()
                 stopping.wait()
         finally:
             if temporary is not None:

@@ -209,7 +209,8 @@ def go_silent(spot):
     (press_estop, "robot_command failed"),
     (revoke_lease, "robot_command failed"),
     (go_silent, "TimedOutError"),
-], ids=["estop-pressed", "lease-revoked", "robot-silent"])
+    (lambda spot: spot.inject("power_off"), "NotPoweredOnError"),
+], ids=["estop-pressed", "lease-revoked", "robot-silent", "power-lost"])
 def test_a_fault_mid_run_ends_it_with_a_one_line_reason_and_a_written_report(fake_spot, certs, tiny_bundle, tmp_path, fault, says):
     import json
 
@@ -236,3 +237,35 @@ def test_a_fault_mid_run_ends_it_with_a_one_line_reason_and_a_written_report(fak
     assert data["reason"] in out  # the report printed names why it ended
     # nothing moved the robot after the fault
     assert not any(c.kind == "velocity" and c.accepted for c in fake_spot.state.commands[faulted + 1:])
+
+
+@pytest.mark.parametrize("fault", ["image_slow:0.6", "clock_jump:-10", "clock_jump:2"],
+                         ids=["images-late", "clock-jumps-back", "clock-jumps-ahead"])
+def test_frames_from_a_wrong_clock_or_too_late_hold_the_robot(fake_spot, certs, tiny_bundle, tmp_path, fault):
+    """Images 0.6 s late, or stamped by a robot clock that jumped (10 s back: stale; 2 s ahead: from
+    the future, until time sync catches up, and then commands whose end time has passed): the robot
+    is held, or the run ends; no velocity command is accepted once the fault has reached the loop."""
+    import json
+
+    from runtime.goal import save_goal_dir
+    import numpy as np
+
+    save_goal_dir({v: np.zeros((64, 64, 3), np.uint8) for v in ("front", "left", "right", "back")}, tmp_path / "goal")
+    report = tmp_path / "report.json"
+    process = lm_run_spot(fake_spot, certs, "--goal", tmp_path / "goal", "--model", tiny_bundle, "--steps", 40,
+                          "--report", report)
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline and not any(c.kind == "velocity" for c in fake_spot.state.commands):
+            time.sleep(0.05)
+        fake_spot.inject(fault)
+        time.sleep(1.0)  # frames already on their way may still be fresh
+        settled = len(fake_spot.state.commands)
+        out, err = process.communicate(timeout=90)
+    finally:
+        process.kill()
+    data = json.loads(report.read_text())
+    held = sum(data["safety_stops"].get(k, 0) for k in ("frame_stale", "frame_invalid"))
+    assert "Traceback" not in err and (held > 0 or data["outcome"] == "aborted"), (data, err[-1500:])
+    assert not any(c.kind == "velocity" and c.accepted for c in fake_spot.state.commands[settled:])
+
