@@ -73,6 +73,11 @@ segmenter:
   holdout_worlds: 40
   # Size (height, width) of the renders and of the exported graph's input.
   image_size: [224, 224]
+  # The cameras it learns from: mock, or spot (Spot's greyscale body cameras made into views by the
+  # driver's stitching; lm-train --recipe segmenter --rig spot), and each camera's image size there;
+  # the views are resized to image_size, as the runtime resizes them.
+  rig: mock
+  spot_image_size: [240, 320]
   # Channels of the network's five levels (policy/segmenter.py).
   widths: [8, 24, 48, 96, 160]
   # Epochs, views per step, AdamW's peak rate (one-cycle schedule), square training crop (px).

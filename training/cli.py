@@ -42,8 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="--recipe segmenter: start from this segmenter and fine-tune it on DATA (recorded "
                              "episodes with target masks) instead of renders")
     parser.add_argument("--rig", choices=["mock", "spot"],
-                        help="--recipe object-centric: the cameras the head learns from (recipe.rig; default mock): "
-                             "spot = Spot's body cameras, made into views as the driver makes them")
+                        help="--recipe: the cameras it learns from (recipe.rig, segmenter.rig; default mock): spot = "
+                             "Spot's body cameras, made into views as the driver makes them (greyscale for the segmenter)")
     parser.add_argument("-o", "--output", default="checkpoints/policy.pt")
     parser.add_argument("--encoder", default="resnet18", choices=["resnet18", "dinov2-s", "gsam2-head"],
                         help="gsam2-head: the Grounded SAM2 head, on SAM2 embeddings masked by recorded target masks")
@@ -87,9 +87,9 @@ def load_train_config(args: argparse.Namespace) -> TrainConfig:
     overrides = list(args.overrides) + [f"{key}={getattr(args, flag)}" for flag, key in TRAIN_FLAGS.items()
                                         if getattr(args, flag) is not None]
     if args.rig is not None:
-        if args.recipe != "object-centric":
-            raise UserError("--rig chooses the cameras of --recipe object-centric: use it there")
-        overrides.append(f"recipe.rig={args.rig}")
+        if args.recipe is None:
+            raise UserError("--rig chooses the cameras a recipe renders: use it with --recipe object-centric or segmenter")
+        overrides.append(f"{'recipe' if args.recipe == 'object-centric' else 'segmenter'}.rig={args.rig}")
     return load_config(TrainConfig, default_config_path("train"), args.config, overrides)
 
 

@@ -55,22 +55,39 @@ class Renders:
 _RENDER: dict = {}
 
 
-def _world_renderer(kind: str, seed: int, size: tuple[int, int]):
-    """(renderer, goal pose, target pose) of one world, ready to render."""
+def _spot_rig(camera_size: tuple[int, int]):
+    """Spot's rig at ``camera_size``, greyscale, one per worker process."""
+    key = ("spot-rig", tuple(camera_size))
+    if key not in _RENDER:
+        from sim.spot_rig import SPOT_FOCAL_PX, SPOT_IMAGE_SIZE, SpotRig
+
+        _RENDER[key] = SpotRig(image_size=tuple(camera_size), focal_px=SPOT_FOCAL_PX * camera_size[1] / SPOT_IMAGE_SIZE[1])
+    return _RENDER[key]
+
+
+def _world_renderer(kind: str, seed: int, size: tuple[int, int], rig=None):
+    """(renderer, goal pose, target pose) of one world, ready to render (with ``rig``: its cameras)."""
     if kind == "map1":
-        if "map1" not in _RENDER:
+        key = ("map1", rig is not None)
+        if key not in _RENDER:
             from sim.scene import SceneRenderer
             from sim.world import load_world
 
             world = load_world("map1")
             placed = {world.target_body: world.target_pose} if world.target_pose else None
-            renderer = SceneRenderer(world.scene, size, body_poses=placed, target_body=world.target_body)
+            renderer = (rig.renderer(world.scene, body_poses=placed, target_body=world.target_body) if rig is not None
+                        else SceneRenderer(world.scene, size, body_poses=placed, target_body=world.target_body))
             target = renderer.body_pose(world.target_body)
-            _RENDER["map1"] = (renderer, world.goal_pose(target), target)
-        return _RENDER["map1"]
-    from sim.procedural import RandomWorld, procedural_renderer
+            _RENDER[key] = (renderer, world.goal_pose(target), target)
+        return _RENDER[key]
+    from sim.procedural import RandomWorld, procedural_renderer, scene_path
 
-    renderer = procedural_renderer(size)
+    if rig is not None:
+        if ("random", "spot") not in _RENDER:
+            _RENDER[("random", "spot")] = rig.renderer(scene_path())
+        renderer = _RENDER[("random", "spot")]
+    else:
+        renderer = procedural_renderer(size)
     world = RandomWorld.sample(seed)
     world.apply(renderer)
     return renderer, world.goal_pose, world.target_pose
@@ -98,18 +115,40 @@ def sample_poses(goal: tuple[float, float, float], target: tuple[float, float, f
 
 
 def render_world(task: tuple) -> Renders:
-    """(kind, seed, poses, image size, radius) -> every view of every pose, with its target mask."""
+    """(kind, seed, poses, image size, radius[, Spot camera size]) -> every view of every pose,
+    with its target mask. With a Spot camera size the views are Spot's (greyscale, through the
+    driver's stitching), resized to the segmenter's input as the runtime resizes them."""
     from sim.rig import MOCK_CAMERAS
 
-    kind, seed, count, size, radius = task
-    renderer, goal, target = _world_renderer(kind, seed, tuple(size))
+    kind, seed, count, size, radius, *spot = task
+    rig = _spot_rig(spot[0]) if spot and spot[0] else None
+    renderer, goal, target = _world_renderer(kind, seed, tuple(size), rig)
     rng = np.random.default_rng([seed, 23])
     images, masks = [], []
     for pose in sample_poses(goal, target, count, radius, rng):
+        if rig is not None:
+            views, view_masks = rig.views(renderer, *pose), rig.target_masks(renderer, *pose)
+            images += [as_input(views[view], size) for view in ("front", "left", "right", "back")]
+            masks += [as_input_mask(view_masks[view], size) for view in ("front", "left", "right", "back")]
+            continue
         rgb, target_masks = renderer.render_with_masks(*pose)
         images += [rgb[cam.view] for cam in MOCK_CAMERAS]
         masks += [target_masks[cam.view] for cam in MOCK_CAMERAS]
     return Renders(np.stack(images), np.stack(masks))
+
+
+def as_input(view: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """A view as the runtime feeds the segmenter: RGB (greyscale repeated), resized to its input."""
+    import cv2
+
+    rgb = cv2.cvtColor(view, cv2.COLOR_GRAY2RGB) if view.ndim == 2 else view
+    return cv2.resize(rgb, (size[1], size[0]), interpolation=cv2.INTER_AREA)
+
+
+def as_input_mask(mask: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    import cv2
+
+    return cv2.resize(mask.astype(np.uint8), (size[1], size[0]), interpolation=cv2.INTER_NEAREST) > 0
 
 
 def render_worlds(tasks: list[tuple], workers: int) -> Renders:
@@ -123,13 +162,14 @@ def world_tasks(recipe: SegmenterRecipeConfig, holdout: bool = False) -> list[tu
     """The (kind, seed, poses, size, radius) of each training (or held-out) world."""
     rng = np.random.default_rng([recipe.seed, 5])
     size = tuple(recipe.image_size)
+    spot = tuple(recipe.spot_image_size) if recipe.rig == "spot" else None
     if holdout:
-        return [("random", HOLDOUT_SEED_BASE + recipe.seed * 1000 + i, recipe.poses_per_world, size, recipe.pose_radius_m)
-                for i in range(recipe.holdout_worlds)]
+        return [("random", HOLDOUT_SEED_BASE + recipe.seed * 1000 + i, recipe.poses_per_world, size, recipe.pose_radius_m,
+                 spot) for i in range(recipe.holdout_worlds)]
     tasks = []
     for i in range(recipe.worlds):
         kind = "map1" if rng.random() < recipe.map1_share else "random"
-        tasks.append((kind, recipe.seed * 100_000 + 50_000 + i, recipe.poses_per_world, size, recipe.pose_radius_m))
+        tasks.append((kind, recipe.seed * 100_000 + 50_000 + i, recipe.poses_per_world, size, recipe.pose_radius_m, spot))
     return tasks
 
 

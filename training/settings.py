@@ -70,6 +70,11 @@ class SegmenterRecipeConfig:
     holdout_worlds: Annotated[int, In(ge=1, le=100_000)] = 40
     # Size (height, width) of the renders and of the exported graph's input.
     image_size: Annotated[tuple[int, int], In(ge=16, le=4096, each=True, unit="px")] = (224, 224)
+    # The cameras it learns from: the mock's (mock) or Spot's greyscale body cameras made into views
+    # by the driver's stitching (spot; lm-train --recipe segmenter --rig spot), each camera's image
+    # size there; the views are resized to image_size, as the runtime resizes them.
+    rig: Annotated[str, In(choices=("mock", "spot"))] = "mock"
+    spot_image_size: Annotated[tuple[int, int], In(ge=16, le=4096, each=True, unit="px")] = (240, 320)
     # Channels of the network's five levels (policy/segmenter.py).
     widths: Annotated[tuple[int, int, int, int, int], In(ge=1, le=4096, each=True)] = (8, 24, 48, 96, 160)
     # Training: epochs, views per step, AdamW's peak rate (one-cycle schedule), square crop (px).

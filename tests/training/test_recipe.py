@@ -48,6 +48,6 @@ def test_the_recipe_on_spots_rig_learns_from_views_made_as_the_driver_makes_them
     assert result["settings"]["rig"] == "spot" and result["history"][0]["samples"] > 100
 
 
-def test_rig_is_a_flag_of_the_object_centric_recipe_only(tmp_path, capsys):
-    assert main(["--recipe", "segmenter", "--rig", "spot", "-o", str(tmp_path / "s.pt")]) == 2
-    assert "--rig chooses the cameras of --recipe object-centric" in capsys.readouterr().err
+def test_rig_is_a_flag_of_the_recipes_only(tmp_path, capsys):
+    assert main([str(tmp_path), "--rig", "spot", "-o", str(tmp_path / "s.pt")]) == 2
+    assert "--rig chooses the cameras a recipe renders" in capsys.readouterr().err

@@ -154,3 +154,12 @@ def test_lm_train_fine_tunes_a_segmenter_on_recorded_episodes_with_masks(tmp_pat
     assert result["train_views"] > 0 and result["held_out_views"] > 0 and len(result["history"]) == 2
     assert load_segmenter(out).config.input_size == (48, 48)
     assert "selected epoch" in capsys.readouterr().out
+
+
+def test_spots_renders_are_greyscale_views_made_by_the_drivers_stitching_at_the_segmenters_input():
+    renders = render_world(("random", 3, 2, (64, 64), 1.2, (96, 128)))
+    assert renders.images.shape == (8, 64, 64, 3) and renders.masks.shape == (8, 64, 64)
+    assert (renders.images[..., 0] == renders.images[..., 2]).all()  # greyscale, repeated as the runtime does
+    assert renders.masks[0].any()  # the goal's front view, stitched, shows the chair
+    tasks = world_tasks(SegmenterRecipeConfig(worlds=2, holdout_worlds=1, rig="spot", spot_image_size=(96, 128)))
+    assert all(task[-1] == (96, 128) for task in tasks)
