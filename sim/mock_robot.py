@@ -41,6 +41,7 @@ from drivers.zenoh_link import CommandMessage, Keys, ZenohConfig, encode_frame, 
 from runtime.rate import RateKeeper
 from sim.kinematics import PlanarBody, Pose
 from sim.mask_noise import MaskNoiseConfig, noisy_mask
+from sim.fault_schedule import parse_fault
 from sim.mock_episodes import EpisodeLog, start_list
 from sim.settings import load_sim_config
 
@@ -324,18 +325,6 @@ class SimulatedRobot:
             payload, attachment = encode_frame(image, 0, time.time())
             query.reply(f"{self.keys.goal}/{view}", payload, attachment=attachment)
         query.drop()
-
-
-def parse_fault(text: str) -> tuple[float, str]:
-    """``kind[:arg][@seconds]`` -> (seconds after start, spec)."""
-    spec, _, at = text.partition("@")
-    try:
-        seconds = float(at or 0.0)
-    except ValueError:
-        raise UserError(f"--fault {text!r}: the time after @ must be seconds") from None
-    if not 0 <= seconds <= 86_400:
-        raise UserError(f"--fault {text!r}: the time after @ must be seconds in [0, 86400]")
-    return seconds, spec
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -652,7 +652,7 @@ def main(argv: list[str] | None = None) -> int:
     from configs.errors import add_debug_flag, run_reporting_errors
     from configs.loader import check_output_dir, parse_image_size, parse_triple
     from sim.mock_episodes import start_list
-    from sim.mock_robot import parse_fault
+    from sim.fault_schedule import parse_fault
     from sim.settings import load_sim_config
     from sim.spot_certs import make_certs
     from sim.world import load_world
