@@ -158,13 +158,17 @@ class RobotDriver(abc.ABC):
         """The control loop's first step is about to run: from now on it asks for frames every
         period, and a driver may treat a silence as a hung runtime (Spot: its e-stop lapses)."""
 
-    def wait_for_frames(self, timeout_s: float) -> bool:
-        """Wait until every camera has delivered a frame (before the first step); False on timeout."""
+    def wait_for_frames(self, timeout_s: float, newer_than: float | None = None) -> bool:
+        """Wait until every camera has delivered a frame (before the first step), with ``newer_than``
+        one stamped after that time (this computer's clock: after a simulator moved the robot);
+        False on timeout."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            if set(self.latest_frames().frames) >= set(self.cameras):
+            frames = self.latest_frames().frames
+            if set(frames) >= set(self.cameras) and (
+                    newer_than is None or all(frame.stamp_s > newer_than for frame in frames.values())):
                 return True
-            time.sleep(0.02)
+            time.sleep(0.01 if newer_than is not None else 0.02)
         return False
 
     def goal_frames(self) -> FrameSet | None:

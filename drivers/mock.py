@@ -212,12 +212,8 @@ class MockRobot(ZenohRobot):
             if time.monotonic() > deadline:
                 raise DriverError(f"the mock did not start episode {index} within {timeout_s:g} s")
             time.sleep(0.02)
-        placed = time.time()
-        while time.monotonic() < deadline:
-            frames = self.latest_frames().frames
-            if set(frames) >= set(self.cameras) and all(f.stamp_s > placed for f in frames.values()):
-                return outcome
-            time.sleep(0.01)
+        if self.wait_for_frames(max(0.0, deadline - time.monotonic()), newer_than=time.time()):
+            return outcome
         raise DriverError(f"the mock sent no frames from episode {index}'s start within {timeout_s:g} s")
 
     def close(self) -> None:

@@ -107,12 +107,7 @@ def run_episode(policy, driver, link: SimLink, config: SimConfig, start: Start,
                 goal: tuple[float, float, float], on_step: Callable | None = None) -> EpisodeRecord:
     reset_at = link.reset(start.pose, config.eval.reset_timeout_s)
     # Wait for frames rendered at the start pose, so no step sees the previous episode's views.
-    deadline = time.monotonic() + config.eval.reset_timeout_s
-    while time.monotonic() < deadline:
-        frames = driver.latest_frames().frames
-        if set(frames) >= set(policy.views) and all(f.stamp_s > reset_at for f in frames.values()):
-            break
-        time.sleep(0.01)
+    driver.wait_for_frames(config.eval.reset_timeout_s, newer_than=reset_at)
     policy.restart()  # a grounded policy follows the goal's boxes afresh
     path = [start.pose]
 
