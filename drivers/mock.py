@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from typing import Annotated
 from pathlib import Path
 
+from configs.loader import parse_triple
 from configs.schema import In, checked
 from drivers.base import DriverError, PersistentDriverError
 from drivers.zenoh_link import ZenohConfig, read_json_object
@@ -46,6 +47,13 @@ class StartSpec:
     @property
     def values(self) -> tuple[float, float, float]:
         return self.radius_m, self.approach_deg, self.heading_deg
+
+
+def start_overrides(text: str) -> list[str]:
+    """``--start R,A,O`` (lm-run, lm-mock-robot, lm-mock-robot --spot) as the ``mock.start``
+    settings it sets, whose rules then check it."""
+    values = parse_triple(text, "--start", "R,A,O (m, deg, deg)")
+    return [f"mock.start.{f.name}={value!r}" for f, value in zip(dataclasses.fields(StartSpec), values)]
 
 
 @dataclass(frozen=True)

@@ -23,9 +23,9 @@ from typing import TYPE_CHECKING
 
 from configs import default_config_path
 from configs.errors import UserError, add_debug_flag, doing, run_reporting_errors
-from configs.loader import check_output_file, int_in, load_config, parse_triple
+from configs.loader import check_output_file, int_in, load_config
 from drivers.base import VIEWS, DriverError
-from drivers.mock import MockFailed
+from drivers.mock import MockFailed, start_overrides
 
 if TYPE_CHECKING:  # the runtime's modules load when a command needs them
     from runtime.int8_kernels import Routing
@@ -86,8 +86,7 @@ def load_runtime_config(args: argparse.Namespace):
     if args.budget_ms is not None:
         overrides.append(f"loop.budget_ms={args.budget_ms}")
     if args.start is not None:
-        values = parse_triple(args.start, "--start", "R,A,O (m, deg, deg)")
-        overrides += [f"mock.start.{key}={value!r}" for key, value in zip(("radius_m", "approach_deg", "heading_deg"), values)]
+        overrides += start_overrides(args.start)
     config = load_config(RuntimeConfig, default_config_path("runtime"), args.config, overrides)
     if args.mock and args.steps is None and config.loop.max_steps == 0:
         config = dataclasses.replace(config, loop=dataclasses.replace(config.loop, max_steps=config.mock.default_steps))

@@ -37,6 +37,7 @@ import numpy as np
 from configs.errors import UserError, add_debug_flag, run_reporting_errors
 from configs.loader import check_output_file, parse_image_size, parse_triple
 from drivers.base import VIEWS, target_stream
+from drivers.mock import StartSpec, start_overrides
 from drivers.zenoh_link import CommandMessage, Keys, ZenohConfig, encode_frame, open_session
 from runtime.rate import RateKeeper
 from sim.kinematics import PlanarBody, Pose
@@ -161,7 +162,7 @@ class SimulatedRobot:
     def __init__(self, zenoh_config: ZenohConfig, listen: tuple[str, ...], rate_hz: float,
                  image_size: tuple[int, int], start_pose: tuple[float, float, float] | None, world: str = "map1",
                  scheduled_faults: list[tuple[float, str]] | None = None, target_masks: bool = False,
-                 mask_noise: MaskNoiseConfig | None = None, start: tuple[float, float, float] = (1.0, 25.0, -135.0),
+                 mask_noise: MaskNoiseConfig | None = None, start: tuple[float, float, float] = StartSpec().values,
                  one_start: bool = False, plot: str | None = None) -> None:
         """``start_pose`` (the world's frame) or else ``start`` (R m, A deg, O deg around the goal
         pose) is where the first episode starts; later ones (``episode:K``) start there too with
@@ -368,9 +369,7 @@ def main(argv: list[str] | None = None) -> int:
     def start() -> int:
         flags = [f"mock.rate_hz={args.rate!r}"] if args.rate is not None else []  # the setting's own rule
         flags += ["mask_noise.enabled=true"] if args.mask_noise else []
-        if args.start:
-            values = parse_triple(args.start, "--start", "R,A,O (m, deg, deg)")
-            flags += [f"mock.start.{key}={value!r}" for key, value in zip(("radius_m", "approach_deg", "heading_deg"), values)]
+        flags += start_overrides(args.start) if args.start else []
         if args.plot:
             check_output_file(args.plot, "--plot")
         settings = load_sim_config(args.config, [*args.overrides, *flags])

@@ -650,7 +650,8 @@ def main(argv: list[str] | None = None) -> int:
     from pathlib import Path
 
     from configs.errors import add_debug_flag, run_reporting_errors
-    from configs.loader import check_output_dir, parse_image_size, parse_triple
+    from configs.loader import check_output_dir, parse_image_size
+    from drivers.mock import start_overrides
     from sim.mock_episodes import start_list
     from sim.fault_schedule import parse_fault
     from sim.settings import load_sim_config
@@ -664,11 +665,7 @@ def main(argv: list[str] | None = None) -> int:
     def serve() -> int:
         from runtime.goal import save_goal_dir
 
-        flags = []
-        if args.start:
-            values = parse_triple(args.start, "--start", "R,A,O (m, deg, deg)")
-            flags = [f"mock.start.{k}={v!r}" for k, v in zip(("radius_m", "approach_deg", "heading_deg"), values)]
-        mock = load_sim_config(None, flags).mock
+        mock = load_sim_config(None, start_overrides(args.start) if args.start else []).mock
         if not math.isfinite(args.clock_skew) or abs(args.clock_skew) > 3600:
             raise UserError(f"--clock-skew {args.clock_skew!r} must be seconds in [-3600, 3600]")
         for path, flag in ((args.certs, "--certs"), (args.goal_out, "--goal-out")):
