@@ -27,7 +27,8 @@ from drivers.spot_images import CAMERA_SOURCES, FRONT_LEFT, FRONT_RIGHT, FrontSt
 from runtime.geometry import GeometrySpec
 from runtime.spot_rig import spot_view_geometry
 
-#: Rows and columns of every body camera's image, and its focal length (px).
+#: Rows and columns of every body camera's image, and its focal length there (px); at another
+#: image size the same lens has the focal length scaled with the width.
 SPOT_IMAGE_SIZE = (480, 640)
 SPOT_FOCAL_PX = 330.0
 
@@ -64,9 +65,11 @@ def body_R_sensor(mount: SpotMount) -> np.ndarray:
                      -math.sin(roll) * right + math.cos(roll) * down, forward], axis=1)
 
 
-def spot_calibration(image_size: tuple[int, int] = SPOT_IMAGE_SIZE, focal_px: float = SPOT_FOCAL_PX) -> dict[str, PinholeCamera]:
-    """Each body camera as the simulated Spot reports it (and the renderer places it)."""
+def spot_calibration(image_size: tuple[int, int] = SPOT_IMAGE_SIZE) -> dict[str, PinholeCamera]:
+    """Each body camera as the simulated Spot reports it (and the renderer places it), its images
+    ``image_size`` (rows, columns) through the same lens."""
     rows, cols = image_size
+    focal_px = SPOT_FOCAL_PX * cols / SPOT_IMAGE_SIZE[1]
     return {mount.source: PinholeCamera(fx=focal_px, fy=focal_px, cx=cols / 2, cy=rows / 2, rows=rows, cols=cols,
                                         body_R_sensor=body_R_sensor(mount), body_t_sensor=np.array(mount.position))
             for mount in SPOT_MOUNTS}
@@ -91,14 +94,14 @@ class SpotRig:
     """The five cameras, their stitcher and the geometry features' description of the four views."""
 
     def __init__(self, spot: SpotConfig | None = None, greyscale: bool = True,
-                 image_size: tuple[int, int] = SPOT_IMAGE_SIZE, focal_px: float = SPOT_FOCAL_PX) -> None:
+                 image_size: tuple[int, int] = SPOT_IMAGE_SIZE) -> None:
         """``spot``: the driver's settings (the stitched front view's size and width, the body's
         height above the floor), so that the rig makes the views and features the driver does."""
         spot = spot or SpotConfig()
         self.greyscale = greyscale
         self.image_size = image_size
         body_height_m = self.body_height_m = spot.body_height_m
-        self.calibration = spot_calibration(image_size, focal_px)
+        self.calibration = spot_calibration(image_size)
         self.stitcher = FrontStitcher(self.calibration[FRONT_LEFT], self.calibration[FRONT_RIGHT], spot.front_size,
                                       spot.front_fov_deg, spot.front_plane_m)
         self.spec = GeometrySpec(cameras=spot_view_geometry(self.calibration, spot.front_fov_deg, body_height_m), rig="spot")

@@ -32,7 +32,7 @@ from drivers.spot_images import PinholeCamera
 from sim.kinematics import PlanarBody, Pose
 from configs.errors import UserError
 from sim.spot_certs import Certs
-from sim.spot_rig import SPOT_FOCAL_PX, SPOT_IMAGE_SIZE, SpotRig, greyscale, rotation_quat
+from sim.spot_rig import SpotRig, greyscale, rotation_quat
 
 SERVICES = {
     "auth": ("bosdyn.api.AuthService", "auth.spot.robot"),
@@ -530,8 +530,7 @@ class SimulatedSpot:
     def __init__(self, certs: Certs, state: SpotState | None = None, world=None, port: int = 0) -> None:
         self.certs = certs
         self.state = state or SpotState()
-        rows, cols = self.state.image_size
-        self.rig = SpotRig(image_size=(rows, cols), focal_px=SPOT_FOCAL_PX * cols / SPOT_IMAGE_SIZE[1])
+        self.rig = SpotRig(image_size=self.state.image_size)
         self.world = world
         placed = {world.target_body: world.target_pose} if world is not None and world.target_pose else None
         scene_args = dict(body_poses=placed, target_body=world.target_body) if world is not None else {}

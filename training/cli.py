@@ -24,6 +24,7 @@ from configs.errors import UserError, add_debug_flag, run_reporting_errors
 from configs.loader import check_output_file, load_config, parse_image_size
 from export.settings import CALIBRATION_METHODS, STATIC_ENCODERS
 from training.recipe import RECIPES
+from runtime.geometry import RIGS
 from training.settings import TrainConfig
 
 #: Flags that override a key of configs/train.yaml, and that key.
@@ -41,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--init", metavar="SEG.pt",
                         help="--recipe segmenter: start from this segmenter and fine-tune it on DATA (recorded "
                              "episodes with target masks) instead of renders")
-    parser.add_argument("--rig", choices=["mock", "spot"],
+    parser.add_argument("--rig", choices=RIGS,
                         help="--recipe: the cameras it learns from (recipe.rig, segmenter.rig; default mock): spot = "
                              "Spot's body cameras, made into views as the driver makes them (greyscale for the segmenter)")
     parser.add_argument("-o", "--output", default="checkpoints/policy.pt")

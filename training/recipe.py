@@ -82,10 +82,9 @@ def recipe_rig(recipe: RecipeConfig):
     """Spot's rig (``sim.spot_rig.SpotRig``) at the recipe's camera size, or None for the mock's."""
     if recipe.rig != "spot":
         return None
-    from sim.spot_rig import SPOT_FOCAL_PX, SPOT_IMAGE_SIZE, SpotRig
+    from sim.spot_rig import SpotRig
 
-    rows, cols = recipe.spot_image_size
-    return SpotRig(image_size=(rows, cols), focal_px=SPOT_FOCAL_PX * cols / SPOT_IMAGE_SIZE[1])
+    return SpotRig(image_size=tuple(recipe.spot_image_size))
 
 
 def recipe_spec(recipe: RecipeConfig):

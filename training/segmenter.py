@@ -59,9 +59,9 @@ def _spot_rig(camera_size: tuple[int, int]):
     """Spot's rig at ``camera_size``, greyscale, one per worker process."""
     key = ("spot-rig", tuple(camera_size))
     if key not in _RENDER:
-        from sim.spot_rig import SPOT_FOCAL_PX, SPOT_IMAGE_SIZE, SpotRig
+        from sim.spot_rig import SpotRig
 
-        _RENDER[key] = SpotRig(image_size=tuple(camera_size), focal_px=SPOT_FOCAL_PX * camera_size[1] / SPOT_IMAGE_SIZE[1])
+        _RENDER[key] = SpotRig(image_size=tuple(camera_size))
     return _RENDER[key]
 
 
@@ -118,6 +118,7 @@ def render_world(task: tuple) -> Renders:
     """(kind, seed, poses, image size, radius[, Spot camera size]) -> every view of every pose,
     with its target mask. With a Spot camera size the views are Spot's (greyscale, through the
     driver's stitching), resized to the segmenter's input as the runtime resizes them."""
+    from runtime.preprocess import prepare_view
     from sim.rig import MOCK_CAMERAS
 
     kind, seed, count, size, radius, *spot = task
@@ -128,21 +129,13 @@ def render_world(task: tuple) -> Renders:
     for pose in sample_poses(goal, target, count, radius, rng):
         if rig is not None:
             views, view_masks = rig.views(renderer, *pose), rig.target_masks(renderer, *pose)
-            images += [as_input(views[view], size) for view in ("front", "left", "right", "back")]
+            images += [prepare_view(views[view], size) for view in ("front", "left", "right", "back")]
             masks += [as_input_mask(view_masks[view], size) for view in ("front", "left", "right", "back")]
             continue
         rgb, target_masks = renderer.render_with_masks(*pose)
         images += [rgb[cam.view] for cam in MOCK_CAMERAS]
         masks += [target_masks[cam.view] for cam in MOCK_CAMERAS]
     return Renders(np.stack(images), np.stack(masks))
-
-
-def as_input(view: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """A view as the runtime feeds the segmenter: RGB (greyscale repeated), resized to its input."""
-    import cv2
-
-    rgb = cv2.cvtColor(view, cv2.COLOR_GRAY2RGB) if view.ndim == 2 else view
-    return cv2.resize(rgb, (size[1], size[0]), interpolation=cv2.INTER_AREA)
 
 
 def as_input_mask(mask: np.ndarray, size: tuple[int, int]) -> np.ndarray:

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import Annotated
 
 from configs.schema import In, checked
+from runtime.geometry import RIGS
 
 
 @dataclass(frozen=True)
@@ -46,7 +47,7 @@ class RecipeConfig:
     # into four views as the driver makes them (spot, sim/spot_rig.py; lm-train --rig spot), and
     # the size of each Spot camera's image there (a real Spot's are 480 x 640; the features do
     # not depend on it, so the recipe renders smaller).
-    rig: Annotated[str, In(choices=("mock", "spot"))] = "mock"
+    rig: Annotated[str, In(choices=RIGS)] = "mock"
     spot_image_size: Annotated[tuple[int, int], In(ge=16, le=4096, each=True, unit="px")] = (240, 320)
     # Worker processes for collection and rollouts.
     workers: Annotated[int, In(ge=1, le=256)] = 2
@@ -73,7 +74,7 @@ class SegmenterRecipeConfig:
     # The cameras it learns from: the mock's (mock) or Spot's greyscale body cameras made into views
     # by the driver's stitching (spot; lm-train --recipe segmenter --rig spot), each camera's image
     # size there; the views are resized to image_size, as the runtime resizes them.
-    rig: Annotated[str, In(choices=("mock", "spot"))] = "mock"
+    rig: Annotated[str, In(choices=RIGS)] = "mock"
     spot_image_size: Annotated[tuple[int, int], In(ge=16, le=4096, each=True, unit="px")] = (240, 320)
     # Channels of the network's five levels (policy/segmenter.py).
     widths: Annotated[tuple[int, int, int, int, int], In(ge=1, le=4096, each=True)] = (8, 24, 48, 96, 160)
