@@ -248,33 +248,6 @@ def startup_check(policy, driver, config, say, adapt_headroom: float = 0.0):
     return check, None
 
 
-def apply_robot_calibration(policy, driver, config, say) -> None:
-    """A geometry bundle on Spot: compare its cameras with the robot's own calibration (read from the
-    first image responses) and, where they differ beyond the tolerances, compute the features with
-    the robot's (``spot.calibration: robot``) or refuse in one line (``refuse``)."""
-    from runtime.spot_rig import camera_differences, spot_view_geometry
-
-    calibration = getattr(driver, "calibration", None)
-    if not calibration:
-        say(f"the robot reported no camera calibration: the features use the bundle's {policy.spec.rig} rig as it is")
-        return
-    try:
-        robot = spot_view_geometry(calibration, config.spot.front_fov_deg, config.spot.body_height_m)
-    except ValueError as exc:
-        raise UserError(f"the robot's camera calibration cannot be used for the geometry features: {exc}") from None
-    differences = camera_differences(policy.spec.cameras, robot)
-    if not differences:
-        say(f"the robot's camera calibration matches the bundle's {policy.spec.rig} rig")
-        return
-    if config.spot.calibration == "refuse":
-        raise UserError(f"the robot's cameras differ from the bundle's {policy.spec.rig} rig ({differences[0]}"
-                        f"{f'; {len(differences) - 1} more' if len(differences) > 1 else ''}): use a bundle made for "
-                        "this robot's rig, or --set spot.calibration=robot")
-    policy.use_cameras(robot)
-    say(f"the features use the robot's own camera calibration, which differs from the bundle's {policy.spec.rig} rig: "
-        + "; ".join(differences))
-
-
 def check_mock_flags(args: argparse.Namespace) -> None:
     """The mock's own flags need a mock that lm-run starts; refuse them elsewhere in one line."""
     given = [flag for flag, value in (("--world", args.world), ("--start", args.start), ("--plot", args.plot),
@@ -358,6 +331,8 @@ def run(args: argparse.Namespace, config, began: float | None = None) -> int:
         if not driver.wait_for_frames(config.connect_timeout_s):
             say("not every camera has sent a frame yet: the loop starts, and holds the robot until they do")
         if not args.mock and bundle_is_geometry:
+            from runtime.spot_rig import apply_robot_calibration
+
             apply_robot_calibration(policy, driver, config, say)
         outcome = driver.episode() if episodes else None
         if goal is None:

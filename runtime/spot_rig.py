@@ -20,6 +20,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from configs.errors import UserError
 from drivers.spot_images import FRONT_LEFT, FRONT_RIGHT, SINGLE_SOURCES, SOURCES, UPRIGHT_DEG, PinholeCamera
 from runtime.geometry import CameraGeometry
 
@@ -117,3 +118,28 @@ def camera_differences(bundle: tuple[CameraGeometry, ...], robot: tuple[CameraGe
         if parts:
             out.append(f"{mine.view}: " + ", ".join(parts))
     return out
+
+
+def apply_robot_calibration(policy, driver, config, say) -> None:
+    """A geometry bundle on Spot: compare its cameras with the robot's own calibration (read from the
+    first image responses) and, where they differ beyond the tolerances, compute the features with
+    the robot's (``spot.calibration: robot``) or refuse in one line (``refuse``)."""
+    calibration = getattr(driver, "calibration", None)
+    if not calibration:
+        say(f"the robot reported no camera calibration: the features use the bundle's {policy.spec.rig} rig as it is")
+        return
+    try:
+        robot = spot_view_geometry(calibration, config.spot.front_fov_deg, config.spot.body_height_m)
+    except ValueError as exc:
+        raise UserError(f"the robot's camera calibration cannot be used for the geometry features: {exc}") from None
+    differences = camera_differences(policy.spec.cameras, robot)
+    if not differences:
+        say(f"the robot's camera calibration matches the bundle's {policy.spec.rig} rig")
+        return
+    if config.spot.calibration == "refuse":
+        raise UserError(f"the robot's cameras differ from the bundle's {policy.spec.rig} rig ({differences[0]}"
+                        f"{f'; {len(differences) - 1} more' if len(differences) > 1 else ''}): use a bundle made for "
+                        "this robot's rig, or --set spot.calibration=robot")
+    policy.use_cameras(robot)
+    say(f"the features use the robot's own camera calibration, which differs from the bundle's {policy.spec.rig} rig: "
+        + "; ".join(differences))

@@ -38,7 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
                              "simulated Spot with Spot's body cameras (sim/spot_eval.py)")
     parser.add_argument("--rgb", action="store_true", help="--robot spot: colour body cameras (default greyscale, "
                                                           "as on most Spot units)")
-    parser.add_argument("--spot-image-size", default="480x640",
+    parser.add_argument("--spot-image-size",
                         help="--robot spot: HEIGHTxWIDTH of each body camera (default 480x640, a real Spot's)")
     parser.add_argument("--workers", type=int_in(1, 64), default=1,
                         help="evaluate in this many processes, each with its own mock robot (default 1)")
@@ -109,18 +109,17 @@ def _mock_share(args, config, world, policy, worker, workers, say) -> dict:
 
 
 def _spot_share(args, config, world, policy, worker, workers, say) -> dict:
-    from configs.loader import parse_image_size
     from drivers.factory import make_driver
     from runtime.bundles import bundle_kind
-    from runtime.cli import apply_robot_calibration
+    from runtime.spot_rig import apply_robot_calibration
     from sim.spot_eval import SpotSimLink, simulated_spot
 
-    size = parse_image_size(args.spot_image_size, "--spot-image-size")
-    with simulated_spot(world, config, args.rgb, size) as (config, spot, goal):
+    size = spot_image_size(args)
+    with simulated_spot(world, config, args.rgb, size) as (config, spot):
         credentials = (spot.state.username, spot.state.password)
         driver = make_driver("spot", config, policy.streams if policy is not None else VIEWS,
                              credentials=lambda: credentials, say=say, loop_period_s=config.loop.period_s)
-        link = SpotSimLink(spot, goal)
+        link = SpotSimLink(spot)
         try:
             try:
                 driver.connect()
@@ -130,11 +129,19 @@ def _spot_share(args, config, world, policy, worker, workers, say) -> dict:
                 raise UserError("the simulated Spot sent no frames from every camera")
             if policy is not None and bundle_kind(policy.manifest) == "geometry":
                 apply_robot_calibration(policy, driver, config, say)
-            info = link.info() | {"target_pose": list(spot.on_render_thread(spot.renderer.body_pose, world.target_body))}
-            return _episodes(args, config, world, policy, driver, link, goal, link.goal_views, info, worker, workers, say)
+            return _episodes(args, config, world, policy, driver, link, spot.goal_pose, link.goal_views, link.info(),
+                             worker, workers, say)
         finally:
             driver.stop()
             driver.close()
+
+
+def spot_image_size(args: argparse.Namespace) -> tuple[int, int]:
+    """``--spot-image-size`` (rows, columns), a real Spot's 480x640 when not given."""
+    from configs.loader import parse_image_size
+    from sim.spot_rig import SPOT_IMAGE_SIZE
+
+    return parse_image_size(args.spot_image_size, "--spot-image-size") if args.spot_image_size else SPOT_IMAGE_SIZE
 
 
 def _episodes(args, config, world, policy, driver, link, goal, goal_views, info, worker, workers, say) -> dict:
@@ -197,12 +204,10 @@ def run(args: argparse.Namespace) -> int:
 
     started = time.monotonic()
     config = eval_config(args)  # every setting checked once, here, before any worker or mock
-    if args.robot != "spot" and (args.rgb or args.spot_image_size != "480x640"):
+    if args.robot != "spot" and (args.rgb or args.spot_image_size):
         raise UserError("--rgb and --spot-image-size choose the simulated Spot's cameras: use them with --robot spot")
-    if args.robot == "spot":
-        from configs.loader import parse_image_size
-
-        parse_image_size(args.spot_image_size, "--spot-image-size")
+    if args.spot_image_size:
+        spot_image_size(args)  # refused here, before any worker
     world = load_world(args.world)
     model_name = "expert" if args.expert else str(Path(args.model))
     out_dir = Path(args.out) if args.out else Path("eval") / f"{world.path.stem}-{Path(model_name).name}"
@@ -221,7 +226,8 @@ def run(args: argparse.Namespace) -> int:
         "wall_time_s": time.monotonic() - started, "precision": head["precision"],
         "startup_check": head["startup_check"], "fallback": merged_fallback(parts), "workers": args.workers,
         "mask_noise": args.mask_noise, "robot": args.robot, "spot_cameras": (
-            ("rgb" if args.rgb else "greyscale") + f" {args.spot_image_size}" if args.robot == "spot" else None)})
+            f"{'rgb' if args.rgb else 'greyscale'} {'x'.join(map(str, spot_image_size(args)))}"
+            if args.robot == "spot" else None)})
     if report.get("fallback"):
         print(f"lm-eval: int8 near ties stepped in fp32: {report['fallback']['fallback_steps']} of "
               f"{report['fallback']['steps']} steps", file=sys.stderr)

@@ -26,10 +26,9 @@ from sim.spot_robot import SimulatedSpot, SpotState
 class SpotSimLink:
     """The evaluation's side channel to a simulated Spot: the interface of ``sim.evaluate.SimLink``."""
 
-    def __init__(self, spot: SimulatedSpot, goal: tuple[float, float, float]) -> None:
+    def __init__(self, spot: SimulatedSpot) -> None:
         self.spot = spot
-        self.goal = goal
-        self._goal_com = self._front_com(goal)
+        self._goal_com = self._front_com(spot.goal_pose)
 
     def _front_com(self, pose) -> list[float] | None:
         masks = self.spot.on_render_thread(self.spot.rig.target_masks, self.spot.renderer, *pose)
@@ -51,12 +50,13 @@ class SpotSimLink:
 
     def info(self) -> dict:
         pose = self.pose()
-        return {"pose": list(pose), "goal_pose": list(self.goal), "front_com_px": self._front_com(pose),
+        return {"pose": list(pose), "goal_pose": list(self.spot.goal_pose), "target_pose": list(self.spot.target_pose),
+                "front_com_px": self._front_com(pose),
                 "goal_front_com_px": self._goal_com, "front_width_px": self.spot.rig.stitcher.output_size[1]}
 
     def goal_views(self) -> dict:
         """The goal views as the driver would make them at the goal pose (what --record-goal saves)."""
-        return self.spot.views_at(self.goal)
+        return self.spot.views_at(self.spot.goal_pose)
 
     def close(self) -> None:
         pass
@@ -64,13 +64,12 @@ class SpotSimLink:
 
 @contextlib.contextmanager
 def simulated_spot(world, config, rgb: bool, image_size: tuple[int, int], clock_skew_s: float = 3.25):
-    """(driver settings reaching it, the robot, its goal pose): a simulated Spot on 127.0.0.1 in
-    ``world`` with a certificate of its own, for as long as the block runs."""
+    """(driver settings reaching it, the robot): a simulated Spot on 127.0.0.1 in ``world`` with a
+    certificate of its own, for as long as the block runs."""
     with tempfile.TemporaryDirectory(prefix="lastmeter-spot-eval-") as tmp:
         certs = make_certs(Path(tmp))
         state = SpotState(greyscale_only=not rgb, image_size=image_size, clock_skew_s=clock_skew_s)
         with SimulatedSpot(certs, state, world) as spot:
-            goal = world.goal_pose(spot.on_render_thread(spot.renderer.body_pose, world.target_body))
             spot_settings = dataclasses.replace(config.spot, hostname="127.0.0.1", port=spot.port,
                                                 cert=str(certs.ca_cert))
-            yield dataclasses.replace(config, spot=spot_settings), spot, goal
+            yield dataclasses.replace(config, spot=spot_settings), spot

@@ -538,6 +538,9 @@ class SimulatedSpot:
         self._render_pool = futures.ThreadPoolExecutor(max_workers=1)
         self.renderer = self._render_pool.submit(self.rig.renderer, world.scene if world is not None else None,
                                                  **scene_args).result()
+        # Where the world's target stands and its goal pose (None without a world), read once.
+        self.target_pose = self.on_render_thread(self.renderer.body_pose, world.target_body) if world is not None else None
+        self.goal_pose = world.goal_pose(self.target_pose) if world is not None else None
         self.servicers = _Servicers(self.state, self._render, self.rig.calibration)
         self.server = grpc.server(futures.ThreadPoolExecutor(max_workers=8))
         for adder in (auth_service_pb2_grpc.add_AuthServiceServicer_to_server,
@@ -688,8 +691,7 @@ def main(argv: list[str] | None = None) -> int:
             signal.signal(sig, lambda *_: stopping.set())
         try:
             with SimulatedSpot(certs, state, world, port=args.port) as spot:
-                target = spot.on_render_thread(spot.renderer.body_pose, world.target_body)
-                goal = world.goal_pose(target)
+                goal = spot.goal_pose
                 start = start_list(world, goal, mock.start.values, mock.start_pose, repeat=True)[0]
                 with spot.servicers.lock:
                     state.body = PlanarBody(Pose(*start.pose))

@@ -1,5 +1,5 @@
 """A geometry bundle on Spot: the rig its manifest records, compared at start-up with the robot's own
-camera calibration (runtime/spot_rig.py, ``lm-run``'s ``apply_robot_calibration``)."""
+camera calibration (runtime/spot_rig.py: ``apply_robot_calibration``, which lm-run and lm-eval call)."""
 
 import dataclasses
 from types import SimpleNamespace
@@ -10,11 +10,10 @@ from configs import default_config_path
 from configs.errors import UserError
 from configs.loader import load_config
 from runtime.bundles import open_policy
-from runtime.cli import apply_robot_calibration
 from runtime.default_model import shipped_bundle
 from runtime.geometry import GeometrySpec
 from runtime.settings import RuntimeConfig
-from runtime.spot_rig import camera_differences, spot_view_geometry
+from runtime.spot_rig import apply_robot_calibration, camera_differences, spot_view_geometry
 from sim.spot_rig import SpotRig, spot_calibration
 
 CONFIG = load_config(RuntimeConfig, default_config_path("runtime"))
