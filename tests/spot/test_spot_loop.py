@@ -1,6 +1,7 @@
 """``lm-run --robot spot`` and the control loop against the fake Spot: motion, faults, kills."""
 
 import dataclasses
+import json
 import os
 import signal
 import subprocess
@@ -205,6 +206,21 @@ def go_silent(spot):
     spot.state.silent_s = 3.0
 
 
+def moving_lm_run(spot, certs, bundle, tmp_path, steps: int):
+    """``lm-run --robot spot`` for ``steps`` steps with a report, once the robot has taken its first
+    velocity command: (the process, the report's path)."""
+    from runtime.goal import save_goal_dir
+    import numpy as np
+
+    save_goal_dir({v: np.zeros((64, 64, 3), np.uint8) for v in ("front", "left", "right", "back")}, tmp_path / "goal")
+    report = tmp_path / "report.json"
+    process = lm_run_spot(spot, certs, "--goal", tmp_path / "goal", "--model", bundle, "--steps", steps, "--report", report)
+    deadline = time.time() + 60
+    while time.time() < deadline and not any(c.kind == "velocity" for c in spot.state.commands):
+        time.sleep(0.05)
+    return process, report
+
+
 @pytest.mark.parametrize("fault, says", [
     (press_estop, "robot_command failed"),
     (revoke_lease, "robot_command failed"),
@@ -212,19 +228,8 @@ def go_silent(spot):
     (lambda spot: spot.inject("power_off"), "NotPoweredOnError"),
 ], ids=["estop-pressed", "lease-revoked", "robot-silent", "power-lost"])
 def test_a_fault_mid_run_ends_it_with_a_one_line_reason_and_a_written_report(fake_spot, certs, tiny_bundle, tmp_path, fault, says):
-    import json
-
-    from runtime.goal import save_goal_dir
-    import numpy as np
-
-    save_goal_dir({v: np.zeros((64, 64, 3), np.uint8) for v in ("front", "left", "right", "back")}, tmp_path / "goal")
-    report = tmp_path / "report.json"
-    process = lm_run_spot(fake_spot, certs, "--goal", tmp_path / "goal", "--model", tiny_bundle, "--steps", 1000,
-                          "--report", report)
+    process, report = moving_lm_run(fake_spot, certs, tiny_bundle, tmp_path, 1000)
     try:
-        deadline = time.time() + 60
-        while time.time() < deadline and not any(c.kind == "velocity" for c in fake_spot.state.commands):
-            time.sleep(0.05)
         fault(fake_spot)
         faulted = len(fake_spot.state.commands)
         out, err = process.communicate(timeout=90)
@@ -245,19 +250,8 @@ def test_frames_from_a_wrong_clock_or_too_late_hold_the_robot(fake_spot, certs, 
     """Images 0.6 s late, or stamped by a robot clock that jumped (10 s back: stale; 2 s ahead: from
     the future, until time sync catches up, and then commands whose end time has passed): the robot
     is held, or the run ends; no velocity command is accepted once the fault has reached the loop."""
-    import json
-
-    from runtime.goal import save_goal_dir
-    import numpy as np
-
-    save_goal_dir({v: np.zeros((64, 64, 3), np.uint8) for v in ("front", "left", "right", "back")}, tmp_path / "goal")
-    report = tmp_path / "report.json"
-    process = lm_run_spot(fake_spot, certs, "--goal", tmp_path / "goal", "--model", tiny_bundle, "--steps", 40,
-                          "--report", report)
+    process, report = moving_lm_run(fake_spot, certs, tiny_bundle, tmp_path, 40)
     try:
-        deadline = time.time() + 60
-        while time.time() < deadline and not any(c.kind == "velocity" for c in fake_spot.state.commands):
-            time.sleep(0.05)
         fake_spot.inject(fault)
         time.sleep(1.0)  # frames already on their way may still be fresh
         settled = len(fake_spot.state.commands)
