@@ -50,6 +50,7 @@ def input_kinds() -> list[tuple[str, str, str, str]]:
     from drivers import zenoh_link as wire
     from runtime import goal, recording
     from runtime.manifest import MAX_MANIFEST_BYTES, ManifestSchema
+    from drivers import mock as mock_driver
     from sim import mock_robot
     from sim.world import WorldFile
 
@@ -57,8 +58,12 @@ def input_kinds() -> list[tuple[str, str, str, str]]:
     ruled = sum(leaf.rule is not None for _, cls in trees() for leaf in leaves(cls))
 
     def fields(table: dict) -> str:
-        return ", ".join(f"`{k}` {'one of ' + '/'.join(r.choices) if r.kind is str else f'in [{r.low:g}, {r.high:g}]'}"
-                         for k, r in table.items())
+        def rule(r) -> str:
+            if r.kind is str:
+                return "one of " + "/".join(r.choices) if r.choices else "text"
+            return f"in [{r.low:g}, {r.high:g}]"
+
+        return ", ".join(f"`{k}` {rule(r)}" for k, r in table.items())
 
     return [
         ("settings (`--config`, `--set`, every section of every tool)",
@@ -96,9 +101,15 @@ def input_kinds() -> list[tuple[str, str, str, str]]:
         ("frame attachments (the runtime reads them)", f"`drivers.zenoh_link.FRAME_FIELDS`: {fields(wire.FRAME_FIELDS)}",
          f"over {wire.MAX_ATTACHMENT_BYTES:,} bytes, as `cmd_vel` otherwise; a payload of another size than the "
          "attachment says: the frame is invalid and the robot held", "tests/drivers/test_zenoh_link.py"),
+        ("the episode outcome in the mock's `sim/info` (lm-run --mock reads it)",
+         f"`drivers.mock.read_outcome`: {fields(mock_driver.OUTCOME_FIELDS)}; `strict`, `relaxed` true or false; "
+         "their limits two numbers; a start with a label",
+         "as `cmd_vel`'s limits otherwise; a field missing, of another type or out of range: one line, the run ends "
+         "stopped", "tests/drivers/test_mock_outcome.py"),
         ("fault messages (the mock's test hook)", "`sim.mock_robot.Inbox.fault`",
          f"over {mock_robot.MAX_FAULT_BYTES} bytes; a delay outside [0, {mock_robot.MAX_FAULT_DELAY_S:g}] s; a camera "
-         "that does not exist; a reset pose that is not finite: logged and ignored", "tests/sim/test_mock_inbox.py"),
+         f"that does not exist; a reset pose that is not finite; an episode number outside [0, {mock_driver.MAX_EPISODE:,}]: "
+         "logged and ignored", "tests/sim/test_mock_inbox.py"),
         ("counts and outputs on the command line", "`configs.loader.int_in`, `configs.loader.check_output_dir`",
          "`--episodes`, `--workers`, `--seed`, `--max-steps` outside their ranges; an output directory that is a file or "
          "cannot be made, before the first episode", "tests/sim/test_eval_and_collect.py"),

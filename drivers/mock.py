@@ -24,7 +24,7 @@ from pathlib import Path
 from configs.loader import parse_triple
 from configs.schema import In, checked
 from drivers.base import DriverError, PersistentDriverError
-from drivers.zenoh_link import ZenohConfig, read_json_object
+from drivers.zenoh_link import WireField, ZenohConfig, check_fields, read_json_object
 from drivers.zenoh_robot import ZenohRobot
 
 #: The module that ``lm-mock-robot`` runs (``python -m``), so the launcher needs no installed script.
@@ -81,6 +81,43 @@ class MockConfig:
     # check's median step takes this share of the period: the mock's rendering shares the
     # cores, so its steps' tail is long (0: never).
     adapt_headroom: Annotated[float, In(ge=0, le=1, zero="never lower the rate", why="the share of the period a median step may take")] = 0.6
+
+
+#: The highest episode number the mock's ``episode:K`` takes.
+MAX_EPISODE = 1_000_000
+#: ``sim/info``'s ``outcome``: how the mock scores the running episode (sim/mock_episodes.py),
+#: as lm-run --mock reads it; besides these, ``strict`` and ``relaxed`` (booleans), their limits
+#: (metres, degrees) and the start's ``label``.
+OUTCOME_FIELDS = {
+    "episode": WireField(int, 0, MAX_EPISODE), "world": WireField(str), "target": WireField(str),
+    "translation_m": WireField(float, 0, 1e4), "rotation_deg": WireField(float, -180, 180),
+    "path_m": WireField(float, 0, 1e7),
+}
+LIMIT_FIELD = WireField(float, 0, 1e3)
+
+
+def read_outcome(payload: bytes) -> dict:
+    """The episode outcome in a ``sim/info`` reply, checked against ``OUTCOME_FIELDS``; ValueError
+    naming what is wrong."""
+    info = read_json_object(payload, "the mock's sim/info")
+    outcome = info.get("outcome")
+    if not isinstance(outcome, dict):
+        raise ValueError("the mock's sim/info has no outcome: is it an older lm-mock-robot?")
+    what = "the mock's episode outcome"
+    check_fields(outcome, OUTCOME_FIELDS, what)
+    for name in ("strict", "relaxed"):
+        if not isinstance(outcome.get(name), bool):
+            raise ValueError(f"{what}: {name} is {str(outcome.get(name))[:40]!r}, not true or false")
+    for name in ("strict_limits", "relaxed_limits"):
+        limits = outcome.get(name)
+        if not isinstance(limits, list) or len(limits) != 2:
+            raise ValueError(f"{what}: {name} is not [metres, degrees]")
+        for value in limits:
+            LIMIT_FIELD.check(name, value)
+    start = outcome.get("start")
+    if not isinstance(start, dict) or not isinstance(start.get("label"), str):
+        raise ValueError(f"{what} names no start")
+    return outcome
 
 
 def free_loopback_port() -> int:
@@ -199,13 +236,9 @@ class MockRobot(ZenohRobot):
         for reply in self._session.get(self.keys.sim_info, zenoh.handlers.FifoChannel(4), timeout=timeout_s):
             if reply.ok is not None:
                 try:
-                    info = read_json_object(reply.ok.payload.to_bytes(), "the mock's sim/info")
+                    return read_outcome(reply.ok.payload.to_bytes())
                 except ValueError as exc:
                     raise DriverError(str(exc)) from None
-                outcome = info.get("outcome")
-                if not isinstance(outcome, dict):
-                    raise DriverError("the mock's sim/info has no outcome: is it an older lm-mock-robot?")
-                return outcome
         raise DriverError(f"the mock did not answer {self.keys.sim_info} within {timeout_s:g} s")
 
     def start_episode(self, index: int, timeout_s: float = 10.0) -> dict:

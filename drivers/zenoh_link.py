@@ -276,7 +276,8 @@ class WireField:
     def check(self, name: str, value: Any) -> None:
         if self.kind is str:
             if not isinstance(value, str) or (self.choices and value not in self.choices):
-                raise ValueError(f"{name} is {str(value)[:40]!r}, not one of {', '.join(self.choices)}")
+                wanted = f"one of {', '.join(self.choices)}" if self.choices else "text"
+                raise ValueError(f"{name} is {str(value)[:40]!r}, not {wanted}")
             return
         if isinstance(value, bool) or not isinstance(value, (int, float)) or (self.kind is int and not isinstance(value, int)):
             raise ValueError(f"{name} is {str(value)[:40]!r}, not {'an integer' if self.kind is int else 'a finite number'}")

@@ -37,7 +37,7 @@ import numpy as np
 from configs.errors import UserError, add_debug_flag, run_reporting_errors
 from configs.loader import check_output_file, parse_image_size, parse_triple
 from drivers.base import VIEWS, target_stream
-from drivers.mock import StartSpec, start_overrides
+from drivers.mock import MAX_EPISODE, StartSpec, start_overrides
 from drivers.zenoh_link import CommandMessage, Keys, ZenohConfig, encode_frame, open_session
 from runtime.rate import RateKeeper
 from sim.kinematics import PlanarBody, Pose
@@ -84,8 +84,6 @@ class Faults:
 #: The longest delay a fault may put on the frames, and the longest fault message read.
 MAX_FAULT_DELAY_S = 60.0
 MAX_FAULT_BYTES = 256
-#: The highest episode number ``episode:K`` takes.
-MAX_EPISODE = 1_000_000
 #: Every stream a fault may name: the views and their oracle masks.
 STREAMS = VIEWS + tuple(target_stream(v) for v in VIEWS)
 

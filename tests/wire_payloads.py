@@ -94,5 +94,6 @@ fault_payloads = st.one_of(
     shapes,
     st.sampled_from(["delay:nan", "delay:inf", "delay:-1", "delay:1e400", "delay:" + "9" * 400, "drop_camera:" + "x" * 300,
                      "corrupt:nowhere", "reset:nan,0,0", "reset:1e400,0,0", "reset:", "reset:1,2", "clear:extra", "x" * 1000,
-                     "drop_camera:left", "corrupt:front", "stop_publishing", "clear"]).map(str.encode),
+                     "drop_camera:left", "corrupt:front", "stop_publishing", "clear", "episode:3", "episode:-1",
+                     "episode:1e9", "episode:nan", "episode:", "episode:" + "9" * 400, "episode:1000001"]).map(str.encode),
 )

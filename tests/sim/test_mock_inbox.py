@@ -9,10 +9,15 @@ from hypothesis import HealthCheck, given, settings
 
 from drivers.zenoh_link import CommandMessage
 from sim.kinematics import PlanarBody, Pose
+from sim.mock_episodes import EpisodeLog, start_list
 from sim.mock_robot import Faults, Inbox
+from sim.world import load_world
 from tests.wire_payloads import NOW_S, adversarial_commands, fault_payloads, well_formed
 
 pytestmark = pytest.mark.usefixtures("ieee_floats")  # hypothesis needs IEEE floats (tests/conftest.py)
+
+
+GOAL = (0.0, 0.2, -2.2)
 
 
 def fuzz(examples: int):
@@ -44,7 +49,8 @@ def command_topic(examples: int) -> tuple[Inbox, int]:
 def fault_topic(examples: int) -> int:
     body = PlanarBody(Pose(0.0, 0.0, 0.0))
     faults = Faults()
-    inbox = Inbox(body, faults)
+    episodes = EpisodeLog(start_list(load_world("map5"), GOAL, (1.0, 25.0, -135.0), None, repeat=False), GOAL)
+    inbox = Inbox(body, faults, episodes)
     seen = []
 
     @fuzz(examples)
@@ -55,7 +61,9 @@ def fault_topic(examples: int) -> int:
         assert alive or payload.strip() == b"die"
         assert not body.moving
         after = (body.pose.x, body.pose.y, body.pose.yaw)
-        assert after == before or payload.strip().startswith(b"reset:")  # a reset puts it somewhere, stopped
+        # a reset, or the start of a numbered episode, puts it somewhere, stopped
+        assert after == before or payload.strip().startswith(b"reset:") or (
+            payload.strip().startswith(b"episode:") and after in {s.pose for s in episodes.starts})
         assert 0 <= faults.delay_s <= 60
         seen.append(1)
 
