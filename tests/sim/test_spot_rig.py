@@ -37,20 +37,29 @@ def rig():
     return SpotRig()
 
 
-def pole_features(rig, tmp_path, x, y):
-    path = tmp_path / f"pole-{x}-{y}.xml"
-    path.write_text(SCENE.format(x=x, y=y))
+@pytest.fixture(scope="module")
+def renderer(rig, tmp_path_factory):
+    """The five cameras in a scene with one pole at the world's origin (the robot moves, not the pole)."""
+    path = tmp_path_factory.mktemp("pole") / "pole.xml"
+    path.write_text(SCENE.format(x=0.0, y=0.0))
     renderer = rig.renderer(path)
-    try:
-        masks = rig.target_masks(renderer, 0.0, 0.0, 0.0)
-    finally:
-        renderer.close()
+    yield renderer
+    renderer.close()
+
+
+def robot_seeing_the_pole_at(x, y):
+    """The robot's pose (facing +x) at which the pole stands at (x, y) in its body frame."""
+    return (-x, -y, 0.0)
+
+
+def pole_features(rig, renderer, x, y):
+    masks = rig.target_masks(renderer, *robot_seeing_the_pole_at(x, y))
     return masks, geometry_features({v: m if m.any() else None for v, m in masks.items()}, rig.spec)
 
 
 @pytest.mark.parametrize("view, point", POINTS, ids=[f"{v}-{p[0]:+g},{p[1]:+g}" for v, p in POINTS])
-def test_a_pole_on_the_floor_lands_where_the_features_say(rig, tmp_path, view, point):
-    masks, features = pole_features(rig, tmp_path, *point)
+def test_a_pole_on_the_floor_lands_where_the_features_say(rig, renderer, view, point):
+    masks, features = pole_features(rig, renderer, *point)
     assert masks[view].any(), f"the {view} view does not see a pole at {point}"
     index = rig.spec.views.index(view)
     per_view = features[index * rig.spec.view_features:(index + 1) * rig.spec.view_features]
@@ -63,30 +72,18 @@ def test_a_pole_on_the_floor_lands_where_the_features_say(rig, tmp_path, view, p
                                                    point[0] - rig.spec.camera(view).x_m), math.tau)) < math.radians(3)
 
 
-def test_the_front_view_is_stitched_from_the_two_front_cameras_never_rendered(rig, tmp_path):
-    path = tmp_path / "pole.xml"
-    path.write_text(SCENE.format(x=1.5, y=0.3))
-    renderer = rig.renderer(path)
-    try:
-        cameras = rig.camera_images(renderer, 0.0, 0.0, 0.0)
-        views = rig.views(renderer, 0.0, 0.0, 0.0)
-    finally:
-        renderer.close()
+def test_the_front_view_is_stitched_from_the_two_front_cameras_never_rendered(rig, renderer):
+    pose = robot_seeing_the_pole_at(1.5, 0.3)
+    cameras = rig.camera_images(renderer, *pose)
+    views = rig.views(renderer, *pose)
     assert set(cameras) == {FRONT_LEFT, FRONT_RIGHT, *SINGLE_SOURCES} and "front" not in cameras
     assert np.array_equal(views["front"], rig.stitcher.stitch(cameras[FRONT_LEFT], cameras[FRONT_RIGHT]))
     assert views["front"].shape == (240, 480) and views["left"].shape == (480, 640)
     assert all(image.ndim == 2 and image.dtype == np.uint8 for image in views.values())  # greyscale by default
 
 
-def test_the_rgb_option_gives_colour_views(tmp_path):
-    rig = SpotRig(greyscale=False)
-    path = tmp_path / "pole.xml"
-    path.write_text(SCENE.format(x=1.5, y=0.3))
-    renderer = rig.renderer(path)
-    try:
-        views = rig.views(renderer, 0.0, 0.0, 0.0)
-    finally:
-        renderer.close()
+def test_the_rgb_option_gives_colour_views(renderer):
+    views = SpotRig(greyscale=False).views(renderer, *robot_seeing_the_pole_at(1.5, 0.3))
     assert all(image.ndim == 3 and image.shape[2] == 3 for image in views.values())
 
 
