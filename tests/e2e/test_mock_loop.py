@@ -26,7 +26,9 @@ def motion_after(observer, t0):
 
 def test_commands_arrive_with_their_ttl_and_move_the_mock(mock_robot, observer, tiny_policy_loaded):
     start = observer.state()
-    config = runtime_config(mock_robot, observer, loop={"max_steps": 10})
+    # What this checks is the command's path, not the step's time: a step the shared CI machine
+    # stalls past one period is (rightly) replaced by a stop, so the budget here is generous.
+    config = runtime_config(mock_robot, observer, loop={"max_steps": 10, "budget_ms": 2000.0})
     with LoopRun(ScriptedPolicy(tiny_policy_loaded), mock_robot, config) as run:
         result = run.wait()
     assert result.outcome == "max_steps" and len(result.steps) == 10
