@@ -158,6 +158,15 @@ class RobotDriver(abc.ABC):
         """The control loop's first step is about to run: from now on it asks for frames every
         period, and a driver may treat a silence as a hung runtime (Spot: its e-stop lapses)."""
 
+    def begin_episode(self) -> None:
+        """An episode is about to start on a robot that stayed connected after the last one
+        (lm-eval): take back what ``end_episode`` gave up. Raises ``PersistentDriverError``."""
+
+    def end_episode(self) -> None:
+        """An episode has ended and the robot stays connected for the next: stop it, and give up
+        what only a moving robot needs (Spot: the lease). Never raises."""
+        self.stop()
+
     def wait_for_frames(self, timeout_s: float, newer_than: float | None = None) -> bool:
         """Wait until every camera has delivered a frame (before the first step), with ``newer_than``
         one stamped after that time (this computer's clock: after a simulator moved the robot);

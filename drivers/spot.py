@@ -263,6 +263,37 @@ class SpotRobot(RobotDriver):
         self._heartbeat = time.monotonic()
         self._armed = True
 
+    def begin_episode(self) -> None:
+        """The next episode takes the lease again (the last one's end returned it)."""
+        from bosdyn.client.exceptions import Error as BosdynError
+
+        if self.cameras_only or self.robot is None or self._lease_keepalive is not None:
+            return
+        try:
+            self._setup_lease()
+        except BosdynError as exc:
+            raise PersistentDriverError(f"{type(exc).__name__} acquiring the lease: {_first_line(exc)}") from None
+
+    def end_episode(self) -> None:
+        """Stop, then return the lease: between episodes the robot stands, and nothing this client
+        sends can move it (a command without the lease is refused by the robot)."""
+        self.stop()
+        self._armed = False  # no loop asks for frames until the next one starts
+        self._return_lease()
+
+    def _return_lease(self) -> None:
+        if self._lease_keepalive is None:
+            return
+        was_in_call, self._in_driver_call = self._in_driver_call, True
+        try:
+            self._lease_keepalive.shutdown()  # returns the lease (return_at_exit)
+            self.say("lease returned")
+        except Exception as exc:  # noqa: BLE001 - shutdown goes on
+            log.warning("returning the lease failed: %s", _first_line(exc))
+        finally:
+            self._lease_keepalive = None
+            self._in_driver_call = was_in_call
+
     def _estop_keep_running(self) -> bool:
         """The e-stop keep-alive's callback: once the loop stops asking for frames it stops checking
         in for good, and the robot's e-stop timeout cuts power."""
@@ -429,18 +460,14 @@ class SpotRobot(RobotDriver):
             try:
                 from bosdyn.client.robot_command import blocking_sit
 
+                if self._lease_keepalive is None:  # returned at an episode's end: sitting needs it
+                    self._setup_lease()
                 self.say("sitting and powering off")
                 blocking_sit(self._command_client, timeout_sec=self.config.stand_timeout_s)
                 self.robot.power_off(cut_immediately=False, timeout_sec=self.config.power_timeout_s)
             except Exception as exc:  # noqa: BLE001 - shutdown goes on
                 log.warning("sit / power off failed: %s", _first_line(exc))
-        if self._lease_keepalive is not None:
-            try:
-                self._lease_keepalive.shutdown()  # returns the lease (return_at_exit)
-                self.say("lease returned")
-            except Exception as exc:  # noqa: BLE001
-                log.warning("returning the lease failed: %s", _first_line(exc))
-            self._lease_keepalive = None
+        self._return_lease()
         if self._estop_keepalive is not None:
             try:
                 self._estop_keepalive.shutdown()

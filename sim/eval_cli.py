@@ -198,7 +198,7 @@ def merged_fallback(parts: list[dict]) -> dict | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.evaluate import evaluation_report, format_table
+    from sim.evaluate import evaluation_report, format_loop_summary, format_table, loop_summary
     from sim.plots import plot_report
     from sim.world import load_world
 
@@ -225,7 +225,7 @@ def run(args: argparse.Namespace) -> int:
         "target_pose": head["info"]["target_pose"], "world_file": str(world.path), "rate_hz": head["rate_hz"],
         "wall_time_s": time.monotonic() - started, "precision": head["precision"],
         "startup_check": head["startup_check"], "fallback": merged_fallback(parts), "workers": args.workers,
-        "mask_noise": args.mask_noise, "robot": args.robot, "spot_cameras": (
+        "mask_noise": args.mask_noise, "loop": loop_summary(records), "robot": args.robot, "spot_cameras": (
             f"{'rgb' if args.rgb else 'greyscale'} {'x'.join(map(str, spot_image_size(args)))}"
             if args.robot == "spot" else None)})
     if report.get("fallback"):
@@ -235,6 +235,7 @@ def run(args: argparse.Namespace) -> int:
     (out_dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     plots = plot_report(report, out_dir)
     print(format_table([report]))
+    print(format_loop_summary(report["loop"]))
     print(f"wrote {out_dir / 'report.json'}" + (f", {', '.join(p.name for p in plots)}" if plots else "")
           + f" in {report['wall_time_s']:.0f} s")
     return 0

@@ -92,6 +92,13 @@ class EpisodeRecord:
     score: EpisodeScore
     safety_stops: dict[str, int] = field(default_factory=dict)
     com_px: dict[str, list[float] | None] = field(default_factory=dict)
+    # The loop's timing: steps over their budget, and each step's frame age and command round
+    # trip (ms; summarised over the run by ``loop_summary``, not written per episode).
+    deadline_misses: int = 0
+    frame_age_ms: list[float] = field(default_factory=list)
+    command_ms: list[float] = field(default_factory=list)
+    # What a simulated robot recorded of the episode (SpotSimLink.episode_checks), where it can.
+    checks: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -100,6 +107,7 @@ class EpisodeRecord:
             "outcome": self.outcome, "reason": self.reason, "steps": self.steps, "duration_s": self.duration_s,
             "final_pose": list(self.final_pose), "path": [list(p) for p in self.path],
             "score": dataclasses.asdict(self.score), "safety_stops": self.safety_stops, **self.com_px,
+            "deadline_misses": self.deadline_misses, **({"checks": self.checks} if self.checks else {}),
         }
 
 
@@ -116,10 +124,15 @@ def run_episode(policy, driver, link: SimLink, config: SimConfig, start: Start,
         if on_step:
             on_step(step_record)
 
+    driver.begin_episode()
     loop = ControlLoop(policy, driver, config, on_step=record)
-    result = loop.run()
+    try:
+        result = loop.run()
+    finally:
+        driver.end_episode()  # stopped, and on a Spot the lease returned, whatever ended the episode
     time.sleep(config.eval.settle_s)  # the last command runs out its TTL
     info = link.info()
+    checks = link.episode_checks() if hasattr(link, "episode_checks") else {}
     final = tuple(info["pose"])
     path.append(final)
     reference = simulate_expert(start.pose, goal, config)
@@ -130,7 +143,42 @@ def run_episode(policy, driver, link: SimLink, config: SimConfig, start: Start,
     scale = COM_REFERENCE_WIDTH_PX / info["front_width_px"]
     scaled = {key: [v * scale for v in info[key]] if info[key] else None for key in ("front_com_px", "goal_front_com_px")}
     return EpisodeRecord(start, result.outcome, result.reason, result.step_count, result.duration_s, path, final,
-                         score, dict(result.safety_stops), scaled)
+                         score, dict(result.safety_stops), scaled, result.deadline_misses,
+                         [s.frame_age_ms for s in result.steps if s.frame_age_ms is not None],
+                         [s.timings_ms["command"] for s in result.steps if "command" in s.timings_ms], checks)
+
+
+def loop_summary(records: list[EpisodeRecord]) -> dict[str, Any]:
+    """The loop's timing over every episode of a run: steps, deadline misses, frame age and
+    command round trip percentiles (ms); with a simulated Spot, what the robot recorded."""
+    from runtime.report import percentiles
+
+    summary: dict[str, Any] = {
+        "steps": sum(r.steps for r in records), "deadline_misses": sum(r.deadline_misses for r in records),
+        "frame_age_ms": percentiles([v for r in records for v in r.frame_age_ms]),
+        "command_ms": percentiles([v for r in records for v in r.command_ms])}
+    checked = [r.checks for r in records if r.checks]
+    if checked:
+        summary["robot"] = {"episodes": len(checked), "ended_stopped": sum(c["stopped"] for c in checked),
+                            "lease_returned": sum(c["lease_returned"] for c in checked),
+                            "velocity_after_stop": sum(c["velocity_after_stop"] for c in checked)}
+    return summary
+
+
+def format_loop_summary(summary: dict[str, Any]) -> str:
+    """One line: the loop's misses and the p99s; then the robot's own record, where there is one."""
+    def p99(key: str) -> str:
+        value = summary[key]["p99"]
+        return "-" if value is None else f"{value:.0f} ms"
+
+    line = (f"loop: {summary['steps']} steps, {summary['deadline_misses']} deadline misses, frame age p99 "
+            f"{p99('frame_age_ms')}, command round trip p99 {p99('command_ms')}")
+    robot = summary.get("robot")
+    if robot:
+        line += (f"; the robot: {robot['ended_stopped']}/{robot['episodes']} episodes ended stopped, lease returned "
+                 f"after {robot['lease_returned']}/{robot['episodes']}, {robot['velocity_after_stop']} velocity commands "
+                 "accepted after a stop")
+    return line
 
 
 def evaluation_report(world_name: str, model: str, records: list[EpisodeRecord], goal, extra=None) -> dict[str, Any]:

@@ -29,6 +29,7 @@ class SpotSimLink:
     def __init__(self, spot: SimulatedSpot) -> None:
         self.spot = spot
         self._goal_com = self._front_com(spot.goal_pose)
+        self._episode_commands = self._episode_leases = 0  # where this episode's records begin
 
     def _front_com(self, pose) -> list[float] | None:
         masks = self.spot.on_render_thread(self.spot.rig.target_masks, self.spot.renderer, *pose)
@@ -46,7 +47,21 @@ class SpotSimLink:
         with self.spot.servicers.lock:
             self.spot.state.body.stop()
             self.spot.state.body.pose = Pose(*pose)
+            self._episode_commands, self._episode_leases = len(self.spot.state.commands), len(self.spot.state.lease_log)
         return time.time()
+
+    def episode_checks(self) -> dict:
+        """What the robot itself recorded of the episode since its reset: whether it ended stopped
+        with the lease returned, and the velocity commands it accepted after its last stop (none
+        should be: a stop is final for the episode)."""
+        with self.spot.servicers.lock:
+            commands = self.spot.state.commands[self._episode_commands:]
+            leases = self.spot.state.lease_log[self._episode_leases:]
+            holder = self.spot.state.lease_holder
+        stops = [i for i, c in enumerate(commands) if c.kind == "stop" and c.accepted]
+        after = commands[stops[-1] + 1:] if stops else commands
+        return {"stopped": bool(stops), "lease_returned": holder is None and bool(leases) and leases[-1][0] == "returned",
+                "velocity_after_stop": sum(c.accepted and c.kind in ("velocity", "trajectory") for c in after)}
 
     def info(self) -> dict:
         pose = self.pose()

@@ -94,6 +94,8 @@ class SpotState:
     # An image service that answers this long (s) after it captured the images.
     image_delay_s: float = 0.0
     commands: list[RecordedCommand] = field(default_factory=list)
+    # (event, client, robot time) of each lease change: acquired, taken, returned.
+    lease_log: list[tuple[str, str | None, float]] = field(default_factory=list)
     body: PlanarBody = field(default_factory=lambda: PlanarBody(Pose(-0.6, 0.3, 0.4)))
 
     def robot_now(self) -> float:
@@ -244,6 +246,7 @@ class _Servicers(auth_service_pb2_grpc.AuthServiceServicer, directory_service_pb
             else:
                 self.state.lease_holder = client
                 self.state.lease_sequence += 1
+                self.state.lease_log.append(("acquired", client, self.state.robot_now()))
                 response.status = lease_pb2.AcquireLeaseResponse.STATUS_OK
                 response.lease.CopyFrom(self._lease())
                 response.lease_owner.client_name = client
@@ -255,6 +258,7 @@ class _Servicers(auth_service_pb2_grpc.AuthServiceServicer, directory_service_pb
             client = _client_name(request)
             self.state.lease_holder = client
             self.state.lease_sequence += 1
+            self.state.lease_log.append(("taken", client, self.state.robot_now()))
             response = lease_pb2.TakeLeaseResponse(status=lease_pb2.TakeLeaseResponse.STATUS_OK, lease=self._lease())
             response.lease_owner.client_name = client
         populate_response_header(response, request)
@@ -262,8 +266,12 @@ class _Servicers(auth_service_pb2_grpc.AuthServiceServicer, directory_service_pb
 
     def ReturnLease(self, request, context):
         with self.lock:
-            self.state.lease_holder = None
             response = lease_pb2.ReturnLeaseResponse(status=lease_pb2.ReturnLeaseResponse.STATUS_OK)
+            if self._use_result(request.lease).status != lease_pb2.LeaseUseResult.STATUS_OK:
+                response.status = lease_pb2.ReturnLeaseResponse.STATUS_NOT_ACTIVE_LEASE  # not the robot's current one
+            else:
+                self.state.lease_log.append(("returned", self.state.lease_holder, self.state.robot_now()))
+                self.state.lease_holder = None
         populate_response_header(response, request)
         return response
 
@@ -608,6 +616,7 @@ class SimulatedSpot:
                 state.silent_s = value
             elif kind == "lease_taken":
                 state.lease_holder, state.lease_sequence = "tablet", state.lease_sequence + 1
+                state.lease_log.append(("taken", "tablet", state.robot_now()))
             elif kind == "estop":
                 state.estop_cut, state.powered = True, False
                 state.body.stop()

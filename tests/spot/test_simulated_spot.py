@@ -66,6 +66,14 @@ def test_lm_eval_through_the_spot_driver_scores_the_expert_as_the_harness_check(
     report = json.loads((tmp_path / "eval" / "report.json").read_text())
     assert report["robot"] == "spot" and report["spot_cameras"] == "greyscale 240x320"
     assert report["summary"]["episodes"] == 2 and report["summary"]["relaxed_pct"] == 100.0
+    # the robot's own record of each episode: it ended stopped, the lease went back, and nothing
+    # moved it after its stop
+    assert report["loop"]["robot"] == {"episodes": 2, "ended_stopped": 2, "lease_returned": 2, "velocity_after_stop": 0}
+    assert all(e["checks"]["lease_returned"] for e in report["episodes"])
+    assert report["loop"]["steps"] == sum(e["steps"] for e in report["episodes"])
+    assert report["loop"]["command_ms"]["p99"] > 0 and report["loop"]["frame_age_ms"]["p99"] > 0
+    out = capsys.readouterr().out
+    assert "deadline misses" in out and "lease returned after 2/2" in out
 
 
 @pytest.mark.parametrize("flags, says", [

@@ -52,6 +52,30 @@ def test_velocity_commands_carry_robot_time_end_times_within_the_ttl(fake_spot, 
         robot.close()
 
 
+def test_each_episode_returns_the_lease_and_the_next_takes_it_back(fake_spot, certs, credentials):
+    robot = SpotRobot(spot_config(fake_spot, certs))
+    robot.connect()
+    try:
+        for episode in range(2):
+            robot.begin_episode()
+            assert fake_spot.state.lease_holder is not None
+            robot.send(Command(CommandMode.VELOCITY, 0.3, 0.0, 0.0, ttl_s=0.6))
+            robot.end_episode()
+            assert fake_spot.state.lease_holder is None, f"episode {episode} kept the lease"
+            assert fake_spot.state.commands[-1].kind == "stop" and not fake_spot.state.body.moving
+            # between episodes nothing this client sends moves the robot: it holds no lease
+            accepted = sum(c.accepted for c in fake_spot.state.commands)
+            with pytest.raises(PersistentDriverError, match="lease"):
+                robot.send(Command(CommandMode.VELOCITY, 0.3, 0.0, 0.0, ttl_s=0.6))
+            assert sum(c.accepted for c in fake_spot.state.commands) == accepted and not fake_spot.state.body.moving
+            robot._fatal = ""  # the refused send above is this test's doing, not the next episode's
+        assert [event for event, _, _ in fake_spot.state.lease_log] == [
+            "acquired", "returned", "acquired", "returned"]
+    finally:
+        robot.close()
+    assert fake_spot.state.lease_holder is None and not fake_spot.state.powered  # it took the lease back to sit
+
+
 def test_a_wrong_password_is_a_clear_error(fake_spot, certs, monkeypatch):
     monkeypatch.setenv("BOSDYN_CLIENT_USERNAME", "user")
     monkeypatch.setenv("BOSDYN_CLIENT_PASSWORD", "wrong")
