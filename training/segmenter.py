@@ -284,8 +284,17 @@ def segmenter_recipe(out: Path, recipe: SegmenterRecipeConfig, say: Callable[[st
               "init": str(init) if init else None, "recordings": [str(p) for p in recordings or []],
               "settings": _asdict(recipe)}
     save_segmenter(model, out, {k: result[k] for k in ("selected_epoch", "constant_mask_iou", "wall_time_s")}
-                   | {"held_out_mean_iou": best["held_out_mean_iou"]})
+                   | {"held_out_mean_iou": best["held_out_mean_iou"], "views": _views_seen(recipe, model, recordings)})
     return result
+
+
+def _views_seen(recipe: SegmenterRecipeConfig, model, recordings) -> str:
+    """What the segmenter learnt from, for its manifest: a rig's renders, or recordings (after
+    what the checkpoint it started from had learnt)."""
+    if recordings:
+        before = getattr(model, "training_info", {}).get("views", "unknown")
+        return f"recordings (fine-tuned from {before})"
+    return "spot rig renders, cameras " + "x".join(map(str, recipe.spot_image_size)) if recipe.rig == "spot" else "mock rig renders"
 
 
 def constant_mask_iou(train_masks: np.ndarray, held_out_masks: np.ndarray) -> float:

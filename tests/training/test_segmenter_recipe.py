@@ -62,6 +62,7 @@ def test_the_written_checkpoint_is_the_selected_epoch(trained):
     best = result["history"][result["selected_epoch"] - 1]["held_out_mean_iou"]
     assert score == pytest.approx(best, abs=1e-6)
     assert model.training_info["selected_epoch"] == result["selected_epoch"]
+    assert model.training_info["views"] == "mock rig renders"  # what the bundle's manifest will say it saw
 
 
 def test_a_constant_mask_scores_its_overlap_with_the_held_out_masks():
@@ -152,7 +153,8 @@ def test_lm_train_fine_tunes_a_segmenter_on_recorded_episodes_with_masks(tmp_pat
     result = json.loads(out.with_suffix(".json").read_text())
     assert result["init"] == str(start) and result["recordings"] == [str(demos)]
     assert result["train_views"] > 0 and result["held_out_views"] > 0 and len(result["history"]) == 2
-    assert load_segmenter(out).config.input_size == (48, 48)
+    tuned = load_segmenter(out)
+    assert tuned.config.input_size == (48, 48) and tuned.training_info["views"] == "recordings (fine-tuned from unknown)"
     assert "selected epoch" in capsys.readouterr().out
 
 
