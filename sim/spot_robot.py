@@ -646,7 +646,8 @@ def build_parser():
                                                        "directory, removed at exit)")
     parser.add_argument("--goal-out", metavar="DIR", help="write the world's goal views here, as the driver makes them")
     parser.add_argument("--image-size", default="480x640", help="HEIGHTxWIDTH of each body camera (default 480x640)")
-    parser.add_argument("--greyscale-only", action="store_true", help="cameras without RGB, as on most Spot units")
+    parser.add_argument("--rgb", action="store_true", help="colour body cameras (default greyscale only, as on most "
+                                                            "Spot units)")
     parser.add_argument("--clock-skew", type=float, default=3.25, help="seconds the robot's clock runs ahead of ours")
     parser.add_argument("--fault", action="append", default=[], metavar="KIND[:S][@T]",
                         help=f"inject a fault T seconds after start (one of {', '.join(FAULTS)}), e.g. image_slow:0.3@5")
@@ -694,7 +695,7 @@ def main(argv: list[str] | None = None) -> int:
         certs = make_certs(Path(args.certs or temporary.name))
         state = SpotState(username=os.environ.get("BOSDYN_CLIENT_USERNAME", "user"),
                           password=os.environ.get("BOSDYN_CLIENT_PASSWORD", "secret"), clock_skew_s=args.clock_skew,
-                          greyscale_only=args.greyscale_only, image_size=size)
+                          greyscale_only=not args.rgb, image_size=size)
         stopping = threading.Event()
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stopping.set())

@@ -35,6 +35,7 @@ def test_bad_flags_are_one_line_before_anything_serves(capsys, flags, says):
 def test_one_command_starts_it_and_lm_run_drives_it_through_bosdyn_client(tmp_path):
     env = {**os.environ, "BOSDYN_CLIENT_USERNAME": "user", "BOSDYN_CLIENT_PASSWORD": "secret", "HOME": str(tmp_path)}
     spot = subprocess.Popen([sys.executable, "-m", "sim.mock_robot", "--spot", "--world", "map5", "--image-size", "240x320",
+                             "--rgb",  # the shipped bundle's segmenter learnt colour renders (greyscale is the default)
                              "--certs", str(tmp_path / "certs"), "--goal-out", str(tmp_path / "goal")],
                             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -48,6 +49,7 @@ def test_one_command_starts_it_and_lm_run_drives_it_through_bosdyn_client(tmp_pa
                              cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
         assert run.returncode == 0, run.stderr[-2000:]
         assert "lease returned" in run.stderr and "8 steps" in run.stdout
+        assert "cameras: RGB" in run.stderr
         # the shipped bundle was trained on the mock's cameras: its features use the robot's own calibration
         assert "the features use the robot's own camera calibration, which differs from the bundle's mock rig" in run.stderr
     finally:
