@@ -30,6 +30,26 @@ def test_the_report_summarises_and_the_plots_are_written(tmp_path):
     assert [p.name for p in paths] == ["trajectories.png", "com.png"] and all(p.stat().st_size > 1000 for p in paths)
 
 
+def test_the_loop_summary_counts_misses_over_the_run_and_what_the_robot_recorded():
+    import dataclasses
+
+    from sim.evaluate import format_loop_summary, loop_summary
+
+    kept = dataclasses.replace(record((0.05, 0.0, 0.01)), deadline_misses=1, frame_age_ms=[40.0] * 99 + [400.0],
+                               command_ms=[10.0] * 12,
+                               checks={"stopped": True, "lease_returned": False, "velocity_after_stop": 2})
+    clean = dataclasses.replace(record((0.05, 0.0, 0.01)), frame_age_ms=[50.0] * 100, command_ms=[12.0] * 12,
+                                checks={"stopped": True, "lease_returned": True, "velocity_after_stop": 0})
+    summary = loop_summary([kept, clean])
+    assert summary["steps"] == 24 and summary["deadline_misses"] == 1
+    assert summary["frame_age_ms"]["max"] == 400.0 and 50.0 <= summary["frame_age_ms"]["p99"] < 400.0
+    assert summary["robot"] == {"episodes": 2, "ended_stopped": 2, "lease_returned": 1, "velocity_after_stop": 2}
+    line = format_loop_summary(summary)
+    assert "24 steps, 1 deadline misses" in line and "lease returned after 1/2" in line and "2 velocity commands" in line
+    assert "the robot" not in format_loop_summary(loop_summary([record((0.05, 0.0, 0.01))]))  # the mock keeps no record
+    json.dumps(summary)
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--world", "nowhere", "--expert"], "neither one of map1"),
     (["--world", "map2", "--expert", "--set", "expert.deadband_m=0"], "expert.deadband_m must be in (0, 1] m, not 0.0"),
