@@ -187,6 +187,7 @@ def test_an_evaluation_world_is_refused_for_calibration_before_any_work(capsys):
     assert "--calibration-world map3 is an evaluation world, held out from calibration statistics" in err
 
 
+@pytest.mark.slow  # an int8 export and renders of two worlds for an offline benchmark: 4 s of the fast tier
 def test_the_fallback_margin_sweep_calibrates_on_map1_and_steps_map2(capsys, resnet_checkpoint):
     from bench.fallback_margin import main as sweep
 

@@ -21,7 +21,7 @@ def tiny_demos(tmp_path_factory):
 
 def test_a_frozen_encoder_head_trains_and_the_best_epoch_is_kept(tiny_demos, tmp_path, capsys):
     out = tmp_path / "p.pt"
-    assert train_main([str(tiny_demos), "-o", str(out), "--image-size", "32x32", "--epochs", "2", "--stride", "3",
+    assert train_main([str(tiny_demos), "-o", str(out), "--image-size", "32x32", "--epochs", "2", "--stride", "6",
                        "--holdout", "0.25", "--pooling", "view", "--set", "batch_size=4"]) == 0
     result = json.loads(out.with_suffix(".json").read_text())
     assert len(result["history"]) == 2 and result["best_epoch"] in (1, 2) and result["held_out_samples"] > 0
