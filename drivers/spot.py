@@ -132,6 +132,8 @@ class SpotRobot(RobotDriver):
         self._fatal = ""
         self.powered_by_us = False
         self.rgb_supported: bool | None = None
+        # end_episode returned the lease and begin_episode has not taken it again.
+        self._between_episodes = False
 
     def __str__(self) -> str:
         return f"SpotRobot({self.config.hostname}{':' + str(self.config.port) if self.config.port else ''})"
@@ -226,6 +228,7 @@ class SpotRobot(RobotDriver):
                 self.say("acquiring the lease")
             self._lease_keepalive = LeaseKeepAlive(client, must_acquire=not self.config.take_lease,
                                                    return_at_exit=True, keep_running_cb=self._loop_alive)
+            self._between_episodes = False
         except ResourceAlreadyClaimedError:
             raise PersistentDriverError(
                 "the robot's lease is held by another client (the tablet?): release control there, or pass --take-lease"
@@ -280,6 +283,7 @@ class SpotRobot(RobotDriver):
         self.stop()
         self._armed = False  # no loop asks for frames until the next one starts
         self._return_lease()
+        self._between_episodes = True
 
     def _return_lease(self) -> None:
         if self._lease_keepalive is None:
@@ -421,8 +425,8 @@ class SpotRobot(RobotDriver):
             goal_x=goal.x, goal_y=goal.y, goal_heading=goal.angle, frame_name=ODOM_FRAME_NAME)
 
     def stop(self) -> None:
-        if self._command_client is None:
-            return
+        if self._command_client is None or self._between_episodes:
+            return  # not connected for motion, or the lease is back with the robot (stopped as it went back)
         try:
             from bosdyn.client.robot_command import RobotCommandBuilder
 

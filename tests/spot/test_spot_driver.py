@@ -63,6 +63,8 @@ def test_each_episode_returns_the_lease_and_the_next_takes_it_back(fake_spot, ce
             robot.end_episode()
             assert fake_spot.state.lease_holder is None, f"episode {episode} kept the lease"
             assert fake_spot.state.commands[-1].kind == "stop" and not fake_spot.state.body.moving
+            robot.stop()  # a stop between episodes (lm-eval's at the end) has nothing to do, and fails nothing
+            assert robot.stop_failures == 0 and robot.link_ok() == (True, "")
             # between episodes nothing this client sends moves the robot: it holds no lease
             accepted = sum(c.accepted for c in fake_spot.state.commands)
             with pytest.raises(PersistentDriverError, match="lease"):
