@@ -54,6 +54,10 @@ class SimLink:
                 raise TimeoutError("the mock robot publishes no pose")
             time.sleep(0.005)
 
+    def episode_checks(self) -> dict:
+        """What the robot recorded of the episode (SpotSimLink's); the mock keeps no such record."""
+        return {}
+
     def pose(self) -> tuple[float, float, float]:
         state = self.state()
         return state["x"], state["y"], state["yaw"]
@@ -132,7 +136,7 @@ def run_episode(policy, driver, link: SimLink, config: SimConfig, start: Start,
         driver.end_episode()  # stopped, and on a Spot the lease returned, whatever ended the episode
     time.sleep(config.eval.settle_s)  # the last command runs out its TTL
     info = link.info()
-    checks = link.episode_checks() if hasattr(link, "episode_checks") else {}
+    checks = link.episode_checks()
     final = tuple(info["pose"])
     path.append(final)
     reference = simulate_expert(start.pose, goal, config)

@@ -294,7 +294,9 @@ def _views_seen(recipe: SegmenterRecipeConfig, model, recordings) -> str:
     if recordings:
         before = getattr(model, "training_info", {}).get("views", "unknown")
         return f"recordings (fine-tuned from {before})"
-    return "spot rig renders, cameras " + "x".join(map(str, recipe.spot_image_size)) if recipe.rig == "spot" else "mock rig renders"
+    if recipe.rig == "spot":
+        return "spot rig renders, cameras " + "x".join(map(str, recipe.spot_image_size))
+    return "mock rig renders"
 
 
 def constant_mask_iou(train_masks: np.ndarray, held_out_masks: np.ndarray) -> float:
