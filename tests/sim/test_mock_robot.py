@@ -62,6 +62,7 @@ def test_it_publishes_every_view_renders_goal_views_and_moves_with_a_command(sim
     assert info["world"] == "MAP 2" and info["front_width_px"] == 32 and len(info["goal_pose"]) == 3
 
 
+@pytest.mark.slow  # a whole episode in real time at 5 Hz: 3.6 s of the fast tier
 def test_an_expert_episode_through_the_loop_is_scored(simulated):
     robot, driver, link = simulated
     config = SimConfig()
