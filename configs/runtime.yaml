@@ -236,6 +236,42 @@ tracking:
   hold_steps: 2
   # A mask within this share of the image width of a side edge is leaving the view: not held.
   edge_share: 0.04
+  # Follow the goal's object among others of its category (several chairs): the components are
+  # grouped into objects, the goal's is the one its front view faces (or the prompt's colour), and
+  # each step's the one that looks like it, where it was. false: every chair near the largest counts.
+  identity: true
+  # Components whose bearing spans come within this are one object (deg).
+  merge_deg: 3.0
+  # An object whose appearance distance from the goal's target exceeds this is another object
+  # (0: the same histogram of hues and lightness, 1: nothing in common).
+  appearance_accept: 0.45
+  # Two objects within this appearance distance of each other, with no place to tell them apart:
+  # the robot holds (target_ambiguous) rather than guess.
+  appearance_margin: 0.15
+  # Objects smaller than this share of a view's pixels are not candidates (the segmenter's specks).
+  min_object_share: 0.001
+
+# Before the head's stop goes through (geometry bundles), turn and step until the views agree
+# with the goal views: the target centred and at its range, the room around it where it was.
+alignment:
+  enabled: true
+  # The alignment takes over a stop only where the target is within engage_centre_deg of its goal
+  # bearing and its lowest row within engage_range (share of the image height) of the goal's.
+  engage_centre_deg: 10.0
+  engage_range: 0.1
+  # Agreement: the views' panorama of edges within this of the goal's (deg) ...
+  heading_tolerance_deg: 3.5
+  # ... the target's bearing in the front view within this of the goal's (deg) ...
+  centre_tolerance_deg: 3.5
+  # ... and its lowest row within this share of the image height of the goal's.
+  range_tolerance: 0.03
+  # The panorama must match the goal's by at least this correlation, else the room is not the
+  # goal's and the head's stop goes through.
+  min_score: 0.4
+  # Largest heading error searched (deg).
+  max_shift_deg: 30.0
+  # Steps of alignment before the stop is given back to the head.
+  max_steps: 60
 
 # Seconds to wait for the robot's link at start.
 connect_timeout_s: 10.0

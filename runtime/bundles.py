@@ -34,7 +34,7 @@ def open_policy(bundle: str | Path, config) -> StepPolicy:
     if kind == "geometry":
         from runtime.geometry_policy import GeometryPolicy
 
-        return GeometryPolicy.load(bundle, config.inference, config.grounding, config.tracking)
+        return GeometryPolicy.load(bundle, config.inference, config.grounding, config.tracking, config.alignment)
     if kind == "grounded":
         from runtime.grounded.policy import GroundedPolicy
 

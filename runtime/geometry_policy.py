@@ -8,12 +8,17 @@ bundle without a segmenter refuses the other sources at load with a one-line rea
 masks, from either, are followed over steps
 (``runtime.target_track``: stray blobs dropped, a view's brief miss held) before the features.
 ``found`` says whether the step saw the target (a held view counts), for the supervisor's
-``target_lost`` check.
+``target_lost`` check. The tracker is given the views' images too, so that among several objects
+of the target's category it follows the one the goal views show (``runtime.instances``);
+``hold_reason`` says when it could not tell which (the loop holds the robot). When the head
+decides to stop, ``runtime.alignment`` compares the views with the goal views and turns or steps
+until they agree before the stop goes through.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import logging
 
 from collections.abc import Mapping
 from dataclasses import replace
@@ -24,6 +29,7 @@ import onnxruntime as ort
 
 from configs.errors import UserError
 from drivers.base import target_stream
+from runtime.alignment import AlignmentConfig, FinalAlignment
 from runtime.geometry import (
     GEOMETRY_VERSION,
     GeometrySpec,
@@ -37,6 +43,32 @@ from runtime.segmenter import SegmenterStage
 from runtime.sessions import open_sessions
 from runtime.settings import GroundingConfig, InferenceConfig
 from runtime.target_track import TargetTracker, TrackingConfig
+
+log = logging.getLogger(__name__)
+
+
+def decided(classes: tuple[int, int, int]) -> np.ndarray:
+    """Logits (3, 3) that decide ``classes`` beyond doubt (the alignment's, in the head's place)."""
+    logits = np.zeros((3, 3), np.float32)
+    logits[np.arange(3), list(classes)] = 12.0
+    return logits
+
+
+class ViewMasks(dict):
+    """Each view's mask (None where empty), with the images they were cut from (``images``: the
+    final alignment reads them, and where the masks are a category's (``category``, the
+    segmenter's), the tracker reads the objects' appearance from them)."""
+
+    def __init__(self, masks: Mapping[str, np.ndarray | None], images: Mapping[str, np.ndarray],
+                 category: bool) -> None:
+        super().__init__(masks)
+        self.images, self.category = images, category
+
+    @property
+    def to_identify(self) -> Mapping[str, np.ndarray] | None:
+        """The images the tracker tells objects apart by; None for the simulator's masks, which
+        are the target's alone."""
+        return self.images if self.category else None
 
 
 def read_geometry_spec(manifest: Manifest, bundle: Path) -> GeometrySpec:
@@ -55,9 +87,11 @@ def read_geometry_spec(manifest: Manifest, bundle: Path) -> GeometrySpec:
 
 class GeometryPolicy(BundleRunner):
     def __init__(self, bundle: Path, manifest: Manifest, sessions: dict[str, ort.InferenceSession],
-                 spec: GeometrySpec, grounding: GroundingConfig, tracking: TrackingConfig | None = None) -> None:
+                 spec: GeometrySpec, grounding: GroundingConfig, tracking: TrackingConfig | None = None,
+                 alignment: AlignmentConfig | None = None) -> None:
         self.bundle, self.manifest, self._sessions, self.spec, self.config = bundle, manifest, sessions, spec, grounding
         self.tracker = TargetTracker(spec, tracking)
+        self.alignment = FinalAlignment(spec, alignment)
         self.segmenter = (SegmenterStage(sessions["segmenter"], manifest.raw["segmenter"], grounding.segmenter_threshold,
                                          grounding.segmenter_min_pixels) if "segmenter" in sessions else None)
         self._inputs = tuple(manifest.raw["io_names"]["head"]["inputs"])
@@ -68,7 +102,8 @@ class GeometryPolicy(BundleRunner):
 
     @classmethod
     def load(cls, bundle: str | Path, config: InferenceConfig | None = None,
-             grounding: GroundingConfig | None = None, tracking: TrackingConfig | None = None) -> "GeometryPolicy":
+             grounding: GroundingConfig | None = None, tracking: TrackingConfig | None = None,
+             alignment: AlignmentConfig | None = None) -> "GeometryPolicy":
         config, grounding, bundle = config or InferenceConfig(), grounding or GroundingConfig(), Path(bundle)
         manifest = verify_bundle(bundle)
         if manifest.encoder != "geometry" or "head" not in manifest.graphs:
@@ -87,7 +122,7 @@ class GeometryPolicy(BundleRunner):
         if source == "auto":
             grounding = replace(grounding, source="segmenter")
         graphs = ("segmenter", "head") if grounding.source == "segmenter" else ("head",)
-        return cls(bundle, manifest, open_sessions(bundle, manifest, graphs, config), spec, grounding, tracking)
+        return cls(bundle, manifest, open_sessions(bundle, manifest, graphs, config), spec, grounding, tracking, alignment)
 
     @property
     def oracle(self) -> bool:
@@ -110,9 +145,8 @@ class GeometryPolicy(BundleRunner):
         """The camera streams -> each view's boolean target mask (None where it is empty): the
         simulator's (oracle) or the bundle's segmenter's."""
         require_views(images, self.streams)
-        if self.segmenter is not None:
-            return self.segmenter.masks(images, self.views)
-        return oracle_masks(images, self.views)
+        masks = self.segmenter.masks(images, self.views) if self.segmenter is not None else oracle_masks(images, self.views)
+        return ViewMasks(masks, {view: images[view] for view in self.views}, category=self.segmenter is not None)
 
     def features(self, masks: Mapping[str, np.ndarray | None]) -> np.ndarray:
         return geometry_features(masks, self.spec)
@@ -122,9 +156,16 @@ class GeometryPolicy(BundleRunner):
         self.prompt = prompt
         if self.segmenter is not None:
             self.segmenter.set_prompt(prompt)
-        self.goal = self.features(self.tracker.select(self.prepare(goal_views)))
+        masks = self.prepare(goal_views)
+        target = self.tracker.set_goal(masks, masks.to_identify, prompt)
+        self.goal = self.features(target)
+        self.alignment.set_goal(masks.images, target)
         if not any_found(self.goal):
             raise UserError("the goal views do not show the target: pick goal views in which it is visible")
+        identity = self.tracker.identity
+        if identity is not None and identity.note and identity.note != getattr(self, "_said", ""):
+            log.info("%s", identity.note)
+            self._said = identity.note
         self.restart()
 
     def use_cameras(self, cameras) -> None:
@@ -135,20 +176,38 @@ class GeometryPolicy(BundleRunner):
                             f"{', '.join(self.spec.views)}")
         self.spec = dataclasses.replace(self.spec, cameras=tuple(cameras))
         self.tracker = TargetTracker(self.spec, self.tracker.config)
+        self.alignment = FinalAlignment(self.spec, self.alignment.config)
         self.goal = None
+
+    @property
+    def hold_reason(self) -> str:
+        """Why the last step could not tell the target from other objects of its kind ("" if it could)."""
+        return self.tracker.ambiguous
 
     def restart(self) -> None:
         self.last_features = None
         self.tracker.reset()
+        self.alignment.reset()
 
     def infer(self, masks: Mapping[str, np.ndarray | None]) -> np.ndarray:
         if self.goal is None:
             raise RuntimeError("set_goal() must be called before infer()")
         self.last_features = None
-        self.masks = self.tracker.update(masks)
+        images = getattr(masks, "images", None)
+        self.masks = self.tracker.update(masks, getattr(masks, "to_identify", None))
         current = self.features(self.masks)
         self.last_features = current
-        return self.run_head(current, self.goal)
+        logits = self.run_head(current, self.goal)
+        if images is None or logits.shape[0] != 1:
+            return logits
+        head = tuple(int(c) for c in logits[0].argmax(-1))
+        said = self.alignment.status
+        chosen = self.alignment.step(images, self.masks, head)
+        if self.alignment.status != said and not self.alignment.status.startswith("aligning"):
+            log.info("%s", self.alignment.status)
+        if chosen is None or chosen == head:
+            return logits
+        return decided(chosen)[None]
 
     def run_head(self, current: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """Features (F,) or (B, F) of both sides -> logits (B, 3, 3)."""

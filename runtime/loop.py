@@ -158,7 +158,10 @@ class ControlLoop:
         if error:
             verdict = verdict + Verdict(((Event.BAD_OUTPUT, error),))
         found = getattr(self.policy, "found", None)  # grounded policies say whether they saw the target
-        if found is not None and logits is not None and not error:
+        ambiguous = getattr(self.policy, "hold_reason", "")  # ... and when they could not tell which it is
+        if ambiguous and logits is not None and not error:
+            verdict = verdict + Verdict(((Event.TARGET_AMBIGUOUS, ambiguous),))
+        elif found is not None and logits is not None and not error:
             verdict = verdict + self.supervisor.review_grounding(found)
             if self.config.grounding.goal_check and found and self.policy.at_goal():
                 verdict = verdict + Verdict(((Event.GOAL_REACHED, "goal check: box and mask centre match the goal view"),))

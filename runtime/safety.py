@@ -41,6 +41,7 @@ class Event(str, enum.Enum):
     SEND_RETRY = "send_retry"
     SIGNAL = "signal"
     TARGET_LOST = "target_lost"
+    TARGET_AMBIGUOUS = "target_ambiguous"
 
 
 EVENTS: dict[Event, Consequence] = {
@@ -59,6 +60,8 @@ EVENTS: dict[Event, Consequence] = {
     Event.SEND_RETRY: Consequence.HOLD,
     Event.SIGNAL: Consequence.ABORT,
     Event.TARGET_LOST: Consequence.ABORT,
+    # Two objects of the target's kind look alike and nothing tells them apart: hold, do not guess.
+    Event.TARGET_AMBIGUOUS: Consequence.HOLD,
 }
 
 

@@ -17,6 +17,7 @@ from drivers.mock import MockConfig
 from drivers.spot import SpotConfig
 from drivers.zenoh_link import ZenohConfig
 from runtime import int8_kernels
+from runtime.alignment import AlignmentConfig
 from runtime.target_track import TrackingConfig
 
 
@@ -182,5 +183,6 @@ class RuntimeConfig:
     spot: SpotConfig = field(default_factory=SpotConfig)
     grounding: GroundingConfig = field(default_factory=GroundingConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
     # Seconds to wait for the robot's link (Zenoh liveliness) at start.
     connect_timeout_s: Annotated[float, In(gt=0, le=600, unit="s")] = 10.0

@@ -16,6 +16,13 @@ with masks, in the body frame the views share:
   that mask was at the image's side edge (the target leaving the view, which it does gradually);
 - when nothing is kept or held anywhere, whatever is seen is taken afresh (the target re-found).
 
+With the goal's images (``set_goal``) and each step's (``update(masks, images)``), the tracker
+follows one object, not a category (``runtime.instances``): the components are grouped into
+objects, the goal's target is the one its front view faces, and each step's is the one that looks
+like it (where it was, while it is followed; anywhere, by appearance, when it was lost). Two
+objects that look alike with no place to tell them apart are refused (``ambiguous`` says why, and
+the robot holds). Without images (``lm-train``'s rollouts) it keeps the largest blob's, as before.
+
 The same code runs in training (``lm-train --recipe``) and on the robot (``GeometryPolicy``), so
 the head learns from the masks it will be given. Held steps count as seen for the supervisor's
 ``target_lost`` check, so a target gone for good ends the episode after ``hold_steps`` +
@@ -35,6 +42,7 @@ import numpy as np
 from configs.schema import In, checked
 
 from runtime.geometry import GeometrySpec, column_bearings
+from runtime.instances import Instance, Part, TargetIdentity, group_parts, measure, span_gap
 
 
 @dataclass(frozen=True)
@@ -51,62 +59,72 @@ class TrackingConfig:
     hold_steps: Annotated[int, In(ge=0, le=1000, zero="never")] = 2
     # A mask within this share of the image width of a side edge is leaving the view: not held.
     edge_share: Annotated[float, In(ge=0, lt=0.5)] = 0.04
-
-
-
-@dataclass(frozen=True)
-class Component:
-    """One connected blob of a view's mask: its label, area and span of body bearings (rad)."""
-
-    label: int
-    area: int
-    centre: float
-    half: float
+    # Follow the goal's object among others of its category, by place and appearance (false: every
+    # chair the segmenter masks near the largest blob counts as the target).
+    identity: bool = True
+    # Parts whose bearing spans come within this are one object (deg).
+    merge_deg: Annotated[float, In(ge=0, le=30, unit="deg")] = 3.0
+    # An object whose appearance distance from the goal's target exceeds this is another object
+    # (0: the same histogram of hues and lightness, 1: nothing in common).
+    appearance_accept: Annotated[float, In(gt=0, le=1)] = 0.45
+    # Two objects within this appearance distance of each other, with nothing else to tell them
+    # apart, are ambiguous: the robot holds rather than guess.
+    appearance_margin: Annotated[float, In(ge=0, le=1)] = 0.15
+    # Objects smaller than this share of a view's pixels are not candidates (the segmenter's specks).
+    min_object_share: Annotated[float, In(ge=0, lt=1)] = 0.001
 
 
 @dataclass
 class _ViewTrack:
     mask: np.ndarray
-    spans: tuple[Component, ...]
+    spans: tuple[Part, ...]
     at_edge: bool
     held: int = 0
 
 
-def _gap(a: Component, b: Component) -> float:
+def _gap(a: Part, b: Part) -> float:
     """Angle between two bearing spans (0 where they overlap), in radians."""
-    apart = abs((a.centre - b.centre + math.pi) % (2 * math.pi) - math.pi)
-    return max(0.0, apart - a.half - b.half)
+    return span_gap(a.centre, a.half, b.centre, b.half)
 
 
 class TargetTracker:
     """Per-episode state: ``reset()`` at each goal, ``update(masks)`` each step, ``select(masks)`` for
-    one frame with no history (the goal views)."""
+    one frame with no history, ``set_goal(masks, images, prompt)`` for the goal views (which also
+    fixes the target's identity, where images are given)."""
 
     def __init__(self, spec: GeometrySpec, config: TrackingConfig | None = None) -> None:
         self.spec, self.config = spec, config or TrackingConfig()
         self._gate = math.radians(self.config.gate_deg)
+        self._merge = math.radians(self.config.merge_deg)
         self._views: dict[str, _ViewTrack] = {}
+        self.identity: TargetIdentity | None = None
+        #: Why this step chose no target although objects of its kind were seen ("" when it did not).
+        self.ambiguous = ""
+        front = min(spec.cameras, key=lambda c: abs((c.yaw_deg + 180.0) % 360.0 - 180.0), default=None)
+        self._front = (front.view, math.radians(front.yaw_deg)) if front else ("", 0.0)
 
     def reset(self) -> None:
         self._views = {}
+        self.ambiguous = ""
 
     @property
     def following(self) -> bool:
         return bool(self._views)
 
-    def _components(self, view: str, mask: np.ndarray | None) -> tuple[np.ndarray | None, list[Component]]:
+    def _components(self, view: str, mask: np.ndarray | None) -> tuple[np.ndarray | None, list[Part]]:
         if mask is None:
             return None, []
-        count, labels, stats, _ = cv2.connectedComponentsWithStats(np.asarray(mask, np.uint8), connectivity=8)
+        count, labels, stats, centroids = cv2.connectedComponentsWithStats(np.asarray(mask, np.uint8), connectivity=8)
         bearings = column_bearings(self.spec, self.spec.camera(view), mask.shape[1])
         out = []
         for label in range(1, count):
             x, width, area = int(stats[label, cv2.CC_STAT_LEFT]), int(stats[label, cv2.CC_STAT_WIDTH]), int(stats[label, cv2.CC_STAT_AREA])
             left, right = float(bearings[x]), float(bearings[x + width - 1])  # bearings fall left to right
-            out.append(Component(label, area, (left + right) / 2, (left - right) / 2))
+            out.append(Part(view, label, area, (left + right) / 2, (left - right) / 2,
+                            float(centroids[label, 0]) / mask.shape[1], float(centroids[label, 1]) / mask.shape[0]))
         return labels, out
 
-    def _fresh(self, parts: dict[str, list[Component]]) -> dict[str, list[Component]]:
+    def _fresh(self, parts: dict[str, list[Part]]) -> dict[str, list[Part]]:
         """No target followed: the largest component, those near it, and those not much smaller."""
         every = [c for cs in parts.values() for c in cs]
         if not every:
@@ -115,7 +133,7 @@ class TargetTracker:
         floor = self.config.min_component_share * largest.area
         return {v: [c for c in cs if c.area >= floor or _gap(c, largest) <= self._gate] for v, cs in parts.items()}
 
-    def _near_target(self, parts: dict[str, list[Component]]) -> dict[str, list[Component]]:
+    def _near_target(self, parts: dict[str, list[Part]]) -> dict[str, list[Part]]:
         spans = [s for track in self._views.values() for s in track.spans]
         return {v: [c for c in cs if any(_gap(c, s) <= self._gate for s in spans)] for v, cs in parts.items()}
 
@@ -123,7 +141,7 @@ class TargetTracker:
         labelled = {view: self._components(view, masks.get(view)) for view in self.spec.views}
         return {v: lab for v, (lab, _) in labelled.items()}, {v: cs for v, (_, cs) in labelled.items()}
 
-    def _masks(self, labels: dict, kept: dict[str, list[Component]], every: dict[str, list[Component]],
+    def _masks(self, labels: dict, kept: dict[str, list[Part]], every: dict[str, list[Part]],
                masks: Mapping[str, np.ndarray | None]) -> dict[str, np.ndarray | None]:
         out: dict[str, np.ndarray | None] = {}
         for view in self.spec.views:
@@ -135,6 +153,19 @@ class TargetTracker:
                 out[view] = np.isin(labels[view], [c.label for c in kept[view]])
         return out
 
+    def instances(self, labels: dict, parts: dict[str, list[Part]],
+                  images: Mapping[str, np.ndarray] | None) -> list[Instance]:
+        """This frame's objects (components grouped by bearing), each with its appearance."""
+        sizes = {v: lab.size for v, lab in labels.items() if lab is not None}
+        found = [i for i in group_parts([p for ps in parts.values() for p in ps], self._merge)
+                 if i.area >= self.config.min_object_share * max(sizes[v] for v in i.views)]
+        for instance in found:
+            measure(instance, labels, images)
+        return found
+
+    def _kept(self, instances: tuple[Instance, ...]) -> dict[str, list[Part]]:
+        return {v: [p for i in instances for p in i.parts if p.view == v] for v in self.spec.views}
+
     def select(self, masks: Mapping[str, np.ndarray | None]) -> dict[str, np.ndarray | None]:
         """One frame on its own (no history is read or kept): the target's components by view."""
         if not self.config.enabled:
@@ -142,12 +173,46 @@ class TargetTracker:
         labels, parts = self._split(masks)
         return self._masks(labels, self._fresh(parts), parts, masks)
 
-    def update(self, masks: Mapping[str, np.ndarray | None]) -> dict[str, np.ndarray | None]:
-        """This step's masks by view (None = not found) -> the target's masks, followed from the last step."""
+    def set_goal(self, masks: Mapping[str, np.ndarray | None], images: Mapping[str, np.ndarray] | None = None,
+                 prompt: str | None = None) -> dict[str, np.ndarray | None]:
+        """The goal views' target masks; with their images, the target's identity from now on (the
+        object the goal pose faces, or the prompt's colour): every other object is left out."""
+        self.reset()
+        self.identity = None
+        if not (self.config.enabled and self.config.identity and images):
+            return self.select(masks)
+        labels, parts = self._split(masks)
+        view, axis = self._front
+        self.identity, chosen = TargetIdentity.from_goal(self.instances(labels, parts, images), axis, view, prompt,
+                                                         self.config.appearance_accept, self.config.appearance_margin,
+                                                         self._gate)
+        if chosen is None:
+            return self.select(masks)
+        return self._masks(labels, self._kept((chosen,)), parts, masks)
+
+    def _identify(self, labels: dict, parts: dict[str, list[Part]], images: Mapping[str, np.ndarray],
+                  following: bool) -> dict[str, list[Part]]:
+        found = self.instances(labels, parts, images)
+        if following:
+            spans = [s for track in self._views.values() for s in track.spans]
+            found = [i for i in found if min(i.gap(s.centre, s.half) for s in spans) <= self._gate]
+        choice = self.identity.choose(found, following)
+        self.ambiguous = choice.ambiguous
+        return self._kept(choice.instances)
+
+    def update(self, masks: Mapping[str, np.ndarray | None],
+               images: Mapping[str, np.ndarray] | None = None) -> dict[str, np.ndarray | None]:
+        """This step's masks by view (None = not found) -> the target's masks, followed from the last
+        step; with images and a goal identity, the goal's object only."""
         if not self.config.enabled:
             return {view: masks.get(view) for view in self.spec.views}
         labels, parts = self._split(masks)
-        kept = self._near_target(parts) if self.following else self._fresh(parts)
+        identify = self.identity is not None and bool(images)
+        self.ambiguous = ""
+        if identify:
+            kept = self._identify(labels, parts, images, self.following)
+        else:
+            kept = self._near_target(parts) if self.following else self._fresh(parts)
         out = self._masks(labels, kept, parts, masks)
         tracks: dict[str, _ViewTrack] = {}
         for view in self.spec.views:
@@ -158,13 +223,13 @@ class TargetTracker:
                 out[view] = last.mask
                 tracks[view] = _ViewTrack(last.mask, last.spans, last.at_edge, last.held + 1)
         if not tracks and self.following:  # the target is not where it was: take what is seen afresh
-            kept = self._fresh(parts)
+            kept = self._identify(labels, parts, images, False) if identify else self._fresh(parts)
             out = self._masks(labels, kept, parts, masks)
             tracks = {v: self._track(m, kept[v]) for v, m in out.items() if m is not None}
         self._views = tracks
         return out
 
-    def _track(self, mask: np.ndarray, spans: list[Component]) -> _ViewTrack:
+    def _track(self, mask: np.ndarray, spans: list[Part]) -> _ViewTrack:
         columns = np.flatnonzero(mask.any(0))
         edge = self.config.edge_share * mask.shape[1]
         return _ViewTrack(mask, tuple(spans), bool(columns[0] < edge or columns[-1] + 1 > mask.shape[1] - edge))

@@ -1,6 +1,7 @@
 """Evaluation worlds: a scene, its target object, the goal pose, and the thesis' start grids.
 
-A world is a YAML file (``sim/worlds/map1.yaml`` ... ``map5.yaml``) that names a
+A world is a YAML file (``sim/worlds/map1.yaml`` ... ``map5.yaml``, and the several-chair worlds
+``two-chairs``, ``three-chairs`` and ``near-twin``) that names a
 MuJoCo scene, the target body and the prompt, where the target stands, and how far in front of
 it the goal pose is. Copy one and edit it to make a new world.
 
@@ -25,7 +26,7 @@ from configs.schema import In, checked
 
 TRAIN_GRID = {"R": (0.3, 0.45, 0.6, 0.9, 1.2), "A": tuple(range(-90, 91, 15)), "O": tuple(range(-150, 151, 30))}
 TEST_GRID = {"R": (0.5, 1.0), "A": (-80, -50, -25, 0, 25, 50, 80), "O": (-135, -90, -45, 0, 45, 90, 135)}
-WORLD_NAMES = ("map1", "map2", "map3", "map4", "map5", "map5-same-room")
+WORLD_NAMES = ("map1", "map2", "map3", "map4", "map5", "map5-same-room", "two-chairs", "three-chairs", "near-twin")
 #: Worlds held out for evaluation: never collected on, measured for statistics or selected on.
 EVALUATION_WORLDS = WORLD_NAMES[1:]
 

@@ -78,8 +78,13 @@ def test_the_bundle_carries_the_feature_specification_and_one_head_graph(geometr
 def test_the_runtime_steps_the_bundle_like_torch(geometry_bundle):
     from runtime.geometry_policy import GeometryPolicy
 
+    from runtime.alignment import AlignmentConfig
+    from runtime.target_track import TrackingConfig
+
     model, bundle = geometry_bundle
-    policy = GeometryPolicy.load(bundle, grounding=GroundingConfig(source="oracle"))
+    # the head alone: every masked pixel is the target's (no choice among objects), no final alignment
+    policy = GeometryPolicy.load(bundle, grounding=GroundingConfig(source="oracle"),
+                                 tracking=TrackingConfig(identity=False), alignment=AlignmentConfig(enabled=False))
     policy.set_goal(as_streams(masks(100)))
     for seed in range(5):
         policy.restart()  # the masks jump across the views from seed to seed: each is a first step

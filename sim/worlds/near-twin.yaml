@@ -1,0 +1,8 @@
+# Near twin (held out): MAP 1's room and green chair, the same chair in grey 1.4 m beside it facing
+# the same way (chairs in a row); from many starts both are in one view.
+name: Near twin
+scene: ../scenes/room_near_twin.xml
+target: {body: target, prompt: green chair}
+target_pose: null
+goal_distance_m: 1.2
+starts: test
