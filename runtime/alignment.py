@@ -91,6 +91,7 @@ def panorama(spec: GeometrySpec, images: Mapping[str, np.ndarray], masks: Mappin
     (where views overlap, their mean), smoothed, zero-mean and unit-norm over the bins seen. A turn of
     the robot by psi shifts it round by psi; moving a few centimetres barely changes it."""
     total, count = np.zeros(PANORAMA_BINS), np.zeros(PANORAMA_BINS)
+    centres = (np.arange(PANORAMA_BINS) + 0.5) * (2 * math.pi / PANORAMA_BINS)
     for cam in spec.cameras:
         if cam.view not in images:
             continue
@@ -98,10 +99,14 @@ def panorama(spec: GeometrySpec, images: Mapping[str, np.ndarray], masks: Mappin
         focal = 0.5 / math.tan(math.radians(cam.hfov_deg) / 2)
         horizon = min(1.0, max(0.05, 0.5 + math.tan(math.radians(cam.pitch_deg)) * focal))
         profile = edge_profile(np.asarray(images[cam.view]), masks.get(cam.view), horizon)
-        bearings = column_bearings(spec, cam, len(profile))
-        bins = np.floor(np.mod(bearings, 2 * math.pi) / (2 * math.pi) * PANORAMA_BINS).astype(np.int64) % PANORAMA_BINS
-        np.add.at(total, bins, profile)
-        np.add.at(count, bins, 1.0)
+        # each bin the view covers takes the profile at its bearing (interpolated between columns,
+        # which are wider than a bin near the view's sides)
+        axis = math.radians(cam.yaw_deg)
+        relative = column_bearings(spec, cam, len(profile))[::-1] - axis  # rising, about -hfov/2..hfov/2
+        offsets = (centres - axis + math.pi) % (2 * math.pi) - math.pi
+        inside = (offsets >= relative[0]) & (offsets <= relative[-1])
+        total[inside] += np.interp(offsets[inside], relative, profile[::-1])
+        count[inside] += 1.0
     seen = count > 0
     out = np.zeros(PANORAMA_BINS)
     out[seen] = total[seen] / count[seen]

@@ -289,6 +289,28 @@ def test_a_target_lost_for_max_lost_steps_aborts_a_grounded_policy():
     assert_ends_in_a_stop(driver)
 
 
+class AmbiguousScript(GroundedScript):
+    """A grounded policy that cannot tell its target from a look-alike while ``unsure(step)`` says so."""
+
+    def __init__(self, clock: FakeClock, unsure: Callable[[int], bool]) -> None:
+        super().__init__(clock, lambda k: not unsure(k))
+        self.unsure = unsure
+
+    @property
+    def hold_reason(self) -> str:
+        return "2 objects 80 deg apart look like the target" if self.unsure(self.calls - 1) else ""
+
+
+def test_an_ambiguous_target_holds_the_robot_without_counting_it_lost_and_moves_again_once_told_apart():
+    result, driver, _, _ = run(lambda c: AmbiguousScript(c, lambda k: k < 6), safety={"max_lost_steps": 3},
+                               loop={"max_steps": 8})
+    assert result.outcome == "max_steps"  # six unsure steps, more than max_lost_steps, did not abort it
+    assert result.safety_stops == {"target_ambiguous": 6}
+    assert [r.command is not None and r.command.x > 0 for r in result.steps] == [False] * 6 + [True] * 2
+    assert "look like the target" in result.steps[0].details[0]
+    assert_ends_in_a_stop(driver)
+
+
 def test_a_loop_without_a_goal_refuses_to_start_and_sends_nothing():
     clock = FakeClock()
     driver = FakeDriver(clock)
