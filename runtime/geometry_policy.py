@@ -99,6 +99,7 @@ class GeometryPolicy(BundleRunner):
         self.goal: np.ndarray | None = None
         self.last_features: np.ndarray | None = None
         self.masks: dict[str, np.ndarray | None] = {}
+        self._said = ""
 
     @classmethod
     def load(cls, bundle: str | Path, config: InferenceConfig | None = None,
@@ -163,7 +164,7 @@ class GeometryPolicy(BundleRunner):
         if not any_found(self.goal):
             raise UserError("the goal views do not show the target: pick goal views in which it is visible")
         identity = self.tracker.identity
-        if identity is not None and identity.note and identity.note != getattr(self, "_said", ""):
+        if identity is not None and identity.note and identity.note != self._said:  # said once, not every episode
             log.info("%s", identity.note)
             self._said = identity.note
         self.restart()

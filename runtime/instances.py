@@ -1,8 +1,8 @@
 """Objects of the target's category cut into instances, and the one the goal views mean.
 
 The segmenter is a category segmenter: in a room with three chairs it masks three chairs. Fed
-together into the geometry features, a second chair pulls the policy to itself (measured: 95 of
-98 episodes ended in front of the other chair). The goal views say which chair is meant, so:
+together into the geometry features, a second chair pulls the policy to itself (docs/goal-views.md
+has the figures). The goal views say which chair is meant, so:
 
 - each view's mask is cut into connected components; components whose body-frame bearing spans
   overlap or come within ``merge_deg`` are one object (a chair split by a leg, or seen twice where
@@ -44,6 +44,7 @@ GREY_WEIGHT = 0.3
 #: An object has the prompt's colour when at least this share of its pixels has it.
 COLOUR_WORD_SHARE = 0.3
 
+
 @dataclass(frozen=True)
 class Part:
     """One connected component of one view's mask."""
@@ -53,8 +54,6 @@ class Part:
     area: int
     centre: float  # bearing of the span's middle (rad, body frame)
     half: float  # half the span (rad)
-    column: float  # the centroid's column as a share of the image width
-    row: float  # the centroid's row as a share of the image height
 
 
 def span_gap(a_centre: float, a_half: float, b_centre: float, b_half: float) -> float:
@@ -247,8 +246,9 @@ def measure(instance: Instance, labels: Mapping[str, np.ndarray], images: Mappin
     if not looks:
         return
     colour, total = all(look.colour for look in looks), sum(weights)
-    instance.look = Appearance(sum(w * lk.hist for w, lk in zip(weights, looks)) / total if colour else looks[0].hist * 0,
-                               sum(w * lk.lightness for w, lk in zip(weights, looks)) / total, colour)
+    lightness = sum(w * lk.lightness for w, lk in zip(weights, looks)) / total
+    hist = sum(w * lk.hist for w, lk in zip(weights, looks)) / total if colour else lightness  # as appearance() has it
+    instance.look = Appearance(hist, lightness, colour)
 
 
 @dataclass(frozen=True)

@@ -114,14 +114,13 @@ class TargetTracker:
     def _components(self, view: str, mask: np.ndarray | None) -> tuple[np.ndarray | None, list[Part]]:
         if mask is None:
             return None, []
-        count, labels, stats, centroids = cv2.connectedComponentsWithStats(np.asarray(mask, np.uint8), connectivity=8)
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(np.asarray(mask, np.uint8), connectivity=8)
         bearings = column_bearings(self.spec, self.spec.camera(view), mask.shape[1])
         out = []
         for label in range(1, count):
             x, width, area = int(stats[label, cv2.CC_STAT_LEFT]), int(stats[label, cv2.CC_STAT_WIDTH]), int(stats[label, cv2.CC_STAT_AREA])
             left, right = float(bearings[x]), float(bearings[x + width - 1])  # bearings fall left to right
-            out.append(Part(view, label, area, (left + right) / 2, (left - right) / 2,
-                            float(centroids[label, 0]) / mask.shape[1], float(centroids[label, 1]) / mask.shape[0]))
+            out.append(Part(view, label, area, (left + right) / 2, (left - right) / 2))
         return labels, out
 
     def _fresh(self, parts: dict[str, list[Part]]) -> dict[str, list[Part]]:

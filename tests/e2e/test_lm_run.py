@@ -113,6 +113,17 @@ def test_lm_run_mock_with_no_flags_drives_the_shipped_bundle_to_the_chair_and_sa
     assert not (tmp_path / ".cache" / "lastmeter").exists()  # nothing exported: the bundle is shipped
 
 
+@pytest.mark.slow
+def test_in_a_room_with_two_chairs_the_shipped_bundle_drives_to_the_one_the_goal_views_show(tmp_path):
+    """The red twin of MAP 5's blue chair stands 2.6 m away, in the front view from this start."""
+    report = tmp_path / "report.json"
+    result = lm_run("--mock", "--world", "two-chairs", "--start", "0.5,25,45", "--report", report,
+                    "--set", f"zenoh.robot=test/{tmp_path.name}", timeout=240)
+    assert result.returncode == 0, result.stderr[-3000:]
+    line = next(line for line in result.stdout.splitlines() if line.startswith("episode 1"))
+    assert "reached the blue chair" in line and "relaxed (30 cm, 10 deg) yes" in line, line
+
+
 def test_a_missing_bundle_is_refused(tmp_path):
     assert_refused(lm_run("--mock", "--model", tmp_path / "nope"), "does not exist")
 

@@ -152,8 +152,8 @@ def test_appearance_distance_tells_colours_apart_and_ignores_a_dark_frame():
 
 
 def test_parts_in_one_view_with_overlapping_spans_are_one_object():
-    a = Part("front", 1, 100, 0.0, 0.1, 0.5, 0.5)
-    b = Part("front", 2, 10, 0.05, 0.02, 0.5, 0.9)
-    c = Part("front", 3, 50, 0.8, 0.05, 0.9, 0.5)
+    a = Part("front", 1, 100, 0.0, 0.1)
+    b = Part("front", 2, 10, 0.05, 0.02)  # a leg under the seat
+    c = Part("front", 3, 50, 0.8, 0.05)  # another chair, 40 deg away
     groups = group_parts([a, b, c], 0.05)
     assert sorted(len(g.parts) for g in groups) == [1, 2]
