@@ -197,6 +197,20 @@ def merged_fallback(parts: list[dict]) -> dict | None:
             "fallback_steps": sum(c["fallback_steps"] for c in counts)}
 
 
+def ended_at_others(world, records, goal) -> dict:
+    """For a world with other bodies of the target's kind (its file's ``others``): which one each
+    episode ended in front of (``sim.world.ended_at_other``), and how many did."""
+    if not world.others:
+        return {}
+    from sim.scene import body_poses
+    from sim.world import ended_at_other
+
+    poses = body_poses(world.scene, world.others)
+    ends = [ended_at_other(tuple(r.final_pose), poses, tuple(goal)) for r in records]
+    return {"others": {name: list(pose) for name, pose in poses.items()}, "ended_at": ends,
+            "ended_at_other": sum(e is not None for e in ends)}
+
+
 def run(args: argparse.Namespace) -> int:
     from sim.evaluate import evaluation_report, format_loop_summary, format_table, loop_summary
     from sim.plots import plot_report
@@ -221,13 +235,14 @@ def run(args: argparse.Namespace) -> int:
             parts = pool.map(_worker, [(args, config, world, w, args.workers) for w in range(args.workers)])
     records = [record for _, record in sorted((pair for part in parts for pair in part["records"]), key=lambda p: p[0])]
     head = parts[0]
+    others = ended_at_others(world, records, head["goal"])
     report = evaluation_report(world.name, model_name, records, head["goal"], {
         "target_pose": head["info"]["target_pose"], "world_file": str(world.path), "rate_hz": head["rate_hz"],
         "wall_time_s": time.monotonic() - started, "precision": head["precision"],
         "startup_check": head["startup_check"], "fallback": merged_fallback(parts), "workers": args.workers,
         "mask_noise": args.mask_noise, "loop": loop_summary(records), "robot": args.robot, "spot_cameras": (
             f"{'rgb' if args.rgb else 'greyscale'} {'x'.join(map(str, spot_image_size(args)))}"
-            if args.robot == "spot" else None)})
+            if args.robot == "spot" else None), **others})
     if report.get("fallback"):
         print(f"lm-eval: int8 near ties stepped in fp32: {report['fallback']['fallback_steps']} of "
               f"{report['fallback']['steps']} steps", file=sys.stderr)
@@ -236,6 +251,9 @@ def run(args: argparse.Namespace) -> int:
     plots = plot_report(report, out_dir)
     print(format_table([report]))
     print(format_loop_summary(report["loop"]))
+    if others:
+        print(f"ended in front of another {world.prompt.split()[-1] if world.prompt else 'object'}: "
+              f"{others['ended_at_other']} of {len(records)} episodes")
     print(f"wrote {out_dir / 'report.json'}" + (f", {', '.join(p.name for p in plots)}" if plots else "")
           + f" in {report['wall_time_s']:.0f} s")
     return 0

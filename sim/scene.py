@@ -50,6 +50,25 @@ def _import_mujoco():
     return mujoco
 
 
+def body_poses(scene: str | Path, names: tuple[str, ...]) -> dict[str, tuple[float, float, float]]:
+    """Planar poses (x, y, yaw) of the named bodies as the scene places them, without rendering."""
+    mujoco = _import_mujoco()
+    try:
+        model = mujoco.MjModel.from_xml_path(str(scene))
+    except ValueError as exc:
+        raise UserError(f"scene {scene} does not load: {str(exc).splitlines()[0]}") from None
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    out = {}
+    for name in names:
+        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
+        if body < 0:
+            raise UserError(f"scene {scene} has no body {name!r} (the world file's others)")
+        w, _, _, z = data.xquat[body]
+        out[name] = (float(data.xpos[body][0]), float(data.xpos[body][1]), float(2 * math.atan2(z, w)))
+    return out
+
+
 class SceneRenderer:
     """Renders the named views at a pose (x, y, yaw) of the robot body in the world."""
 

@@ -70,6 +70,9 @@ class WorldFile:
     target_pose: Annotated[tuple[float, float, float], In(ge=-100, le=100, each=True)] | None = None
     goal_distance_m: Annotated[float, In(gt=0, le=5, unit="m")] = 1.0
     starts: Annotated[str, In(choices=("train", "test"))] = "test"
+    # Other bodies of the target's kind (the chairs that are not the target): lm-eval counts the
+    # episodes that end in front of one.
+    others: tuple[Annotated[str, In(nonempty=True)], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -82,6 +85,7 @@ class World:
     target_pose: tuple[float, float, float] | None
     goal_distance_m: float
     starts_grid: str
+    others: tuple[str, ...] = ()
 
     def goal_pose(self, target: tuple[float, float, float]) -> tuple[float, float, float]:
         """``goal_distance_m`` in front of the target's seat, facing it."""
@@ -126,7 +130,23 @@ def load_world(name_or_path: str) -> World:
         raise UserError(f"world file {path}: its scene {spec.scene} is not a file (paths are relative to the world file)")
     return World(name=spec.name or path.stem, path=path, scene=scene, target_body=spec.target.body,
                  prompt=spec.target.prompt, target_pose=spec.target_pose, goal_distance_m=spec.goal_distance_m,
-                 starts_grid=spec.starts)
+                 starts_grid=spec.starts, others=tuple(spec.others))
+
+
+def ended_at_other(final: tuple[float, float, float], others: dict[str, tuple[float, float, float]],
+                   goal: tuple[float, float, float], reach_m: float = 1.8, facing_deg: float = 25.0,
+                   clear_m: float = 0.5) -> str | None:
+    """The other body an episode ended in front of, or None: the final pose within ``reach_m`` of
+    it, it within ``facing_deg`` of the robot's heading, and the pose more than ``clear_m`` from the
+    goal pose (so a target with a neighbour close beside it is not counted against it)."""
+    x, y, yaw = final
+    if math.hypot(x - goal[0], y - goal[1]) <= clear_m:
+        return None
+    for name, (ox, oy, _) in others.items():
+        bearing = math.degrees((math.atan2(oy - y, ox - x) - yaw + math.pi) % (2 * math.pi) - math.pi)
+        if math.hypot(ox - x, oy - y) <= reach_m and abs(bearing) <= facing_deg:
+            return name
+    return None
 
 
 def fingerprint(world: World) -> tuple:

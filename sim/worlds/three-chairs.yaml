@@ -6,3 +6,5 @@ target: {body: target, prompt: green chair}
 target_pose: null
 goal_distance_m: 1.2
 starts: test
+# The other chairs (bodies in the scene): lm-eval counts episodes that end in front of one.
+others: [chair2, chair3]

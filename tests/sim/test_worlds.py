@@ -58,3 +58,25 @@ def test_map3_moves_the_chair_and_map5_changes_it():
 def test_an_unknown_world_is_named(tmp_path):
     with pytest.raises(UserError, match="map1"):
         load_world("map9")
+
+
+def test_the_several_chair_worlds_are_held_out_and_name_chairs_their_scenes_have():
+    from sim.scene import body_poses
+    from sim.world import EVALUATION_WORLDS
+
+    for name in ("two-chairs", "three-chairs", "near-twin"):
+        world = load_world(name)
+        assert name in EVALUATION_WORLDS and world.others
+        poses = body_poses(world.scene, world.others)
+        target = body_poses(world.scene, (world.target_body,))[world.target_body]
+        assert all(math.hypot(x - target[0], y - target[1]) > 1.0 for x, y, _ in poses.values())
+
+
+def test_an_episode_ending_in_front_of_another_chair_is_named_and_one_at_the_goal_is_not():
+    from sim.world import ended_at_other
+
+    other = {"chair2": (3.0, 0.0, math.pi)}
+    goal = (0.0, 0.0, math.pi)
+    assert ended_at_other((1.8, 0.0, 0.0), other, goal) == "chair2"  # 1.2 m in front of it, facing it
+    assert ended_at_other((1.8, 0.0, math.pi), other, goal) is None  # there, but facing away
+    assert ended_at_other((0.2, 0.0, 0.0), other, goal) is None  # at the goal: the neighbour does not count
