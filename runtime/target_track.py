@@ -189,9 +189,8 @@ class TargetTracker:
             return self.select(masks)
         return self._masks(labels, self._kept((chosen,)), parts, masks)
 
-    def _identify(self, labels: dict, parts: dict[str, list[Part]], images: Mapping[str, np.ndarray],
-                  following: bool) -> dict[str, list[Part]]:
-        found = self.instances(labels, parts, images)
+    def _identify(self, found: list[Instance], following: bool) -> dict[str, list[Part]]:
+        """The target's parts among this frame's objects (``found``, measured once a step)."""
         if following:
             spans = [s for track in self._views.values() for s in track.spans]
             found = [i for i in found if min(i.gap(s.centre, s.half) for s in spans) <= self._gate]
@@ -208,8 +207,9 @@ class TargetTracker:
         labels, parts = self._split(masks)
         identify = self.identity is not None and bool(images)
         self.ambiguous = ""
+        found = self.instances(labels, parts, images) if identify else []
         if identify:
-            kept = self._identify(labels, parts, images, self.following)
+            kept = self._identify(found, self.following)
         else:
             kept = self._near_target(parts) if self.following else self._fresh(parts)
         out = self._masks(labels, kept, parts, masks)
@@ -222,7 +222,7 @@ class TargetTracker:
                 out[view] = last.mask
                 tracks[view] = _ViewTrack(last.mask, last.spans, last.at_edge, last.held + 1)
         if not tracks and self.following:  # the target is not where it was: take what is seen afresh
-            kept = self._identify(labels, parts, images, False) if identify else self._fresh(parts)
+            kept = self._identify(found, False) if identify else self._fresh(parts)
             out = self._masks(labels, kept, parts, masks)
             tracks = {v: self._track(m, kept[v]) for v, m in out.items() if m is not None}
         self._views = tracks

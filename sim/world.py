@@ -23,6 +23,7 @@ from pathlib import Path
 from configs.errors import UserError
 from configs.loader import build_dataclass, read_yaml
 from configs.schema import In, checked
+from sim.metrics import wrap_deg
 
 TRAIN_GRID = {"R": (0.3, 0.45, 0.6, 0.9, 1.2), "A": tuple(range(-90, 91, 15)), "O": tuple(range(-150, 151, 30))}
 TEST_GRID = {"R": (0.5, 1.0), "A": (-80, -50, -25, 0, 25, 50, 80), "O": (-135, -90, -45, 0, 45, 90, 135)}
@@ -143,7 +144,7 @@ def ended_at_other(final: tuple[float, float, float], others: dict[str, tuple[fl
     if math.hypot(x - goal[0], y - goal[1]) <= clear_m:
         return None
     for name, (ox, oy, _) in others.items():
-        bearing = math.degrees((math.atan2(oy - y, ox - x) - yaw + math.pi) % (2 * math.pi) - math.pi)
+        bearing = wrap_deg(math.degrees(math.atan2(oy - y, ox - x) - yaw))
         if math.hypot(ox - x, oy - y) <= reach_m and abs(bearing) <= facing_deg:
             return name
     return None
