@@ -86,6 +86,14 @@ def edge_profile(image: np.ndarray, exclude: np.ndarray | None = None, rows: flo
     return edges[:top].sum(0) / top
 
 
+def horizon_share(cam, height: int, width: int) -> float:
+    """The share of a view's rows above its horizon: the floor is near, and moves in the view as the
+    robot moves, so the panorama reads only above it. A camera pitched down by p sees the horizon
+    tan(p) * focal pixels above its centre row (the focal in pixels, from the horizontal field)."""
+    focal_px = (width / 2) / math.tan(math.radians(cam.hfov_deg) / 2)
+    return min(1.0, max(0.05, 0.5 - math.tan(math.radians(cam.pitch_deg)) * focal_px / height))
+
+
 def panorama(spec: GeometrySpec, images: Mapping[str, np.ndarray], masks: Mapping[str, np.ndarray | None]) -> np.ndarray:
     """Every view's edge profile laid out by body bearing: ``PANORAMA_BINS`` bins round the robot
     (where views overlap, their mean), smoothed, zero-mean and unit-norm over the bins seen. A turn of
@@ -95,10 +103,8 @@ def panorama(spec: GeometrySpec, images: Mapping[str, np.ndarray], masks: Mappin
     for cam in spec.cameras:
         if cam.view not in images:
             continue
-        # above the horizon only: the floor is near, and moves in the view as the robot moves
-        focal = 0.5 / math.tan(math.radians(cam.hfov_deg) / 2)
-        horizon = min(1.0, max(0.05, 0.5 + math.tan(math.radians(cam.pitch_deg)) * focal))
-        profile = edge_profile(np.asarray(images[cam.view]), masks.get(cam.view), horizon)
+        image = np.asarray(images[cam.view])
+        profile = edge_profile(image, masks.get(cam.view), horizon_share(cam, *image.shape[:2]))
         # each bin the view covers takes the profile at its bearing (interpolated between columns,
         # which are wider than a bin near the view's sides)
         axis = math.radians(cam.yaw_deg)
@@ -200,14 +206,18 @@ class FinalAlignment:
         self._goal_place = TargetPlace.of(masks.get(self.front.view), self.front.hfov_deg)
         self.reset()
 
-    def measure(self, images: Mapping[str, np.ndarray], masks: Mapping[str, np.ndarray | None]) -> Agreement:
+    def measure(self, images: Mapping[str, np.ndarray], masks: Mapping[str, np.ndarray | None],
+                only_if_near: bool = False) -> Agreement:
+        """The comparison with the goal views; ``only_if_near``: the heading (the panorama, the costly
+        part) is left unmeasured where the target's place says the robot is not near the goal."""
         place = TargetPlace.of(masks.get(self.front.view), self.front.hfov_deg)
+        centre = foot = None
+        if place is not None and self._goal_place is not None:
+            centre, foot = place.bearing_deg - self._goal_place.bearing_deg, place.foot - self._goal_place.foot
+        if only_if_near and not self._near(Agreement(centre, None, foot, 0.0)):
+            return Agreement(centre, None, foot, 0.0)
         turn, score = panorama_turn(self._goal_panorama, panorama(self.spec, images, masks), self.config.max_shift_deg)
-        heading = turn if score >= self.config.min_score else None
-        if place is None or self._goal_place is None:
-            return Agreement(None, heading, None, score)
-        return Agreement(place.bearing_deg - self._goal_place.bearing_deg, heading,
-                         place.foot - self._goal_place.foot, score)
+        return Agreement(centre, turn if score >= self.config.min_score else None, foot, score)
 
     def step(self, images: Mapping[str, np.ndarray], masks: Mapping[str, np.ndarray | None],
              head: tuple[int, int, int]) -> tuple[int, int, int] | None:
@@ -217,7 +227,7 @@ class FinalAlignment:
         if not self.engaged:
             if tuple(head) != STOP:
                 return None
-            agreement = self.measure(images, masks)
+            agreement = self.measure(images, masks, only_if_near=True)
             if not self._near(agreement):  # a stop on the way, not at the goal: the head's to make
                 return None
             self.engaged, self.steps = True, 0

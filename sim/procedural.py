@@ -4,7 +4,9 @@
 procedural family (seat size and height, back height and width, four legs or a pedestal, arms or
 none, colour), the chair's position and yaw over the free floor, and up to six distractors, and
 checks that the chair, its goal pose and the ring of starts in front of it stand clear of the walls
-and of every distractor. Hard negatives for the segmenter come from a second random stream (so
+and of every distractor. Up to two other chairs (another colour, the target's shape or another's;
+beside the target, behind the goal or anywhere) come from a third stream: every chair is a chair
+to the segmenter, and the head's rollouts follow the goal's one among them. Hard negatives for the segmenter come from a second random stream (so
 the rest of each seed's world is unchanged): a potted plant, a shelf, boards on the walls, and
 now and then a distractor in the chair's own colour. ``apply(renderer)`` writes it into ``sim/scenes/procedural.xml``'s model
 without recompiling, so one renderer serves every seed. The same seed gives the same world.
@@ -37,6 +39,10 @@ DISTRACTORS = 6
 PLANT, SHELF, BOARDS = 6, 7, 3
 #: Footprint radius (m) of each floor distractor, for the clearance checks.
 DISTRACTOR_RADII_M = (0.75, 0.75, 0.4, 0.4, 0.4, 0.4, 0.4, 0.85)
+#: Other chairs (bodies ``other_chair1``..), each placed with its probability.
+OTHER_CHAIRS, OTHER_CHAIR_P = 2, (0.6, 0.3)
+OTHER_CHAIR_BODIES = tuple(f"other_chair{i}" for i in range(1, OTHER_CHAIRS + 1))
+CHAIR_GEOMS = ("seat", "back", "leg1", "leg2", "leg3", "leg4", "pedestal", "foot", "arm1", "arm2")
 
 
 def scene_path() -> Path:
@@ -53,7 +59,7 @@ def procedural_renderer(image_size: tuple[int, int]):
     if key not in _RENDERERS:
         from sim.scene import SceneRenderer
 
-        _RENDERERS[key] = SceneRenderer(scene_path(), key)
+        _RENDERERS[key] = SceneRenderer(scene_path(), key, others=OTHER_CHAIR_BODIES)
     return _RENDERERS[key]
 
 
@@ -79,6 +85,7 @@ class RandomWorld:
     floor_rgba: list[float] = field(default_factory=list)
     lights: list[tuple[list[float], list[float]]] = field(default_factory=list)  # (pos, diffuse)
     headlight: tuple[float, float] = (0.45, 0.5)
+    others: list[str] = field(default_factory=list)  # the other chairs' bodies this seed places
 
     @property
     def goal_pose(self) -> tuple[float, float, float]:
@@ -104,8 +111,9 @@ class RandomWorld:
         world.bodies["target"] = world.target_pose
         world._sample_room(rng)
         world._sample_distractors(rng)
-        # A second stream, so that the chair, room and distractors of every seed stay as they were.
+        # Second and third streams, so that the chair, room and distractors of every seed stay as they were.
         world._sample_clutter(np.random.default_rng([7002, seed]))
+        world._sample_other_chairs(np.random.default_rng([7003, seed]))
         return world
 
     def _chair_clear(self) -> bool:
@@ -126,32 +134,103 @@ class RandomWorld:
         return (math.hypot(x - tx, y - ty) < radius + 0.45 + CLEARANCE_M
                 or math.hypot(x - gx, y - gy) < radius + START_RADIUS_M + 0.45 + CLEARANCE_M)
 
-    def _sample_chair(self, rng: np.random.Generator) -> None:
+    def _sample_chair(self, rng: np.random.Generator, prefix: str = "", colour: list[float] | None = None) -> None:
+        """A chair of the family: the target's geoms, or (``prefix``) another chair's in ``colour``."""
         sx, sy = float(rng.uniform(0.17, 0.28)), float(rng.uniform(0.17, 0.28))
         seat_h, seat_t = float(rng.uniform(0.38, 0.52)), float(rng.uniform(0.02, 0.05))
         back_h, back_t = float(rng.uniform(0.15, 0.42)), float(rng.uniform(0.02, 0.05))
         back_w = sy * float(rng.uniform(0.7, 1.0))
-        colour = _colour(rng, (0.35, 1.0), (0.3, 0.95))
+        drawn = _colour(rng, (0.35, 1.0), (0.3, 0.95))
+        colour = colour or drawn
         back_colour = colour if rng.random() < 0.8 else _colour(rng, (0.35, 1.0), (0.3, 0.95))
+        if prefix:  # another chair's back keeps off the target's colour too
+            back_colour = colour
         frame = _colour(rng, (0.0, 0.3), (0.05, 0.7))
         top = seat_h + seat_t
-        self.geoms["seat"] = {"pos": [0, 0, seat_h], "size": [sx, sy, seat_t], "rgba": colour}
-        self.geoms["back"] = {"pos": [-sx + back_t, 0, top + back_h], "size": [back_t, back_w, back_h], "rgba": back_colour}
+        geoms = {}
+        geoms["seat"] = {"pos": [0, 0, seat_h], "size": [sx, sy, seat_t], "rgba": colour}
+        geoms["back"] = {"pos": [-sx + back_t, 0, top + back_h], "size": [back_t, back_w, back_h], "rgba": back_colour}
         pedestal = rng.random() < 0.35
         radius = float(rng.uniform(0.012, 0.03))
         inset = float(rng.uniform(0.0, 0.04))
         for i, (ix, iy) in enumerate(((1, 1), (1, -1), (-1, 1), (-1, -1)), 1):
-            self.geoms[f"leg{i}"] = {"pos": [ix * (sx - radius - inset), iy * (sy - radius - inset), seat_h / 2],
-                                     "size": [radius, seat_h / 2], "rgba": frame, "hidden": pedestal}
-        self.geoms["pedestal"] = {"pos": [0, 0, seat_h / 2], "size": [float(rng.uniform(0.025, 0.05)), seat_h / 2],
-                                  "rgba": frame, "hidden": not pedestal}
-        self.geoms["foot"] = {"pos": [0, 0, 0.02], "size": [float(rng.uniform(0.18, 0.3)), 0.02], "rgba": frame,
-                              "hidden": not pedestal}
+            geoms[f"leg{i}"] = {"pos": [ix * (sx - radius - inset), iy * (sy - radius - inset), seat_h / 2],
+                                "size": [radius, seat_h / 2], "rgba": frame, "hidden": pedestal}
+        geoms["pedestal"] = {"pos": [0, 0, seat_h / 2], "size": [float(rng.uniform(0.025, 0.05)), seat_h / 2],
+                             "rgba": frame, "hidden": not pedestal}
+        geoms["foot"] = {"pos": [0, 0, 0.02], "size": [float(rng.uniform(0.18, 0.3)), 0.02], "rgba": frame,
+                         "hidden": not pedestal}
         arms = rng.random() < 0.3
         arm_h = top + float(rng.uniform(0.12, 0.22))
         for i, side in ((1, 1), (2, -1)):
-            self.geoms[f"arm{i}"] = {"pos": [0, side * (sy - 0.02), arm_h], "size": [sx * 0.8, 0.02, 0.02],
-                                     "rgba": back_colour, "hidden": not arms}
+            geoms[f"arm{i}"] = {"pos": [0, side * (sy - 0.02), arm_h], "size": [sx * 0.8, 0.02, 0.02],
+                                "rgba": back_colour, "hidden": not arms}
+        self.geoms.update({prefix + name: values for name, values in geoms.items()})
+
+    def _sample_other_chairs(self, rng: np.random.Generator) -> None:
+        """Chairs that are not the target: another colour (a hue a quarter-turn or more away, or a
+        grey), the target's own shape in half of them (a near twin), placed beside the target, behind
+        the goal (in its back view) or anywhere, never on the goal, its starts or another object."""
+        target_hue = colorsys.rgb_to_hsv(*self.geoms["seat"]["rgba"][:3])[0]
+        placed: list[tuple[float, float]] = []
+        for i in range(1, OTHER_CHAIRS + 1):
+            prefix, body = f"o{i}_", f"other_chair{i}"
+            present = rng.random() < OTHER_CHAIR_P[i - 1]
+            if rng.random() < 0.25:
+                colour = _colour(rng, (0.0, 0.12), (0.1, 0.9))
+            else:
+                hue = (target_hue + rng.uniform(0.25, 0.75)) % 1.0
+                r, g, b = colorsys.hsv_to_rgb(hue, rng.uniform(0.35, 1.0), rng.uniform(0.3, 0.95))
+                colour = [r, g, b, 1.0]
+            twin = rng.random() < 0.5
+            if twin:
+                for name in CHAIR_GEOMS:
+                    self.geoms[prefix + name] = {**self.geoms[name], "rgba": list(self.geoms[name]["rgba"])}
+                for name in ("seat", "back", "arm1", "arm2"):
+                    self.geoms[prefix + name]["rgba"] = colour
+            else:
+                self._sample_chair(rng, prefix, colour)
+            pose = self._place_other_chair(rng, placed) if present else None
+            self.bodies[body] = pose or (0.0, 0.0, 0.0)
+            if pose is None:
+                for name in CHAIR_GEOMS:
+                    self.geoms[prefix + name]["hidden"] = True
+            else:
+                placed.append(pose[:2])
+                self.others.append(body)
+
+    def _place_other_chair(self, rng: np.random.Generator, placed: list[tuple[float, float]]) -> tuple[float, float, float] | None:
+        tx, ty, tyaw = self.target_pose
+        gx, gy, _ = self.goal_pose
+        away = (-math.cos(tyaw), -math.sin(tyaw))  # from the chair through the goal, where the starts are
+        where = rng.random()
+        for _ in range(60):
+            if where < 0.4:  # beside the target
+                distance, bearing = rng.uniform(0.9, 1.8), tyaw + rng.choice([-1, 1]) * rng.uniform(math.pi / 4, 3 * math.pi / 4)
+                x, y = tx + distance * math.cos(bearing), ty + distance * math.sin(bearing)
+            elif where < 0.7:  # behind the goal: in the goal's back view
+                distance, bearing = rng.uniform(2.3, 3.6), math.atan2(away[1], away[0]) + rng.uniform(-0.6, 0.6)
+                x, y = gx + distance * math.cos(bearing), gy + distance * math.sin(bearing)
+            else:
+                x, y = rng.uniform(-self.room[0], self.room[0]), rng.uniform(-self.room[1], self.room[1])
+            x, y = float(x), float(y)
+            dx, dy = x - gx, y - gy
+            on_starts = math.hypot(dx, dy) < START_RADIUS_M + 0.8 and dx * away[0] + dy * away[1] > -0.8
+            if (self.inside(x, y, 0.45) and not on_starts and math.hypot(x - tx, y - ty) >= 0.85
+                    and all(math.hypot(x - px, y - py) >= 0.9 for px, py in placed)
+                    and not self._on_distractor(x, y)):
+                return (x, y, float(rng.uniform(-math.pi, math.pi)))
+        return None
+
+    def _on_distractor(self, x: float, y: float) -> bool:
+        for i in range(SHELF + 1):
+            name = f"distractor{i}"
+            seen = any(not g.get("hidden") for n, g in self.geoms.items() if n == f"d{i}" or n.startswith(f"d{i}_"))
+            if seen and name in self.bodies:
+                bx, by, _ = self.bodies[name]
+                if math.hypot(x - bx, y - by) < DISTRACTOR_RADII_M[i] + 0.35:
+                    return True
+        return False
 
     def _sample_room(self, rng: np.random.Generator) -> None:
         hx, hy = self.room

@@ -74,7 +74,8 @@ class SceneRenderer:
 
     def __init__(self, scene: str | Path | None = None, image_size: tuple[int, int] = (224, 224),
                  views: tuple[str, ...] = tuple(VIEW_CAMERAS), extra_cameras: tuple[CameraSpec, ...] = (),
-                 body_poses: dict[str, tuple[float, float, float]] | None = None, target_body: str = "target") -> None:
+                 body_poses: dict[str, tuple[float, float, float]] | None = None, target_body: str = "target",
+                 others: tuple[str, ...] = ()) -> None:
         mujoco = _import_mujoco()
         self._mujoco = mujoco
         path = Path(scene) if scene else default_scene_path()
@@ -123,6 +124,11 @@ class SceneRenderer:
         target = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, target_body)
         self.target_body = target
         self._target_geoms = np.flatnonzero(self.model.geom_bodyid == target) if target >= 0 else np.array([], int)
+        # the target's category: the target and the scene's other objects of its kind (``others``)
+        other_ids = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name) for name in others]
+        if any(i < 0 for i in other_ids):
+            raise UserError(f"scene {path} has no body {others[other_ids.index(-1)]!r} among the target's others")
+        self._category_geoms = np.flatnonzero(np.isin(self.model.geom_bodyid, [target, *other_ids]))
         height, width = image_size
         self.image_size = (height, width)
         try:
@@ -182,8 +188,9 @@ class SceneRenderer:
                         "target": bool(np.isin(geom, self._target_geoms))})
         return out
 
-    def target_mask(self, view: str, x: float, y: float, yaw: float) -> np.ndarray:
-        """Boolean mask of the target's pixels in one view at a pose (MuJoCo segmentation)."""
+    def target_mask(self, view: str, x: float, y: float, yaw: float, category: bool = False) -> np.ndarray:
+        """Boolean mask of the target's pixels in one view at a pose (MuJoCo segmentation); with
+        ``category``, of every object of its kind (the target and the renderer's ``others``)."""
         mujoco = self._mujoco
         self.set_pose(x, y, yaw)
         self._renderer.enable_segmentation_rendering()
@@ -192,12 +199,15 @@ class SceneRenderer:
             seg = self._renderer.render()
         finally:
             self._renderer.disable_segmentation_rendering()
-        return (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & np.isin(seg[..., 0], self._target_geoms)
+        geoms = self._category_geoms if category else self._target_geoms
+        return (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & np.isin(seg[..., 0], geoms)
 
-    def render_with_masks(self, x: float, y: float, yaw: float) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-        """Each view's RGB image and the target's boolean mask at a pose (segmenter data and scoring)."""
+    def render_with_masks(self, x: float, y: float, yaw: float,
+                          category: bool = False) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """Each view's RGB image and the target's boolean mask (``category``: of every object of
+        its kind) at a pose (segmenter data and scoring)."""
         images = self.render(x, y, yaw)
-        return images, {view: self.target_mask(view, x, y, yaw) for view in self._cameras}
+        return images, {view: self.target_mask(view, x, y, yaw, category) for view in self._cameras}
 
     def close(self) -> None:
         self._renderer.close()

@@ -3,7 +3,8 @@
 Renders each world's four views at its goal pose and at every start of its grid (the 98 test
 starts, as lm-eval drives from), runs the bundle's segmenter exactly as the runtime does
 (``runtime.segmenter``, onnxruntime, the world's prompt) and compares its masks with the
-simulator's segmentation of the target: IoU per view, and what the geometry features make of
+simulator's segmentation of every chair (the target and the world's ``others``: the segmenter is a
+category segmenter): IoU per view, and what the geometry features make of
 each pose's four masks (``runtime.geometry``, after the tracker's one-frame choice): the fused
 floor point's distance from the oracle's and the difference of their bearings. ``random`` renders held-out randomised worlds (seeds
 that no training recipe uses) at random poses around their goals instead. Evaluation only: the
@@ -34,7 +35,7 @@ def world_renders(name: str, size: tuple[int, int], random_worlds: int, seed: in
     images, masks, names = [], [], []
 
     def add(renderer, pose) -> None:
-        frames, target_masks = renderer.render_with_masks(*pose)
+        frames, target_masks = renderer.render_with_masks(*pose, category=True)
         images.extend(frames[v] for v in views)
         masks.extend(target_masks[v] for v in views)
         names.extend(views)
@@ -55,7 +56,8 @@ def world_renders(name: str, size: tuple[int, int], random_worlds: int, seed: in
 
     world = load_world(name)
     placed = {world.target_body: world.target_pose} if world.target_pose else None
-    renderer = SceneRenderer(world.scene, size, views, body_poses=placed, target_body=world.target_body)
+    renderer = SceneRenderer(world.scene, size, views, body_poses=placed, target_body=world.target_body,
+                             others=world.others)
     try:
         goal = world.goal_pose(renderer.body_pose(world.target_body))
         for pose in [goal] + [s.pose for s in world.starts(goal)]:

@@ -134,9 +134,10 @@ class SpotRig:
         """The four views at a pose, made as the driver makes them."""
         return assemble_views(self.camera_images(renderer, x, y, yaw), self.stitcher)
 
-    def target_masks(self, renderer, x: float, y: float, yaw: float) -> dict[str, np.ndarray]:
-        """Each view's boolean target mask (the simulator's segmentation), through the same assembly."""
-        masks = {name: renderer.target_mask(name, x, y, yaw).astype(np.uint8) * 255 for name in CAMERA_SOURCES}
+    def target_masks(self, renderer, x: float, y: float, yaw: float, category: bool = False) -> dict[str, np.ndarray]:
+        """Each view's boolean target mask (the simulator's segmentation; ``category``: of every
+        object of the target's kind), through the same assembly."""
+        masks = {name: renderer.target_mask(name, x, y, yaw, category).astype(np.uint8) * 255 for name in CAMERA_SOURCES}
         return {view: mask > 127 for view, mask in assemble_views(masks, self.stitcher).items()}
 
 

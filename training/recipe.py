@@ -13,8 +13,10 @@
    worlds (seeds no collection uses), once with exact masks and once with mask noise; the best by
    relaxed, then strict success over both is written.
 
-Masks are followed over steps (``runtime.target_track``, the ``tracking:`` settings of
-configs/runtime.yaml) exactly as ``GeometryPolicy`` does on the robot. With ``rig: spot``
+The randomised worlds hold other chairs (``sim.procedural``): each step's masks are every chair's,
+and the tracker (``runtime.target_track``, the ``tracking:`` settings of configs/runtime.yaml)
+keeps the goal's chair among them by place and appearance in the rendered views, exactly as
+``GeometryPolicy`` does on the robot with a category segmenter's masks. With ``rig: spot``
 (``lm-train --rig spot``) every mask comes from Spot's five body cameras, made into the four views
 by the driver's own code (``sim/spot_rig.py``), and the checkpoint's geometry records that rig.
 
@@ -101,9 +103,9 @@ def _renderer(kind: str):
     if kind != "map1":
         if rig is not None:
             if "random" not in _WORKER["renderers"]:
-                from sim.procedural import scene_path
+                from sim.procedural import OTHER_CHAIR_BODIES, scene_path
 
-                _WORKER["renderers"]["random"] = (rig.renderer(scene_path()), None)
+                _WORKER["renderers"]["random"] = (rig.renderer(scene_path(), others=OTHER_CHAIR_BODIES), None)
             return _WORKER["renderers"]["random"]
         from sim.procedural import procedural_renderer
 
@@ -157,18 +159,22 @@ def run_episode(task: tuple) -> dict:
     tracker = TargetTracker(spec, config.tracking)
     acting = mode.startswith("policy")
 
-    def masks_at(pose, goal_views: bool = False) -> dict:
+    def seen_at(pose, goal_views: bool = False) -> tuple[dict, dict]:
+        """The views and every chair's masks, as a category segmenter gives them to the tracker."""
         rig = _WORKER["rig"]
-        masks = (rig.target_masks(renderer, *pose) if rig is not None
-                 else {view: renderer.target_mask(view, *pose) for view in spec.views})
+        if rig is not None:
+            images, masks = rig.views(renderer, *pose), rig.target_masks(renderer, *pose, category=True)
+        else:
+            images, masks = renderer.render_with_masks(*pose, category=True)
         if noise:  # as lm-eval --mask-noise: the goal views' masks are never dropped
             masks = noisy_masks(masks, replace(config.mask_noise, drop_view_p=0.0) if goal_views else config.mask_noise, rng)
-        return {v: m if m.any() else None for v, m in masks.items()}
+        return {v: m if m.any() else None for v, m in masks.items()}, {v: images[v] for v in spec.views}
 
     def features(pose) -> np.ndarray:
-        return geometry_features(tracker.update(masks_at(pose)), spec)
+        return geometry_features(tracker.update(*seen_at(pose)), spec)
 
-    goal_features = geometry_features(tracker.select(masks_at(goal, goal_views=True)), spec)
+    # the goal's chair fixes the target's identity; the other chairs are left out of the features
+    goal_features = geometry_features(tracker.set_goal(*seen_at(goal, goal_views=True)), spec)
     start = random_start(goal, rng, recipe.start_radius_m).pose
     current, labels = [], []
     burst = [0, STOP_ACTION]

@@ -5,7 +5,8 @@
    start around the goal (up to ``pose_radius_m`` from it, on the side away from the chair) and a
    pose anywhere around the chair (``near_chair_m`` from its centre, so close-ups where the chair
    fills a view and leaves it across an edge are seen too), any heading; each pose gives the four
-   views' RGB images and the simulator's segmentation of the target as labels.
+   views' RGB images and the simulator's segmentation of every chair as labels (the target and
+   the world's other chairs: a category segmenter).
 2. Train: random crops, flips and colour jitter; binary cross-entropy plus soft Dice on the
    target's channel.
 3. Select: after each epoch, the mask IoU on renders of ``holdout_worlds`` held-out randomised
@@ -80,11 +81,11 @@ def _world_renderer(kind: str, seed: int, size: tuple[int, int], rig=None):
             target = renderer.body_pose(world.target_body)
             _RENDER[key] = (renderer, world.goal_pose(target), target)
         return _RENDER[key]
-    from sim.procedural import RandomWorld, procedural_renderer, scene_path
+    from sim.procedural import OTHER_CHAIR_BODIES, RandomWorld, procedural_renderer, scene_path
 
     if rig is not None:
         if ("random", "spot") not in _RENDER:
-            _RENDER[("random", "spot")] = rig.renderer(scene_path())
+            _RENDER[("random", "spot")] = rig.renderer(scene_path(), others=OTHER_CHAIR_BODIES)
         renderer = _RENDER[("random", "spot")]
     else:
         renderer = procedural_renderer(size)
@@ -128,11 +129,11 @@ def render_world(task: tuple) -> Renders:
     images, masks = [], []
     for pose in sample_poses(goal, target, count, radius, rng):
         if rig is not None:
-            views, view_masks = rig.views(renderer, *pose), rig.target_masks(renderer, *pose)
+            views, view_masks = rig.views(renderer, *pose), rig.target_masks(renderer, *pose, category=True)
             images += [prepare_view(views[view], size) for view in ("front", "left", "right", "back")]
             masks += [as_input_mask(view_masks[view], size) for view in ("front", "left", "right", "back")]
             continue
-        rgb, target_masks = renderer.render_with_masks(*pose)
+        rgb, target_masks = renderer.render_with_masks(*pose, category=True)
         images += [rgb[cam.view] for cam in MOCK_CAMERAS]
         masks += [target_masks[cam.view] for cam in MOCK_CAMERAS]
     return Renders(np.stack(images), np.stack(masks))
@@ -273,7 +274,7 @@ def segmenter_recipe(out: Path, recipe: SegmenterRecipeConfig, say: Callable[[st
     else:
         held_out = render_worlds(world_tasks(recipe, holdout=True), recipe.workers)
         train = render_worlds(world_tasks(recipe), recipe.workers)
-        say(f"rendered {len(train)} training views ({train.masks.any((1, 2)).mean():.0%} show the target) and "
+        say(f"rendered {len(train)} training views ({train.masks.any((1, 2)).mean():.0%} show a chair) and "
             f"{len(held_out)} held-out views in {time.monotonic() - began:.0f} s")
     constant = constant_mask_iou(train.masks, held_out.masks)
     history = fit_segmenter(model, train, held_out, recipe, say)

@@ -33,6 +33,34 @@
       <geom name="arm2" type="box" pos="0 -0.22 0.62" size="0.18 0.02 0.02" rgba="0.1 0.6 0.2 1" group="5"/>
     </body>
 
+    <!-- Other chairs (sim.procedural.RandomWorld._sample_other_chairs): chairs of the same family
+         in other colours, at random places, so that the segmenter learns every chair as a chair and
+         the head's rollouts follow the goal's one among them. Hidden unless a seed places them. -->
+    <body name="other_chair1" pos="-1.5 -1 0">
+      <geom name="o1_seat" type="box" pos="0 0 0.45" size="0.22 0.22 0.03" rgba="0.1 0.6 0.2 1" group="5"/>
+      <geom name="o1_back" type="box" pos="-0.2 0 0.75" size="0.03 0.22 0.28" rgba="0.1 0.6 0.2 1" group="5"/>
+      <geom name="o1_leg1" type="cylinder" pos="0.18 0.18 0.21" size="0.02 0.21" rgba="0.15 0.15 0.15 1" group="5"/>
+      <geom name="o1_leg2" type="cylinder" pos="0.18 -0.18 0.21" size="0.02 0.21" rgba="0.15 0.15 0.15 1" group="5"/>
+      <geom name="o1_leg3" type="cylinder" pos="-0.18 0.18 0.21" size="0.02 0.21" rgba="0.15 0.15 0.15 1" group="5"/>
+      <geom name="o1_leg4" type="cylinder" pos="-0.18 -0.18 0.21" size="0.02 0.21" rgba="0.15 0.15 0.15 1" group="5"/>
+      <geom name="o1_pedestal" type="cylinder" pos="0 0 0.22" size="0.04 0.2" rgba="0.15 0.15 0.15 1" group="5"/>
+      <geom name="o1_foot" type="cylinder" pos="0 0 0.02" size="0.25 0.02" rgba="0.15 0.15 0.15 1" group="5"/>
+      <geom name="o1_arm1" type="box" pos="0 0.22 0.62" size="0.18 0.02 0.02" rgba="0.1 0.6 0.2 1" group="5"/>
+      <geom name="o1_arm2" type="box" pos="0 -0.22 0.62" size="0.18 0.02 0.02" rgba="0.1 0.6 0.2 1" group="5"/>
+    </body>
+    <body name="other_chair2" pos="-3.0 -1 0">
+      <geom name="o2_seat" type="box" pos="0 0 0.45" size="0.22 0.22 0.03" rgba="0.1 0.6 0.2 1" group="5"/>
+      <geom name="o2_back" type="box" pos="-0.2 0 0.75" size="0.03 0.22 0.28" rgba="0.1 0.6 0.2 1" group="5"/>
+      <geom name="o2_leg1" type="cylinder" pos="0.18 0.18 0.21" size="0.02 0.21" rgba="0.15 0.15 0.15 1" group="5"/>
+      <geom name="o2_leg2" type="cylinder" pos="0.18 -0.18 0.21" size="0.02 0.21" rgba="0.15 0.15 0.15 1" group="5"/>
+      <geom name="o2_leg3" type="cylinder" pos="-0.18 0.18 0.21" size="0.02 0.21" rgba="0.15 0.15 0.15 1" group="5"/>
+      <geom name="o2_leg4" type="cylinder" pos="-0.18 -0.18 0.21" size="0.02 0.21" rgba="0.15 0.15 0.15 1" group="5"/>
+      <geom name="o2_pedestal" type="cylinder" pos="0 0 0.22" size="0.04 0.2" rgba="0.15 0.15 0.15 1" group="5"/>
+      <geom name="o2_foot" type="cylinder" pos="0 0 0.02" size="0.25 0.02" rgba="0.15 0.15 0.15 1" group="5"/>
+      <geom name="o2_arm1" type="box" pos="0 0.22 0.62" size="0.18 0.02 0.02" rgba="0.1 0.6 0.2 1" group="5"/>
+      <geom name="o2_arm2" type="box" pos="0 -0.22 0.62" size="0.18 0.02 0.02" rgba="0.1 0.6 0.2 1" group="5"/>
+    </body>
+
     <body name="distractor0" pos="2 2 0"><geom name="d0_top" type="box" pos="0 0 0.74" size="0.6 0.4 0.03"/>
       <geom name="d0_base" type="box" pos="0 0 0.36" size="0.5 0.3 0.36"/></body>
     <body name="distractor1" pos="-2 2 0"><geom name="d1_top" type="box" pos="0 0 0.74" size="0.6 0.4 0.03"/>

@@ -28,6 +28,7 @@ def torch_conv_macs(policy, views, size):
     return sum(total)
 
 
+@pytest.mark.slow  # exports a ResNet18 bundle: 8 s here
 def test_the_floor_counts_the_encoders_convolutions_as_torch_does(tmp_path, images_dir):
     from export.calibration import load_frames
     from export.quantize import quantize_static_encoder

@@ -110,7 +110,9 @@ def test_a_state_dict_that_does_not_match_names_its_keys(capsys, tmp_path):
     assert "unexpected (first: encoder.model.embeddings" in err
 
 
-@pytest.mark.parametrize("size, fragment", [("30x30", "multiple of 14"), ("big", "HEIGHTxWIDTH")])
+@pytest.mark.parametrize("size, fragment", [
+    pytest.param("30x30", "multiple of 14", marks=pytest.mark.slow),  # a tiny DINOv2 to refuse: 9 s here
+    ("big", "HEIGHTxWIDTH")])
 def test_an_image_size_the_encoder_cannot_take(capsys, tmp_path, size, fragment):
     path = save_checkpoint(tiny_policy("dinov2-s"), tmp_path / "d.pt")
     assert_one_line_error(*run_cli(capsys, path, "--image-size", size)[::2], fragment)

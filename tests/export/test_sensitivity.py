@@ -31,6 +31,7 @@ def quantized(tmp_path_factory, images_dir):
     return policy, graphs, frames, qdq
 
 
+@pytest.mark.slow  # calibrates an int8 ResNet graph: 9 s here
 def test_convolutions_kept_in_fp32_leave_the_rest_of_the_int8_graph_as_calibrated(quantized):
     _, graphs, frames, qdq = quantized
     model = onnx.load(str(qdq))

@@ -19,6 +19,7 @@ def tiny_demos(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow  # trains a ResNet18-feature head: 12 s here
 def test_a_frozen_encoder_head_trains_and_the_best_epoch_is_kept(tiny_demos, tmp_path, capsys):
     out = tmp_path / "p.pt"
     assert train_main([str(tiny_demos), "-o", str(out), "--image-size", "32x32", "--epochs", "2", "--stride", "6",
@@ -43,6 +44,7 @@ def test_bad_settings_are_refused_before_any_episode_is_read(capsys, tmp_path, a
     assert message in err and "Traceback" not in err
 
 
+@pytest.mark.slow  # builds a tiny SAM2 and DINO: 7 s here
 def test_gsam2_training_features_come_from_sam2_embeddings_and_the_recorded_masks(tiny_demos):
     from policy.grounded_features import grounded_features
     from policy.sam2 import load_sam2

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from runtime.alignment import STOP, Agreement, AlignmentConfig, FinalAlignment, panorama, panorama_turn
-from runtime.geometry import CameraGeometry, GeometrySpec, column_bearings
+from runtime.alignment import STOP, Agreement, AlignmentConfig, FinalAlignment, horizon_share, panorama, panorama_turn
+from runtime.geometry import CameraGeometry, GeometrySpec, column_bearings, ground_point
 
 # The mock's rig: four 110-degree views, so neighbouring views overlap.
 SPEC = GeometrySpec(cameras=tuple(CameraGeometry(v, yaw, 110.0) for v, yaw in
@@ -48,6 +48,31 @@ def test_a_room_that_is_not_the_goals_matches_poorly():
     assert score < AlignmentConfig().min_score
 
 
+@pytest.mark.parametrize("pitch, size", [(7.0, (240, 320)), (20.0, (480, 640)), (0.0, (120, 160)), (-10.0, (120, 160))])
+def test_the_panorama_reads_the_rows_above_the_floor_only(pitch, size):
+    """The rows above the share see no floor at all; the rows below it do (the camera geometry's own rays)."""
+    cam = CameraGeometry("front", 0.0, 110.0, pitch_deg=pitch, height_m=0.6)
+    height, width = size
+    share = horizon_share(cam, height, width)
+    focal = (width / 2) / math.tan(math.radians(cam.hfov_deg) / 2)
+    sees_floor = [ground_point(cam, 0.0, (row + 0.5 - height / 2) / focal, 1e6)[2] for row in range(height)]
+    last_above = int(share * height) - 1
+    assert not any(sees_floor[:last_above + 1]) and all(sees_floor[last_above + 2:])
+    assert (share < 0.5) == (pitch > 0)
+
+
+def test_a_stop_far_from_the_goal_is_judged_by_the_targets_place_alone(monkeypatch):
+    alignment = FinalAlignment(SPEC)
+    goal_mask = np.zeros((120, 120), bool)
+    goal_mask[60:100, 50:70] = True
+    alignment.set_goal(views_at(0.0), {**NO_MASKS, "front": goal_mask})
+    monkeypatch.setattr("runtime.alignment.panorama", lambda *a: pytest.fail("the panorama was built"))
+    far = np.zeros((120, 120), bool)
+    far[40:50, 5:15] = True  # small and off to the left: not where the goal saw it
+    assert alignment.step(views_at(0.0), {**NO_MASKS, "front": far}, STOP) is None
+    assert not alignment.engaged
+
+
 class Scripted(FinalAlignment):
     """The alignment's decisions on measurements given step by step (no images needed)."""
 
@@ -56,7 +81,7 @@ class Scripted(FinalAlignment):
         self._goal_place = object()  # a goal was set
         self.agreements = list(agreements)
 
-    def measure(self, images, masks):
+    def measure(self, images, masks, only_if_near=False):
         return self.agreements.pop(0)
 
 

@@ -69,3 +69,51 @@ def test_hard_negatives_vary_from_room_to_room():
             (x, y, z), (sx, sy, sz) = w.geoms[f"board{i}"]["pos"], w.geoms[f"board{i}"]["size"]
             assert abs(x) + sx <= w.room[0] + 1e-9 and abs(y) + sy <= w.room[1] + 1e-9
             assert z - sz > 0 and z + sz <= 2 * w.geoms["wall_n"]["size"][2] + 1e-9
+
+
+def _hue_apart(a, b) -> float:
+    import colorsys
+
+    ha, hb = colorsys.rgb_to_hsv(*a[:3])[0], colorsys.rgb_to_hsv(*b[:3])[0]
+    return min(abs(ha - hb), 1 - abs(ha - hb))
+
+
+def test_other_chairs_stand_off_the_goal_and_its_starts_in_another_colour():
+    from sim.procedural import START_RADIUS_M
+
+    worlds = [RandomWorld.sample(seed) for seed in range(80)]
+    assert {len(w.others) for w in worlds} == {0, 1, 2}
+    twins = 0
+    for w in worlds:
+        tx, ty, tyaw = w.target_pose
+        gx, gy, _ = w.goal_pose
+        for body in w.others:
+            prefix = f"o{body[-1]}_"
+            x, y, _ = w.bodies[body]
+            assert math.hypot(x - tx, y - ty) >= 0.85 and w.inside(x, y, 0.45), (w.seed, body)
+            dx, dy = x - gx, y - gy
+            towards_starts = -(dx * math.cos(tyaw) + dy * math.sin(tyaw))
+            assert math.hypot(dx, dy) >= START_RADIUS_M + 0.8 or towards_starts <= -0.8, (w.seed, body)
+            seat, target_seat = w.geoms[prefix + "seat"]["rgba"], w.geoms["seat"]["rgba"]
+            grey = max(seat[:3]) - min(seat[:3]) <= 0.12 * max(seat[:3]) + 1e-9
+            assert grey or _hue_apart(seat, target_seat) >= 0.25 - 1e-9, (w.seed, body)
+            assert not w.geoms[prefix + "seat"].get("hidden")
+            twins += w.geoms[prefix + "seat"]["size"] == w.geoms["seat"]["size"]
+        for i in (1, 2):
+            if f"other_chair{i}" not in w.others:
+                assert all(g.get("hidden") for n, g in w.geoms.items() if n.startswith(f"o{i}_"))
+    assert twins >= 5  # some are the target's own shape in another colour
+
+
+def test_the_category_mask_holds_every_chair_and_the_target_mask_the_target_alone():
+    from sim.procedural import procedural_renderer
+
+    renderer = procedural_renderer((64, 64))
+    world = next(w for w in map(RandomWorld.sample, range(100)) if w.others)
+    world.apply(renderer)
+    other = renderer.body_pose(world.others[0])
+    # stand 1.5 m from the other chair, facing it
+    bearing = math.atan2(world.target_pose[1] - other[1], world.target_pose[0] - other[0])
+    pose = (other[0] + 1.5 * math.cos(bearing), other[1] + 1.5 * math.sin(bearing), bearing + math.pi)
+    target, every = renderer.target_mask("front", *pose), renderer.target_mask("front", *pose, category=True)
+    assert every.sum() > target.sum() + 20 and not (target & ~every).any()
