@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 
 from configs.schema import In, checked
-from runtime.geometry import GeometrySpec, column_bearings
+from runtime.geometry import GeometrySpec, column_bearings, front_camera, wrap_angle
 
 #: Edge profiles are taken at most this wide (px): finer is no better for a heading of degrees.
 PROFILE_WIDTH = 320
@@ -109,7 +109,7 @@ def panorama(spec: GeometrySpec, images: Mapping[str, np.ndarray], masks: Mappin
         # which are wider than a bin near the view's sides)
         axis = math.radians(cam.yaw_deg)
         relative = column_bearings(spec, cam, len(profile))[::-1] - axis  # rising, about -hfov/2..hfov/2
-        offsets = (centres - axis + math.pi) % (2 * math.pi) - math.pi
+        offsets = wrap_angle(centres - axis)
         inside = (offsets >= relative[0]) & (offsets <= relative[-1])
         total[inside] += np.interp(offsets[inside], relative, profile[::-1])
         count[inside] += 1.0
@@ -184,7 +184,7 @@ class FinalAlignment:
 
     def __init__(self, spec: GeometrySpec, config: AlignmentConfig | None = None) -> None:
         self.spec, self.config = spec, config or AlignmentConfig()
-        front = min(spec.cameras, key=lambda c: abs((c.yaw_deg + 180.0) % 360.0 - 180.0))
+        front = front_camera(spec)
         self.front = front
         self._goal_panorama = np.zeros(PANORAMA_BINS)
         self._goal_place: TargetPlace | None = None

@@ -108,6 +108,21 @@ class GeometrySpec:
         return build_dataclass(cls, dict(data), "geometry")
 
 
+def wrap_angle(angle):
+    """An angle (rad; a float or an array) wrapped into [-pi, pi)."""
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+def wrap_deg(angle):
+    """An angle (deg; a float or an array) wrapped into [-180, 180)."""
+    return (angle + 180.0) % 360.0 - 180.0
+
+
+def front_camera(spec: GeometrySpec) -> CameraGeometry | None:
+    """The camera looking nearest straight ahead (None for a rig without cameras)."""
+    return min(spec.cameras, key=lambda c: abs(wrap_deg(c.yaw_deg)), default=None)
+
+
 def _column_rays(spec: GeometrySpec, cam: CameraGeometry, width: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per image column: its ray's tangent (right of the axis), its body bearing (rad, falling from
     left to right, not wrapped) and the histogram bin of that bearing."""

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from runtime.geometry import wrap_angle, wrap_deg
+
 #: Reference colours of the prompt's colour words, as hue (deg) or achromatic lightness.
 HUES = {"red": 0.0, "orange": 30.0, "yellow": 55.0, "green": 120.0, "cyan": 185.0, "blue": 225.0,
         "purple": 275.0, "violet": 275.0, "pink": 320.0, "magenta": 310.0}
@@ -58,7 +60,7 @@ class Part:
 
 def span_gap(a_centre: float, a_half: float, b_centre: float, b_half: float) -> float:
     """Angle between two bearing spans (0 where they overlap), in radians."""
-    apart = abs((a_centre - b_centre + math.pi) % (2 * math.pi) - math.pi)
+    apart = abs(wrap_angle(a_centre - b_centre))
     return max(0.0, apart - a_half - b_half)
 
 
@@ -90,7 +92,7 @@ class Appearance:
             centres = (np.arange(DARK_BINS) + 0.5) / DARK_BINS
             return float(self.hist[HUE_BINS:][(centres >= low) & (centres < high)].sum())
         centres = (np.arange(HUE_BINS) + 0.5) * 360.0 / HUE_BINS
-        apart = np.abs((centres - _lab_hue(word) + 180.0) % 360.0 - 180.0)
+        apart = np.abs(wrap_deg(centres - _lab_hue(word)))
         return float(self.hist[:HUE_BINS][apart <= HUE_TOLERANCE_DEG].sum())
 
 
@@ -206,7 +208,7 @@ def _union(parts: Sequence[Part]) -> tuple[float, float]:
     base = parts[0].centre
     lows, highs = [], []
     for p in parts:
-        c = base + ((p.centre - base + math.pi) % (2 * math.pi) - math.pi)
+        c = base + wrap_angle(p.centre - base)
         lows.append(c - p.half)
         highs.append(c + p.half)
     low, high = min(lows), max(highs)
@@ -320,7 +322,7 @@ class TargetIdentity:
         beside = tuple(c for d, c in alike if c.gap(best.centre, best.half) <= self.gate)
         rivals = [(d, c) for d, c in alike if c.gap(best.centre, best.half) > self.gate and d - best_d < self.margin]
         if rivals:
-            apart = math.degrees(abs((rivals[0][1].centre - best.centre + math.pi) % (2 * math.pi) - math.pi))
+            apart = math.degrees(abs(wrap_angle(rivals[0][1].centre - best.centre)))
             return Choice((), f"{len(rivals) + 1} objects {apart:.0f} deg apart look like the target (appearance "
                               f"distances {best_d:.2f} and {rivals[0][0]:.2f}, within {self.margin:g})")
         return Choice(beside)

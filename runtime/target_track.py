@@ -41,7 +41,7 @@ import numpy as np
 
 from configs.schema import In, checked
 
-from runtime.geometry import GeometrySpec, column_bearings
+from runtime.geometry import GeometrySpec, column_bearings, front_camera
 from runtime.instances import Instance, Part, TargetIdentity, group_parts, measure, span_gap
 
 
@@ -100,7 +100,7 @@ class TargetTracker:
         self.identity: TargetIdentity | None = None
         #: Why this step chose no target although objects of its kind were seen ("" when it did not).
         self.ambiguous = ""
-        front = min(spec.cameras, key=lambda c: abs((c.yaw_deg + 180.0) % 360.0 - 180.0), default=None)
+        front = front_camera(spec)
         self._front = (front.view, math.radians(front.yaw_deg)) if front else ("", 0.0)
 
     def reset(self) -> None:

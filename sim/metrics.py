@@ -12,16 +12,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from runtime.geometry import wrap_deg
+
 #: The thesis' success thresholds: translation (m) and rotation (deg).
 STRICT = (0.20, 5.0)
 RELAXED = (0.30, 10.0)
 #: The thesis' centre-of-mass criterion: 90 px in a 640 px wide front view.
 COM_THRESHOLD_PX = 90.0
 COM_REFERENCE_WIDTH_PX = 640
-
-
-def wrap_deg(angle_deg: float) -> float:
-    return (angle_deg + 180.0) % 360.0 - 180.0
 
 
 @dataclass(frozen=True)

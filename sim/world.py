@@ -23,7 +23,7 @@ from pathlib import Path
 from configs.errors import UserError
 from configs.loader import build_dataclass, read_yaml
 from configs.schema import In, checked
-from sim.metrics import wrap_deg
+from runtime.geometry import wrap_deg
 
 TRAIN_GRID = {"R": (0.3, 0.45, 0.6, 0.9, 1.2), "A": tuple(range(-90, 91, 15)), "O": tuple(range(-150, 151, 30))}
 TEST_GRID = {"R": (0.5, 1.0), "A": (-80, -50, -25, 0, 25, 50, 80), "O": (-135, -90, -45, 0, 45, 90, 135)}

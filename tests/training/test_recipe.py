@@ -51,3 +51,44 @@ def test_the_recipe_on_spots_rig_learns_from_views_made_as_the_driver_makes_them
 def test_rig_is_a_flag_of_the_recipes_only(tmp_path, capsys):
     assert main([str(tmp_path), "--rig", "spot", "-o", str(tmp_path / "s.pt")]) == 2
     assert "--rig chooses the cameras a recipe renders" in capsys.readouterr().err
+
+
+def test_where_another_chair_is_in_the_goal_views_the_heads_goal_features_are_the_goal_chairs_alone():
+    """The rollouts see every chair's masks (as from a category segmenter); the tracker keeps the
+    goal's chair, so the features the head learns from are the target's, not the pair's."""
+    import numpy as np
+
+    from runtime.geometry import geometry_features
+    from runtime.target_track import TargetTracker
+    from sim.procedural import RandomWorld, procedural_renderer
+    from sim.settings import load_sim_config
+    from training import recipe
+    from training.settings import RecipeConfig
+
+    settings = RecipeConfig(image_size=(64, 64), workers=1, noise_share=0.0, max_steps=3)
+    spec, sim_config = recipe.recipe_spec(settings), load_sim_config()
+    recipe._init_worker(sim_config, settings, spec, None)
+    renderer = procedural_renderer((64, 64))
+
+    def goal_masks(world, category):
+        return {v: m if m.any() else None for v, m in
+                ((v, renderer.target_mask(v, *world.goal_pose, category=category)) for v in spec.views)}
+
+    def pixels(masks, view):
+        return 0 if masks[view] is None else int(masks[view].sum())
+
+    for seed in range(300):  # a world whose goal views show another chair well apart from the target
+        world = RandomWorld.sample(seed)
+        world.apply(renderer)
+        every, target = goal_masks(world, True), goal_masks(world, False)
+        seen = sum(pixels(target, v) for v in spec.views)
+        apart = [v for v in spec.views if pixels(target, v) == 0 and pixels(every, v) >= 0.6 * seen > 0]
+        if apart and all(pixels(every, v) == pixels(target, v) for v in spec.views if v not in apart):
+            break
+    else:
+        raise AssertionError("no world of 300 shows another chair apart from the target in its goal views")
+    goal = recipe.run_episode(("random", seed, 0, "expert"))["goal"][0]
+    alone = geometry_features(TargetTracker(spec, sim_config.tracking).select(target), spec)
+    pair = geometry_features(TargetTracker(spec, sim_config.tracking).select(every), spec)  # no identity: both kept
+    assert not np.allclose(alone, pair)
+    assert np.allclose(goal, alone, atol=1e-5)
