@@ -27,15 +27,16 @@ from configs.errors import UserError, run_reporting_errors
 RANDOM_SEED_BASE = 3_000_000
 
 
-def world_renders(name: str, size: tuple[int, int], random_worlds: int, seed: int):
-    """(views (N, H, W, 3), masks (N, H, W), view names (N,), prompt) of one world."""
+def world_renders(name: str, size: tuple[int, int], random_worlds: int, seed: int, category: bool = True):
+    """(views (N, H, W, 3), masks (N, H, W), view names (N,), prompt) of one world: the masks of
+    every chair (``category``), or of the target alone."""
     from sim.rig import MOCK_CAMERAS
 
     views = tuple(c.view for c in MOCK_CAMERAS)
     images, masks, names = [], [], []
 
     def add(renderer, pose) -> None:
-        frames, target_masks = renderer.render_with_masks(*pose, category=True)
+        frames, target_masks = renderer.render_with_masks(*pose, category=category)
         images.extend(frames[v] for v in views)
         masks.extend(target_masks[v] for v in views)
         names.extend(views)

@@ -20,7 +20,7 @@ from training.settings import TrainConfig
 SHIPPED = shipped_bundle()
 MANIFEST = json.loads((SHIPPED / MANIFEST_NAME).read_text())
 #: Recipe settings added after the shipped bundle was made, at the values that keep its recipe.
-SETTINGS_SINCE = {"rig": "mock", "spot_image_size": [240, 320]}
+SETTINGS_SINCE: dict = {}  # none since the head was made again (f720b2c)
 #: The issue's ceiling on the shipped bundle's size.
 MAX_BYTES = 5_000_000
 

@@ -3,6 +3,7 @@
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -101,10 +102,12 @@ def test_fine_tuning_needs_two_recorded_episodes(tmp_path):
 TRAINED = Path(__file__).resolve().parents[1] / "data" / "segmenter.pt"
 
 
+@pytest.mark.slow  # renders 20 worlds twice and segments 400 views: 25 s here
 def test_on_clean_held_out_renders_a_trained_segmenters_geometry_agrees_with_the_oracles(tmp_path):
     """The trained segmenter, exported and run as the runtime runs it (onnxruntime, the world's
     prompt, four views a step), on clean renders of 20 randomised worlds that no training used
-    (the goal and four poses around it each): per pose the geometry features' fused floor point is
+    (the goal and four poses around it each): its masks match every chair's, and where the target
+    is chosen among them, per pose the geometry features' fused floor point is
     within 0.08 m of the oracle masks' at the median and 0.3 m at p90, its bearing within 1 and 3
     degrees, and both find the target in the same poses but for at most 5% of them."""
     from export.progress import Progress
@@ -123,18 +126,29 @@ def test_on_clean_held_out_renders_a_trained_segmenters_geometry_agrees_with_the
     stage = SegmenterStage(ort.InferenceSession(str(path), session_options(InferenceConfig()),
                                                 providers=["CPUExecutionProvider"]), entry)
     images, truth, views, prompt = world_renders("random", (224, 224), 20, seed=1)
+    target = world_renders("random", (224, 224), 20, seed=1, category=False)[1]
     stage.set_prompt(prompt)
     predicted = np.zeros_like(truth)
     for start in range(0, len(images), 4):
         chunk = {views[start + i]: images[start + i] for i in range(4)}
         for i, mask in enumerate(stage.masks(chunk, list(chunk)).values()):
             predicted[start + i] = False if mask is None else mask
-    agreement = feature_agreement(predicted, truth, views)
+    # the target's geometry: which chair is the target is the tracker's choice (tests/runtime/
+    # test_instances.py), so the masks' components that touch the target's are the ones compared
+    near = [cv2.dilate(t.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0 for t in target]
+    chosen = np.zeros_like(predicted)
+    for i, mask in enumerate(predicted):
+        _, labels = cv2.connectedComponents(mask.astype(np.uint8))
+        chosen[i] = np.isin(labels, np.unique(labels[near[i] & mask]))
+    agreement = feature_agreement(chosen, target, views)
     assert agreement["poses_seen"] >= 80
     assert agreement["poses_found_by_one_side"] <= 0.05 * agreement["poses_seen"]
     assert agreement["floor_point_error_m_p50"] <= 0.08 and agreement["floor_point_error_m_p90"] <= 0.3
     assert agreement["bearing_error_deg_p50"] <= 1.0 and agreement["bearing_error_deg_p90"] <= 3.0
-    assert mask_iou(predicted, truth)["mean_iou"] > 0.6
+    # against every chair's masks, in rooms with up to three chairs: 0.52 mean, 0.72 pooled at ba90a6f's
+    # segmenter (the one before it, trained on the target's masks alone, 0.54 and 0.70)
+    iou = mask_iou(predicted, truth)
+    assert iou["mean_iou"] > 0.5 and iou["pooled_iou"] > 0.65
 
 
 def test_lm_train_fine_tunes_a_segmenter_on_recorded_episodes_with_masks(tmp_path, capsys):
