@@ -110,12 +110,14 @@ def test_a_state_dict_that_does_not_match_names_its_keys(capsys, tmp_path):
     assert "unexpected (first: encoder.model.embeddings" in err
 
 
-@pytest.mark.parametrize("size, fragment", [
-    pytest.param("30x30", "multiple of 14", marks=pytest.mark.slow),  # a tiny DINOv2 to refuse: 9 s here
-    ("big", "HEIGHTxWIDTH")])
-def test_an_image_size_the_encoder_cannot_take(capsys, tmp_path, size, fragment):
+@pytest.mark.slow  # a tiny DINOv2 to refuse: 9 s here
+def test_an_image_size_the_encoder_cannot_take(capsys, tmp_path):
     path = save_checkpoint(tiny_policy("dinov2-s"), tmp_path / "d.pt")
-    assert_one_line_error(*run_cli(capsys, path, "--image-size", size)[::2], fragment)
+    assert_one_line_error(*run_cli(capsys, path, "--image-size", "30x30")[::2], "multiple of 14")
+
+
+def test_an_image_size_that_is_not_one(capsys, head_checkpoint):
+    assert_one_line_error(*run_cli(capsys, head_checkpoint, "--image-size", "big")[::2], "HEIGHTxWIDTH")
 
 
 def test_an_output_directory_that_holds_something_else(capsys, head_checkpoint, tmp_path):

@@ -102,7 +102,6 @@ def test_fine_tuning_needs_two_recorded_episodes(tmp_path):
 TRAINED = Path(__file__).resolve().parents[1] / "data" / "segmenter.pt"
 
 
-@pytest.mark.slow  # renders 20 worlds twice and segments 400 views: 25 s here
 def test_on_clean_held_out_renders_a_trained_segmenters_geometry_agrees_with_the_oracles(tmp_path):
     """The trained segmenter, exported and run as the runtime runs it (onnxruntime, the world's
     prompt, four views a step), on clean renders of 20 randomised worlds that no training used
