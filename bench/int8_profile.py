@@ -79,7 +79,7 @@ def int8_throughputs(side: int = 1024, channels: int = 256, pixels: int = 28, ru
     ``pixels`` x ``pixels`` maps (ResNet18's third stage). Their best is the floor's rate: which is
     faster depends on the CPU and the shapes."""
     rng = np.random.default_rng(0)
-    uint8, int8, scalar = onnx.TensorProto.UINT8, onnx.TensorProto.INT8, numpy_helper.from_array
+    uint8, scalar = onnx.TensorProto.UINT8, numpy_helper.from_array
     matmul = helper.make_graph(
         [helper.make_node("MatMulInteger", ["a", "b"], ["c"])], "matmul",
         [helper.make_tensor_value_info("a", uint8, [side, side])],
