@@ -227,11 +227,17 @@ class RandomWorld:
                 return (x, y, float(rng.uniform(-math.pi, math.pi)))
         return None
 
+    def _distractor_geoms(self, i: int) -> list[str]:
+        """The geoms of floor distractor ``i`` (``d{i}``, or its parts ``d{i}_top``...)."""
+        return [n for n in self.geoms if n == f"d{i}" or n.startswith(f"d{i}_")]
+
+    def _distractor_shown(self, i: int) -> bool:
+        return any(not self.geoms[n].get("hidden") for n in self._distractor_geoms(i))
+
     def _on_distractor(self, x: float, y: float) -> bool:
         for i in range(SHELF + 1):
             name = f"distractor{i}"
-            seen = any(not g.get("hidden") for n, g in self.geoms.items() if n == f"d{i}" or n.startswith(f"d{i}_"))
-            if seen and name in self.bodies:
+            if self._distractor_shown(i) and name in self.bodies:
                 bx, by, _ = self.bodies[name]
                 if math.hypot(x - bx, y - by) < DISTRACTOR_RADII_M[i] + 0.35:
                     return True
@@ -296,12 +302,11 @@ class RandomWorld:
             self.geoms[f"board{i}"] = {"pos": pos, "size": size, "rgba": rgba, "hidden": rng.random() < 0.35}
         # Shape, not colour: now and then one floor distractor takes the chair's colour.
         if rng.random() < 0.5:
-            seen = [i for i in range(SHELF + 1) if not all(
-                g.get("hidden") for n, g in self.geoms.items() if n == f"d{i}" or n.startswith(f"d{i}_"))]
+            seen = [i for i in range(SHELF + 1) if self._distractor_shown(i)]
             if seen:
                 i = int(rng.choice(seen))
                 jitter = np.clip(np.asarray(self.geoms["seat"]["rgba"][:3]) + rng.normal(0, 0.04, 3), 0, 1)
-                for name in [n for n in self.geoms if n == f"d{i}" or n.startswith(f"d{i}_")]:
+                for name in self._distractor_geoms(i):
                     self.geoms[name]["rgba"] = [*map(float, jitter), 1.0]
 
     def apply(self, renderer) -> None:
