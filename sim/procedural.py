@@ -5,7 +5,7 @@ procedural family (seat size and height, back height and width, four legs or a p
 none, colour), the chair's position and yaw over the free floor, and up to six distractors, and
 checks that the chair, its goal pose and the ring of starts in front of it stand clear of the walls
 and of every distractor. Up to two other chairs (another colour, the target's shape or another's;
-beside or behind the target, or anywhere) come from a third stream: every chair is a chair
+beside the target, behind the goal, or anywhere off the starts) come from a third stream: every chair is a chair
 to the segmenter, and the head's rollouts follow the goal's one among them. Hard negatives for the segmenter come from a second random stream (so
 the rest of each seed's world is unchanged): a potted plant, a shelf, boards on the walls, and
 now and then a distractor in the chair's own colour. ``apply(renderer)`` writes it into ``sim/scenes/procedural.xml``'s model
@@ -170,8 +170,8 @@ class RandomWorld:
     def _sample_other_chairs(self, rng: np.random.Generator) -> None:
         """Chairs that are not the target: another colour (a hue a quarter-turn or more away, or a
         grey), the target's own shape in half of them (a near twin), placed beside the target, behind
-        it (meant: behind the goal, see ``_place_other_chair``) or anywhere, never on the target, the
-        goal or another object."""
+        the goal (in its back view, past the starts) or anywhere, never on the target, the goal, the
+        ring of starts or another object."""
         target_hue = colorsys.rgb_to_hsv(*self.geoms["seat"]["rgba"][:3])[0]
         placed: list[tuple[float, float]] = []
         for i in range(1, OTHER_CHAIRS + 1):
@@ -203,17 +203,14 @@ class RandomWorld:
     def _place_other_chair(self, rng: np.random.Generator, placed: list[tuple[float, float]]) -> tuple[float, float, float] | None:
         tx, ty, tyaw = self.target_pose
         gx, gy, _ = self.goal_pose
-        # Known bug (tests/sim/test_procedural.py's xfail): this points from the goal to the chair, not
-        # on through the goal to the starts, so "behind the goal" lands behind the chair and 4% of the
-        # other chairs stand among the starts. The shipped parts were trained on these worlds; the
-        # sign is to be mended together with both recipes run again.
-        away = (-math.cos(tyaw), -math.sin(tyaw))
+        # From the chair on through the goal: the starts lie this way, and so does the goal's back view.
+        away = (math.cos(tyaw), math.sin(tyaw))
         where = rng.random()
         for _ in range(60):
             if where < 0.4:  # beside the target
                 distance, bearing = rng.uniform(0.9, 1.8), tyaw + rng.choice([-1, 1]) * rng.uniform(math.pi / 4, 3 * math.pi / 4)
                 x, y = tx + distance * math.cos(bearing), ty + distance * math.sin(bearing)
-            elif where < 0.7:  # meant behind the goal (its back view): behind the chair, by the bug above
+            elif where < 0.7:  # behind the goal (its back view), past the ring of starts
                 distance, bearing = rng.uniform(2.3, 3.6), math.atan2(away[1], away[0]) + rng.uniform(-0.6, 0.6)
                 x, y = gx + distance * math.cos(bearing), gy + distance * math.sin(bearing)
             else:

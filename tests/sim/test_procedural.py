@@ -3,8 +3,8 @@
 import math
 
 import numpy as np
-import pytest
 
+from runtime.geometry import wrap_angle
 from sim.procedural import CLEARANCE_M, DISTRACTOR_RADII_M, GOAL_DISTANCE_M, RandomWorld
 
 
@@ -100,21 +100,22 @@ def test_other_chairs_stand_in_the_room_off_the_target_in_another_colour():
     assert twins >= 5  # some are the target's own shape in another colour
 
 
-@pytest.mark.xfail(strict=True, reason="known bug: _place_other_chair's 'away' points from the goal to the "
-                   "chair, so 4% of other chairs stand among the starts and 'behind the goal' is behind the "
-                   "target; the shipped parts were trained so: fix it with both recipes run again")
-def test_other_chairs_keep_off_the_ring_of_starts():
+def test_other_chairs_keep_off_the_ring_of_starts_and_some_stand_in_the_goals_back_view():
     from sim.procedural import START_RADIUS_M
 
+    chairs = in_back_view = 0
     for seed in range(400):
         w = RandomWorld.sample(seed)
         _, _, yaw = w.target_pose
-        gx, gy, _ = w.goal_pose
+        gx, gy, goal_yaw = w.goal_pose
         for body in w.others:
             x, y, _ = w.bodies[body]
             dx, dy = x - gx, y - gy
             away = dx * math.cos(yaw) + dy * math.sin(yaw)  # the goal is in front of the chair: starts lie further on
             assert math.hypot(dx, dy) >= START_RADIUS_M + 0.45 or away <= 0, (seed, body)
+            chairs += 1
+            in_back_view += abs(wrap_angle(math.atan2(dy, dx) - goal_yaw)) > math.radians(135)
+    assert in_back_view > 0.25 * chairs  # the sign mended: 12% of them before, by other placements
 
 
 def test_the_category_mask_holds_every_chair_and_the_target_mask_the_target_alone():
