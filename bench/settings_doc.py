@@ -93,6 +93,11 @@ def input_kinds() -> list[tuple[str, str, str, str]]:
          f"{recording.MAX_EPISODE_BYTES:,} bytes, an MCAP whose images are 8-bit JPEGs, decisions three classes of "
          f"{'/'.join(map(str, recording.DECISION_CLASSES))} (or none), poses finite",
          "anything else: one line naming the file, before training", "tests/runtime/test_recording_inputs.py"),
+        ("teacher labels (`lm-train --labels DIR`, an `lm-label` output)", "`training.labels.read_labels_index` "
+         "(labels.json: format, a named teacher, whole-number counts, each frame's file under frames/, its recording "
+         "key and kept views) and `training.labels.read_frame` (each view an 8-bit image with a mask of its size and a "
+         "score in [0, 1])", "anything else: one line naming the file, before any rendering or training; lm-label "
+         "refuses a directory labelled by another teacher or prompt", "tests/training/test_labels.py"),
         ("`cmd_vel` on the wire (the robot side reads it)", f"`drivers.zenoh_link.COMMAND_FIELDS`: {fields(wire.COMMAND_FIELDS)}",
          f"over {wire.MAX_MESSAGE_BYTES:,} bytes; nesting past {wire.MAX_JSON_DEPTH}; integers of more than "
          f"{wire.MAX_INT_DIGITS} digits; NaN, Infinity, 1e400; a field missing, of another type or out of range; then "

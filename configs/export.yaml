@@ -100,3 +100,6 @@ segmenter:
   try_int8: true
   min_int8_iou: 0.95
   int8_calibration_views: 32
+  # A segmenter distilled from a teacher's labels (lm-train --labels) is refused when its IoU
+  # against the teacher on held-out recordings is under this.
+  min_teacher_iou: 0.8

@@ -28,3 +28,11 @@ mask_noise:
   false_blob_max_px: 12
   # Seed of the noise.
   seed: 0
+
+# --ray (lm-eval, lm-label; pip install .[scale]): Ray tasks on the cluster RAY_ADDRESS names, or on
+# a local instance on 127.0.0.1. CPUs and GPUs each task holds (num_gpus 1: a teacher per GPU), and
+# how many tasks are submitted at once.
+ray:
+  num_cpus: 1.0
+  num_gpus: 0.0
+  max_in_flight: 64

@@ -89,3 +89,26 @@ segmenter:
   holdout_share: 0.2
   workers: 2
   seed: 0
+  # Distillation (--init SEG.pt --labels DIR): randomised worlds rendered to mix with the teacher's
+  # labels (0: the labels alone), and the share of the recordings held out to select on.
+  label_render_worlds: 40
+  label_holdout_share: 0.2
+
+# lm-label RECORDINGS -o DIR (training/labels.py): a teacher's masks of recorded frames.
+label:
+  # Label every N-th recorded step, and not one whose views differ from the last one labelled by
+  # fewer grey levels than this on average (32x24 thumbnails: a robot holding still).
+  stride: 5
+  min_change: 2.0
+  # A mask whose teacher score (the best box's) is under this is not trusted; a view where the
+  # teacher found nothing is kept as a negative.
+  min_score: 0.35
+  # Against the same view one labelled frame before: the masks, centre on centre, overlap at least
+  # this much (IoU), or the label is refused as a jump; so is a mask that appears or vanishes away
+  # from the image's edge.
+  min_neighbour_iou: 0.3
+  # Fewer mask pixels than this counts as no mask, for the jump check.
+  min_pixels: 20
+  # Processes labelling at once (lm-label --workers).
+  workers: 1
+

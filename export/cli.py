@@ -133,6 +133,7 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"--segmenter gives a geometry policy its masks, not a {config.encoder} one: drop it")
         with progress.step(f"loading the segmenter {args.segmenter}"):
             segmenter = load_segmenter(args.segmenter)
+        check_distilled(segmenter, args.segmenter, settings.segmenter.min_teacher_iou)
         segmenter_source = {"checkpoint": str(Path(args.segmenter).resolve()), "sha256": sha256_file(args.segmenter)}
     manifest = export_bundle(model, out_dir, settings, source=source, progress=progress, sam2=sam2,
                              detector=detector, detector_vocab=vocab,
@@ -165,6 +166,21 @@ def weights_clause(weights: dict | None) -> str:
         return ""
     return (f" sharing {weights['file']} ({weights['bytes'] / 1e6:.1f} MB, "
             f"{weights['inline_bytes'] / 1e6:.1f} MB had each graph kept its own)")
+
+
+def check_distilled(segmenter, path: str, min_teacher_iou: float) -> None:
+    """The export gate of a distilled segmenter: its held-out IoU against its teacher, named, at
+    least ``segmenter.min_teacher_iou``. A segmenter trained on renders has no teacher to meet."""
+    teacher = segmenter.training_info.get("teacher")
+    if not teacher:
+        return
+    figure = teacher.get("held_out_teacher_iou")
+    if not isinstance(figure, (int, float)) or figure < min_teacher_iou:
+        shown = f"{figure:.3f}" if isinstance(figure, (int, float)) else "not recorded"
+        raise UserError(f"--segmenter {path}: its IoU against its teacher ({teacher.get('name', 'unknown')}) on "
+                        f"{teacher.get('held_out_recordings', '?')} held-out recordings is {shown}, under "
+                        f"segmenter.min_teacher_iou {min_teacher_iou}: label more recordings and distil again "
+                        "(or --set segmenter.min_teacher_iou=X to accept it)")
 
 
 def main(argv: list[str] | None = None) -> int:

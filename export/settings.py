@@ -113,6 +113,9 @@ class SegmenterExportConfig:
     try_int8: bool = True
     min_int8_iou: Annotated[float, In(gt=0, le=1)] = 0.95
     int8_calibration_views: Annotated[int, In(ge=1, le=100_000)] = 32
+    # A segmenter distilled from a teacher's labels (lm-train --labels) is refused when its IoU
+    # against the teacher on held-out recordings is under this.
+    min_teacher_iou: Annotated[float, In(ge=0, le=1)] = 0.8
 
 
 

@@ -210,6 +210,19 @@ def decision_classes(data: bytes) -> tuple[int, int, int] | None:
     return tuple(classes)
 
 
+@dataclass
+class RecordedStep:
+    """One control-loop step read back: its views (the ``/cam/*`` images before its decision, the
+    ``<view>_target`` mask streams among them where recorded), the decision's classes and time, and
+    the pose last recorded before it (None where the recording has none)."""
+
+    index: int
+    stamp_s: float
+    views: dict[str, np.ndarray | None]
+    classes: tuple[int, int, int] | None
+    pose: tuple[float, float, float] | None
+
+
 def read_episode(path: str | Path, decode_images: bool = True) -> RecordedEpisode:
     """Read an episode MCAP; the frames of step k are the ``/cam/*`` images before its decision.
 
@@ -217,8 +230,45 @@ def read_episode(path: str | Path, decode_images: bool = True) -> RecordedEpisod
     message that does not decode (an image that is not a JPEG of 8-bit pixels, a decision that is
     not three classes, a pose that is not finite) is refused in one line naming the file."""
     path = check_input_file(path, "episode recording", MAX_EPISODE_BYTES)
+    episode = RecordedEpisode(path, metadata=recording_metadata(path))
+    for step in iter_steps(path, decode_images, into=episode):
+        episode.steps.append(step.views)
+        episode.classes.append(step.classes)
+    return episode
+
+
+def recording_metadata(path: str | Path) -> dict[str, str]:
+    """The recording's metadata records (``lm-collect``: world, start, goal; ``lm-run``: model, robot, prompt)."""
+    path = check_input_file(path, "episode recording", MAX_EPISODE_BYTES)
+
+    def read() -> dict[str, str]:
+        from mcap.reader import make_reader
+
+        metadata: dict[str, str] = {}
+        with open(path, "rb") as handle:
+            for record in make_reader(handle).iter_metadata():
+                metadata.update(record.metadata)
+        return metadata
+
+    return _refusing_unreadable(path, read)
+
+
+def iter_steps(path: str | Path, decode_images: bool = True, into: RecordedEpisode | None = None) -> Iterator[RecordedStep]:
+    """The recording's steps one at a time (an hour of ``lm-run --record`` does not fit in memory
+    decoded); ``into`` also collects the goal views, the topics and every pose. Refuses what
+    ``read_episode`` refuses, in the same line."""
+    path = check_input_file(path, "episode recording", MAX_EPISODE_BYTES)
+    steps = _iter_steps(path, decode_images, into if into is not None else RecordedEpisode(path))
+    while True:
+        step = _refusing_unreadable(path, lambda: next(steps, None))
+        if step is None:
+            return
+        yield step
+
+
+def _refusing_unreadable(path: Path, read):
     try:
-        return _read_episode(path, decode_images)
+        return read()
     except UserError:
         raise
     except Exception as exc:  # mcap's, protobuf's and our own ValueError: the file, not the code
@@ -226,18 +276,13 @@ def read_episode(path: str | Path, decode_images: bool = True) -> RecordedEpisod
                         f"{str(exc)[:120]}): record it again with lm-collect") from None
 
 
-def _read_episode(path: Path, decode_images: bool) -> RecordedEpisode:
+def _iter_steps(path: Path, decode_images: bool, episode: RecordedEpisode) -> Iterator[RecordedStep]:
     from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
     from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
-    from mcap.reader import make_reader
 
-    episode = RecordedEpisode(Path(path))
-    with open(path, "rb") as handle:
-        reader = make_reader(handle)
-        for record in reader.iter_metadata():
-            episode.metadata.update(record.metadata)
-    pending: dict[str, np.ndarray] = {}
-    for topic, data, _stamp in iter_messages(path):
+    pending: dict[str, np.ndarray | None] = {}
+    pose, index = None, 0
+    for topic, data, stamp in iter_messages(path):
         episode.topics.add(topic)
         if topic.startswith("/cam/") or topic.startswith("/goal/"):
             view = topic.rsplit("/", 1)[-1]
@@ -252,9 +297,8 @@ def _read_episode(path: Path, decode_images: bool) -> RecordedEpisode:
             else:
                 pending[view] = image
         elif topic == "/decision":
-            episode.classes.append(decision_classes(data))
-            episode.steps.append(pending)
-            pending = {}
+            yield RecordedStep(index, stamp / 1e9, pending, decision_classes(data), pose)
+            pending, index = {}, index + 1
         elif topic == "/pose":
             message = PoseInFrame()
             message.ParseFromString(data)
@@ -263,4 +307,3 @@ def _read_episode(path: Path, decode_images: bool) -> RecordedEpisode:
             if not all(math.isfinite(v) for v in pose):
                 raise ValueError(f"a /pose message is {pose}, not finite")
             episode.poses.append(pose)
-    return episode

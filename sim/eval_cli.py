@@ -42,6 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="--robot spot: HEIGHTxWIDTH of each body camera (default 480x640, a real Spot's)")
     parser.add_argument("--workers", type=int_in(1, 64), default=1,
                         help="evaluate in this many processes, each with its own mock robot (default 1)")
+    parser.add_argument("--ray", action="store_true",
+                        help="run the --workers shares as Ray tasks, each with its own mock robot, on the cluster "
+                             "RAY_ADDRESS names or a local instance (pip install .[scale]; ray: in configs/sim.yaml)")
     parser.add_argument("--config", metavar="FILE", help="YAML file layered over configs/runtime.yaml and sim.yaml")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("-q", "--quiet", action="store_true")
@@ -226,13 +229,18 @@ def run(args: argparse.Namespace) -> int:
     model_name = "expert" if args.expert else str(Path(args.model))
     out_dir = Path(args.out) if args.out else Path("eval") / f"{world.path.stem}-{Path(model_name).name}"
     check_output_dir(out_dir, "--out")  # before the first episode, not after the last
-    if args.workers == 1:
+    jobs = [(args, config, world, w, args.workers) for w in range(args.workers)]
+    if args.ray:
+        from sim.ray_engine import ray_map
+
+        parts = [part for _, part in sorted(ray_map(_worker, jobs, config.ray), key=lambda pair: pair[0])]
+    elif args.workers == 1:
         parts = [evaluate_share(args, config, world)]
     else:
         import multiprocessing
 
         with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
-            parts = pool.map(_worker, [(args, config, world, w, args.workers) for w in range(args.workers)])
+            parts = pool.map(_worker, jobs)
     records = [record for _, record in sorted((pair for part in parts for pair in part["records"]), key=lambda p: p[0])]
     head = parts[0]
     others = ended_at_others(world, records, head["goal"])
@@ -240,6 +248,7 @@ def run(args: argparse.Namespace) -> int:
         "target_pose": head["info"]["target_pose"], "world_file": str(world.path), "rate_hz": head["rate_hz"],
         "wall_time_s": time.monotonic() - started, "precision": head["precision"],
         "startup_check": head["startup_check"], "fallback": merged_fallback(parts), "workers": args.workers,
+        "engine": "ray" if args.ray else "local",
         "mask_noise": args.mask_noise, "loop": loop_summary(records), "robot": args.robot, "spot_cameras": (
             f"{'rgb' if args.rgb else 'greyscale'} {'x'.join(map(str, spot_image_size(args)))}"
             if args.robot == "spot" else None), **others})

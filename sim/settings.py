@@ -40,12 +40,25 @@ class EvalConfig:
 
 
 @dataclass(frozen=True)
+@checked("ray")
+class RayConfig:
+    """``ray:``: lm-eval --ray and lm-label --ray (sim/ray_engine.py)."""
+
+    # CPUs and GPUs each task holds (num_gpus 1 runs one teacher per GPU on a GPU cluster).
+    num_cpus: Annotated[float, In(gt=0, le=1024)] = 1.0
+    num_gpus: Annotated[float, In(ge=0, le=64)] = 0.0
+    # Tasks submitted at once; the rest wait until one finishes.
+    max_in_flight: Annotated[int, In(ge=1, le=1_000_000)] = 64
+
+
+@dataclass(frozen=True)
 class SimConfig(RuntimeConfig):
     """The runtime's settings with the expert's and the evaluation's."""
 
     expert: ExpertConfig = field(default_factory=ExpertConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     mask_noise: MaskNoiseConfig = field(default_factory=MaskNoiseConfig)
+    ray: RayConfig = field(default_factory=RayConfig)
 
 
 #: The shipped defaults files of ``SimConfig``, merged in this order.

@@ -4,6 +4,7 @@
     lm-train --recipe object-centric -o OUT.pt      # the object-geometry policy from scratch
     lm-train --recipe segmenter -o SEG.pt           # its category segmenter, from renders
     lm-train --recipe segmenter --init SEG.pt DATA... -o SEG2.pt   # fine-tuned on recorded masks
+    lm-train --recipe segmenter --init SEG.pt --labels DIR -o SEG2.pt   # distilled from lm-label's teacher
 
 The command line of ``policy.train``. It sits above the policy package because it also reaches
 lm-export's int8 encoder: ``--int8-noise`` measures that encoder's token errors
@@ -42,6 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--init", metavar="SEG.pt",
                         help="--recipe segmenter: start from this segmenter and fine-tune it on DATA (recorded "
                              "episodes with target masks) instead of renders")
+    parser.add_argument("--labels", metavar="DIR",
+                        help="--recipe segmenter: distil from a teacher's labels (lm-label -o DIR), mixed with renders "
+                             "(segmenter.label_render_worlds), selecting on held-out recordings")
     parser.add_argument("--rig", choices=RIGS,
                         help="--recipe: the cameras it learns from (recipe.rig, segmenter.rig; default mock): spot = "
                              "Spot's body cameras, made into views as the driver makes them (greyscale for the segmenter)")
@@ -114,21 +118,30 @@ def int8_errors(settings: TrainConfig, method: str | None):
 def run_segmenter_recipe(args: argparse.Namespace, settings: TrainConfig) -> int:
     from training.segmenter import segmenter_recipe
 
+    if args.labels and args.data:
+        raise UserError("--labels distils from a teacher's labels; DATA fine-tunes on recorded target masks: pass one")
     if args.data and not args.init:
         raise UserError("--recipe segmenter renders its own data; DATA fine-tunes an existing segmenter: add --init SEG.pt")
-    if args.init and not args.data:
-        raise UserError("--init fine-tunes on recorded episodes with target masks: pass their directories as DATA")
+    if args.init and not (args.data or args.labels):
+        raise UserError("--init fine-tunes on recorded episodes with target masks (DATA) or on a teacher's labels "
+                        "(--labels DIR): pass one")
+    if args.labels:
+        from training.labels import read_labels_index
+
+        read_labels_index(args.labels)  # refused before any rendering
     missing = [p for p in args.data if not Path(p).exists()]
     if missing:
         raise UserError(f"training data {missing[0]} does not exist: pass directories of .mcap episodes with target masks")
     out = check_output_file(args.output, "-o", make_parents=True)
     out.parent.mkdir(parents=True, exist_ok=True)
     result = segmenter_recipe(out, settings.segmenter, lambda text: print(f"lm-train: {text}", file=sys.stderr),
-                              Path(args.init) if args.init else None, [Path(p) for p in args.data])
+                              Path(args.init) if args.init else None, [Path(p) for p in args.data],
+                              Path(args.labels) if args.labels else None)
     out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
     best = result["history"][result["selected_epoch"] - 1]
-    print(f"selected epoch {result['selected_epoch']}: held-out mask IoU {best['held_out_mean_iou']:.3f} (a constant "
-          f"mask: {result['constant_mask_iou']:.3f}); wrote {out} in {result['wall_time_s']:.0f} s")
+    against = " against the teacher on held-out recordings" if args.labels else ""
+    print(f"selected epoch {result['selected_epoch']}: held-out mask IoU{against} {best['held_out_mean_iou']:.3f} (a "
+          f"constant mask: {result['constant_mask_iou']:.3f}); wrote {out} in {result['wall_time_s']:.0f} s")
     return 0
 
 
@@ -141,8 +154,8 @@ def run_recipe(args: argparse.Namespace) -> int:
         return run_segmenter_recipe(args, settings)
     if args.data:
         raise UserError("--recipe collects its own data: drop the DATA arguments")
-    if args.init:
-        raise UserError("--init is for --recipe segmenter: drop it")
+    if args.init or args.labels:
+        raise UserError(f"{'--init' if args.init else '--labels'} is for --recipe segmenter: drop it")
     out = check_output_file(args.output, "-o", make_parents=True)
     out.parent.mkdir(parents=True, exist_ok=True)
     result = object_centric(out, settings.recipe, load_sim_config(), lambda text: print(f"lm-train: {text}", file=sys.stderr))
@@ -159,8 +172,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.recipe:
         return run_recipe(args)
-    if args.init:
-        raise UserError("--init fine-tunes a segmenter: use it with --recipe segmenter")
+    if args.init or args.labels:
+        raise UserError(f"{'--init' if args.init else '--labels'} trains a segmenter: use it with --recipe segmenter")
     if not args.data:
         raise UserError("no training data: pass directories of .mcap episodes (lm-collect), or --recipe object-centric")
     from policy.train import load_episodes, plot_history, train

@@ -253,8 +253,10 @@ def fit_segmenter(model, train: Renders, held_out: Renders, recipe: SegmenterRec
 
 
 def segmenter_recipe(out: Path, recipe: SegmenterRecipeConfig, say: Callable[[str], None],
-                     init: Path | None = None, recordings: list[Path] | None = None) -> dict:
-    """Render (or read ``recordings``), train, select and write the segmenter; returns its history."""
+                     init: Path | None = None, recordings: list[Path] | None = None,
+                     labels: Path | None = None) -> dict:
+    """Render (or read ``recordings``, or distil from a teacher's ``labels``), train, select and
+    write the segmenter; returns its history."""
     from policy.segmenter import (
         Segmenter,
         SegmenterConfig,
@@ -268,7 +270,13 @@ def segmenter_recipe(out: Path, recipe: SegmenterRecipeConfig, say: Callable[[st
     torch.manual_seed(recipe.seed)  # the initial weights too, so that a run repeats
     model = load_segmenter(init) if init else Segmenter(SegmenterConfig(widths=tuple(recipe.widths),
                                                                         input_size=tuple(recipe.image_size)))
-    if recordings:
+    teacher = None
+    if labels:
+        train, held_out, teacher = teacher_renders(labels, recipe, tuple(model.config.input_size))
+        say(f"{teacher['name']}'s labels: {teacher['train_views']} views of {teacher['train_recordings']} recordings "
+            f"to train on (with {len(train) - teacher['train_views']} rendered), {len(held_out)} views of "
+            f"{teacher['held_out_recordings']} held-out recordings to select on")
+    elif recordings:
         train, held_out = recorded_renders(recordings, tuple(model.config.input_size), recipe.holdout_share, recipe.seed)
         say(f"recorded frames: {len(train)} views to train on, {len(held_out)} held out")
     else:
@@ -284,14 +292,42 @@ def segmenter_recipe(out: Path, recipe: SegmenterRecipeConfig, say: Callable[[st
               "wall_time_s": time.monotonic() - began, "config": model.config.to_dict(),
               "init": str(init) if init else None, "recordings": [str(p) for p in recordings or []],
               "settings": _asdict(recipe)}
-    save_segmenter(model, out, {k: result[k] for k in ("selected_epoch", "constant_mask_iou", "wall_time_s")}
-                   | {"held_out_mean_iou": best["held_out_mean_iou"], "views": _views_seen(recipe, model, recordings)})
+    extra = {k: result[k] for k in ("selected_epoch", "constant_mask_iou", "wall_time_s")} | {
+        "held_out_mean_iou": best["held_out_mean_iou"], "views": _views_seen(recipe, model, recordings, teacher)}
+    if teacher:
+        # What lm-export's gate reads: the student's IoU against its teacher on recordings it never saw.
+        teacher["held_out_teacher_iou"] = best["held_out_mean_iou"]
+        result["teacher"] = extra["teacher"] = teacher
+    save_segmenter(model, out, extra)
     return result
 
 
-def _views_seen(recipe: SegmenterRecipeConfig, model, recordings) -> str:
+def teacher_renders(labels: Path, recipe: SegmenterRecipeConfig, size: tuple[int, int]) -> tuple[Renders, Renders, dict]:
+    """A teacher's kept labels (``lm-label``), split by recording, the training side mixed with
+    ``label_render_worlds`` worlds' renders; and what the checkpoint records of the teacher."""
+    from training.labels import labelled_views, split_by_recording
+
+    images, masks, keys, index = labelled_views(labels, size)
+    held = split_by_recording(keys, recipe.label_holdout_share, recipe.seed)
+    train = Renders(images[~held], masks[~held])
+    held_keys = sorted({k for k, h in zip(keys, held) if h})
+    teacher = {**index["teacher"], "labels": str(Path(labels).resolve()), "label_counts": index["counts"],
+               "train_views": len(train), "train_recordings": len(set(keys)) - len(held_keys),
+               "held_out_recordings": len(held_keys), "held_out_keys": held_keys}
+    if recipe.label_render_worlds:
+        from dataclasses import replace
+
+        mixed = replace(recipe, worlds=recipe.label_render_worlds, image_size=size)
+        train = Renders.join([train, render_worlds(world_tasks(mixed), recipe.workers)])
+    return train, Renders(images[held], masks[held]), teacher
+
+
+def _views_seen(recipe: SegmenterRecipeConfig, model, recordings, teacher: dict | None = None) -> str:
     """What the segmenter learnt from, for its manifest: a rig's renders, or recordings (after
-    what the checkpoint it started from had learnt)."""
+    what the checkpoint it started from had learnt), or a teacher's labels."""
+    if teacher:
+        before = getattr(model, "training_info", {}).get("views")
+        return f"labels of {teacher['name']}" + (f" (fine-tuned from {before})" if before else "")
     if recordings:
         before = getattr(model, "training_info", {}).get("views", "unknown")
         return f"recordings (fine-tuned from {before})"

@@ -87,7 +87,32 @@ class SegmenterRecipeConfig:
     holdout_share: Annotated[float, In(gt=0, lt=1)] = 0.2
     workers: Annotated[int, In(ge=1, le=256)] = 2
     seed: Annotated[int, In(ge=0, le=2**32 - 1)] = 0
+    # Distillation (--init SEG.pt --labels DIR): randomised worlds rendered to mix with the
+    # teacher's labels (0: the labels alone), and the share of the recordings held out.
+    label_render_worlds: Annotated[int, In(ge=0, le=1_000_000, zero="labels alone")] = 40
+    label_holdout_share: Annotated[float, In(gt=0, lt=1)] = 0.2
 
+
+@dataclass(frozen=True)
+@checked("label")
+class LabelConfig:
+    """``label:``: lm-label, the teacher's labels of recorded frames (training/labels.py)."""
+
+    # Label every N-th recorded step, and not one whose views differ from the last one labelled
+    # by fewer grey levels than this on average (32x24 thumbnails: a robot holding still).
+    stride: Annotated[int, In(ge=1, le=100_000)] = 5
+    min_change: Annotated[float, In(ge=0, le=255)] = 2.0
+    # A mask whose teacher score (the best box's) is under this is not trusted; a view where the
+    # teacher found nothing is kept as a negative.
+    min_score: Annotated[float, In(ge=0, le=1)] = 0.35
+    # Against the same view one labelled frame before: the masks, centre on centre, overlap at
+    # least this much (IoU), or the label is refused as a jump; a mask that appears or vanishes
+    # away from the image's edge is a jump too.
+    min_neighbour_iou: Annotated[float, In(ge=0, le=1)] = 0.3
+    # Fewer mask pixels than this counts as no mask, for the jump check.
+    min_pixels: Annotated[int, In(ge=0, le=1_000_000, unit="px")] = 20
+    # Processes labelling at once (lm-label --workers; the teacher is built once in each).
+    workers: Annotated[int, In(ge=1, le=256)] = 1
 
 
 @dataclass(frozen=True)
@@ -115,3 +140,5 @@ class TrainConfig:
     recipe: RecipeConfig = field(default_factory=RecipeConfig)
     # lm-train --recipe segmenter.
     segmenter: SegmenterRecipeConfig = field(default_factory=SegmenterRecipeConfig)
+    # lm-label.
+    label: LabelConfig = field(default_factory=LabelConfig)

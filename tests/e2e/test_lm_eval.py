@@ -48,3 +48,20 @@ def test_lm_eval_with_workers_splits_the_starts_and_reports_them_in_grid_order(t
     expected = [s.label for s in spread(world.starts(tuple(report["goal_pose"])), 4)]
     labels = [f"R{e['start']['R']:g}_A{e['start']['A']:+g}_O{e['start']['O']:+g}" for e in report["episodes"]]
     assert labels == expected and report["summary"]["relaxed_pct"] == 100.0
+
+
+def test_lm_eval_on_a_local_ray_instance_reports_what_the_process_pool_reports(tmp_path):
+    import pytest
+
+    pytest.importorskip("ray", reason="the [scale] extra")
+    reports = {}
+    for engine, extra in (("local", []), ("ray", ["--ray"])):
+        result = subprocess.run(
+            [sys.executable, "-m", "sim.eval_cli", "--world", "map2", "--expert", "--episodes", "4", "--workers", "2",
+             "--out", tmp_path / engine, *extra], cwd=ROOT, capture_output=True, text=True, timeout=600)
+        assert result.returncode == 0, result.stderr[-2000:]
+        reports[engine] = json.loads((tmp_path / engine / "report.json").read_text())
+    assert reports["ray"]["engine"] == "ray" and reports["local"]["engine"] == "local"
+    starts = {engine: [e["start"] for e in report["episodes"]] for engine, report in reports.items()}
+    assert starts["ray"] == starts["local"] and len(starts["ray"]) == 4
+    assert reports["ray"]["summary"]["relaxed_pct"] == reports["local"]["summary"]["relaxed_pct"] == 100.0

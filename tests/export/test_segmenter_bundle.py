@@ -175,3 +175,33 @@ def test_stepping_the_segmenter_bundle_leaves_torch_unloaded(bundles):
             "p.infer(p.prepare({'front': frames[1], 'back': frames[0]}))\n"
             "sys.exit(1 if 'torch' in sys.modules else 0)\n")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def distilled(tmp_path, figure: float):
+    teacher = {"name": "simulator stand-in teacher (exact masks)", "held_out_recordings": 3,
+               "held_out_teacher_iou": figure}
+    return save_segmenter(tiny_segmenter(), tmp_path / f"student-{figure}.pt", {"teacher": teacher})
+
+
+def test_lm_export_refuses_a_distilled_segmenter_under_its_teachers_iou_naming_the_figure(tmp_path, capsys):
+    from export.cli import main
+
+    head = "tests/data/object-centric-head.pt"
+    assert main([head, "--segmenter", str(distilled(tmp_path, 0.712)), "-o", str(tmp_path / "b"), "-q"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert "0.712" in error and "min_teacher_iou 0.8" in error and len(error.splitlines()) == 1
+    assert not (tmp_path / "b").exists()
+
+
+def test_the_teacher_gate_passes_a_student_that_meets_it_and_one_without_a_teacher():
+    from export.cli import check_distilled
+
+    student = tiny_segmenter()
+    check_distilled(student, "render-trained.pt", 0.8)  # trained on renders: no teacher to meet
+    student.training_info = {"teacher": {"name": "t", "held_out_teacher_iou": 0.85}}
+    check_distilled(student, "student.pt", 0.8)
+    with pytest.raises(UserError, match="0.850"):
+        check_distilled(student, "student.pt", 0.9)
+    student.training_info = {"teacher": {"name": "t"}}
+    with pytest.raises(UserError, match="not recorded"):
+        check_distilled(student, "student.pt", 0.8)

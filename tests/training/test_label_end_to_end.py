@@ -1,0 +1,125 @@
+"""lm-label end to end on short lm-collect recordings of held-out randomised worlds: the stand-in
+teacher's labels are the simulator's masks, a local Ray instance writes what the local run writes,
+a tiny Grounded SAM2 bundle labels too, and a distilled student beats the one it started from."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.slow
+
+ROOT = Path(__file__).resolve().parents[2]
+#: Worlds no recipe trains or selects on (sim/segmenter_iou.py measures from 3,000,000).
+SEEDS = 4_000_000
+
+
+def run(module: str, *args: str, timeout: int = 300) -> subprocess.CompletedProcess:
+    result = subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True, cwd=ROOT,
+                            timeout=timeout)
+    assert result.returncode == 0, result.stderr[-2000:]
+    return result
+
+
+def collect(out: Path, seed: int, episodes: int) -> Path:
+    run("sim.collect", "--world", "random", "--seed", str(seed), "--episodes", str(episodes), "--image-size", "64x64",
+        "--max-steps", "30", "--out", str(out))
+    return out
+
+
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory):
+    return collect(tmp_path_factory.mktemp("recorded"), SEEDS, 4)
+
+
+def frames_of(directory: Path) -> dict[str, dict[str, np.ndarray]]:
+    found = {}
+    for path in sorted((directory / "frames").rglob("*.npz")):
+        with np.load(path) as data:
+            found[str(path.relative_to(directory))] = {k: data[k] for k in data.files}
+    return found
+
+
+def test_stand_in_labels_are_the_simulators_masks_at_the_recorded_pose(recordings, tmp_path):
+    from runtime.recording import iter_steps
+    from training.labels import read_frame, stand_in_renderer
+
+    run("training.label_cli", str(recordings), "--teacher", "stand-in", "--prompt", "chair", "-o", str(tmp_path / "l"),
+        "--stride", "3", "-q")
+    index = json.loads((tmp_path / "l" / "labels.json").read_text())
+    assert index["teacher"]["name"].startswith("simulator stand-in teacher") and index["counts"]["frames"] >= 8
+    entry = index["frames"][len(index["frames"]) // 2]
+    frame = read_frame(tmp_path / "l" / entry["file"])
+    step = next(s for s in iter_steps(entry["recording"]) if s.index == entry["index"])
+    from runtime.recording import recording_metadata
+
+    renderer = stand_in_renderer(recording_metadata(entry["recording"])["world"], (64, 64))
+    for view, label in frame.labels.items():
+        assert np.array_equal(label.mask, renderer.target_mask(view, *step.pose, category=True))
+    assert any(label.mask.any() for label in frame.labels.values())
+
+
+def test_a_local_ray_instance_writes_what_the_local_run_writes(recordings, tmp_path):
+    pytest.importorskip("ray", reason="the [scale] extra")
+    common = [str(recordings), "--teacher", "stand-in", "--mask-noise", "--prompt", "chair", "--stride", "2", "-q"]
+    local = run("training.label_cli", *common, "-o", str(tmp_path / "local"), "--workers", "2")
+    ray = run("training.label_cli", *common, "-o", str(tmp_path / "ray"), "--ray", timeout=600)
+    a, b = frames_of(tmp_path / "local"), frames_of(tmp_path / "ray")
+    assert a.keys() == b.keys() and len(a) >= 10
+    for name in a:
+        assert a[name].keys() == b[name].keys()
+        assert all(np.array_equal(a[name][k], b[name][k]) for k in a[name]), name
+    index = {d: json.loads((tmp_path / d / "labels.json").read_text()) for d in ("local", "ray")}
+    assert index["local"]["frames"] == index["ray"]["frames"] and index["local"]["counts"] == index["ray"]["counts"]
+    assert index["local"]["counts"]["jump"] > 0  # the noise's dropped views and blobs are caught
+    assert local.stdout.split(" in ")[0] == ray.stdout.split(" in ")[0]
+
+
+def test_a_tiny_grounded_sam2_bundle_labels_a_recording(tiny_gsam2_bundle, recordings, tmp_path):
+    from training.labels import read_frame
+
+    result = run("training.label_cli", str(recordings), "--teacher", str(tiny_gsam2_bundle), "--prompt", "chair",
+                 "-o", str(tmp_path / "g"), "--stride", "10", "-q", "--set", "label.min_score=0")
+    index = json.loads((tmp_path / "g" / "labels.json").read_text())
+    assert index["teacher"]["kind"] == "grounded" and len(index["teacher"]["manifest_sha256"]) == 64
+    assert index["counts"]["frames"] >= 4 and "kept" in result.stdout
+    frame = read_frame(tmp_path / "g" / index["frames"][0]["file"])
+    assert set(frame.labels) == {"front", "left", "back", "right"}
+    assert all(label.mask.shape == (64, 64) and 0.0 <= label.score <= 1.0 for label in frame.labels.values())
+
+
+def test_a_distilled_student_beats_the_one_it_started_from_on_the_teachers_worlds(tmp_path):
+    import torch
+
+    from policy.segmenter import Segmenter, SegmenterConfig, load_segmenter, save_segmenter
+    from sim.metrics import mask_iou
+    from training.labels import labelled_views
+    from training.segmenter import predict, segmenter_recipe
+    from training.settings import SegmenterRecipeConfig
+
+    torch.manual_seed(0)
+    widths = (8, 16, 16, 32, 32)
+    before = save_segmenter(Segmenter(SegmenterConfig(widths=widths, input_size=(64, 64))), tmp_path / "before.pt")
+    for name, seed, episodes in (("train", SEEDS + 100, 6), ("test", SEEDS + 200, 3)):
+        collect(tmp_path / name, seed, episodes)
+        run("training.label_cli", str(tmp_path / name), "--teacher", "stand-in", "--prompt", "chair", "-o",
+            str(tmp_path / f"{name}-labels"), "--stride", "1", "-q")
+    after = tmp_path / "after.pt"
+    recipe = SegmenterRecipeConfig(image_size=(64, 64), widths=widths, epochs=30, batch_size=16, lr=5e-3, crop=64,
+                                   workers=1, label_render_worlds=0)
+    result = segmenter_recipe(after, recipe, lambda text: None, init=before, labels=tmp_path / "train-labels")
+    assert result["teacher"]["held_out_recordings"] >= 1 and result["teacher"]["train_recordings"] >= 1
+    info = load_segmenter(after).training_info
+    assert info["teacher"]["held_out_teacher_iou"] == pytest.approx(max(h["held_out_mean_iou"] for h in result["history"]))
+    assert info["views"].startswith("labels of simulator stand-in teacher")
+    images, masks, _, _ = labelled_views(tmp_path / "test-labels", (64, 64))  # exact masks, worlds neither saw
+    scores = {name: mask_iou(predict(load_segmenter(path), images), masks)["mean_iou"]
+              for name, path in (("before", before), ("after", after))}
+    # measured here: 0.017 -> 0.043 (six short recordings at 64x64, one held out to select on: a
+    # student that learnt nothing from the labels stays at the first figure)
+    assert scores["after"] > 2 * scores["before"] and scores["after"] > scores["before"] + 0.02, scores

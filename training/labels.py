@@ -1,0 +1,615 @@
+"""Teacher labels for the segmenter: the robot's own recordings, masked offline by a large model.
+
+``lm-label`` (``training.label_cli``) reads recordings, samples their steps (every ``stride``-th,
+and not one that looks like the last one kept: a robot holding still gives the same views for
+seconds), asks a teacher for each view's mask of the prompt's category and writes one file per
+frame, atomically, so that a run stopped half-way resumes where it stopped. The filter then reads
+the frames of each recording in order and refuses the labels it should not trust: a mask with a
+low score, or one that jumps between neighbouring frames (appearing, vanishing or changing shape
+away from the image's edge, where a chair seen from a moving robot does not). ``labels.json``
+says what the teacher was, how many labels were kept and why the others were not.
+
+Teachers (``TeacherSpec``):
+
+* ``grounded``: a Grounded SAM2 bundle from ``lm-export --sam2-dir DIR --detector-dir DIR``
+  (Grounding DINO or OWLv2, then SAM2, on onnxruntime): every box the detector finds for the
+  prompt, each box's SAM2 mask, their union (the segmenter is a category segmenter); the score is
+  the best box's.
+* ``stand-in``: the simulator's segmentation of every chair at the recorded pose (``/pose`` and the
+  world in the recording's metadata, from ``lm-collect``), with ``--mask-noise`` (configs/sim.yaml)
+  where asked. It stands in for a real teacher where none can be downloaded, and is named as one
+  everywhere it appears. Recordings of evaluation worlds are refused.
+
+Layout of an output directory::
+
+    OUT/teacher.json                        the teacher, written before the first frame
+    OUT/frames/<recording key>/<step>.npz   views, teacher masks and scores of one frame
+    OUT/labels.json                         the teacher, the settings, the kept labels, the counts
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import tempfile
+import zlib
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from configs.errors import UserError
+from runtime.recording import RecordedStep
+from sim.settings import RayConfig
+from training.settings import LabelConfig
+
+#: Written into every frame file and labels.json; a directory of another format is refused.
+LABELS_FORMAT = "lastmeter-labels-1"
+#: The teachers ``lm-label --teacher`` knows.
+TEACHERS = ("grounded", "stand-in")
+#: Thumbnails for the near-duplicate check: each view shrunk to this (width, height), grey.
+THUMBNAIL = (32, 24)
+
+
+# -- recordings and sampling ---------------------------------------------------------------------
+
+def recording_files(paths: Sequence[str | Path]) -> list[Path]:
+    """The MCAP files named, directories expanded (sorted); one line refusing a path that holds none."""
+    files: list[Path] = []
+    for given in paths:
+        path = Path(given)
+        if path.is_dir():
+            found = sorted(path.rglob("*.mcap"))
+            if not found:
+                raise UserError(f"{path} holds no .mcap recordings: record some with lm-run --record or lm-collect")
+            files += found
+        elif path.is_file():
+            files.append(path)
+        else:
+            raise UserError(f"recording {path} does not exist: name .mcap files or directories of them")
+    if not files:
+        raise UserError("no recordings given: name .mcap files or directories of them (lm-run --record FILE)")
+    return list(dict.fromkeys(files))
+
+
+def recording_key(path: Path) -> str:
+    """A name for the recording's frames that survives moving the file: its stem and a hash of its
+    size and first MiB (two recordings called episode_0000.mcap in two directories differ)."""
+    digest = hashlib.sha256(str(path.stat().st_size).encode())
+    with open(path, "rb") as handle:
+        digest.update(handle.read(1 << 20))
+    return f"{path.stem}-{digest.hexdigest()[:10]}"
+
+
+def camera_views(step: RecordedStep) -> dict[str, np.ndarray]:
+    """The step's camera images, without the simulator's ``<view>_target`` mask streams."""
+    return {v: image for v, image in step.views.items() if not v.endswith("_target") and image is not None}
+
+
+def thumbnail(views: Mapping[str, np.ndarray]) -> np.ndarray:
+    """The views side by side, each grey and shrunk to ``THUMBNAIL``, as float32 grey levels."""
+    parts = []
+    for view in sorted(views):
+        image = views[view]
+        grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+        parts.append(cv2.resize(grey, THUMBNAIL, interpolation=cv2.INTER_AREA).astype(np.float32))
+    return np.concatenate(parts, axis=1)
+
+
+def sample_steps(steps: Iterable[RecordedStep], stride: int, min_change: float) -> Iterator[RecordedStep]:
+    """Every ``stride``-th step that shows its camera views and differs from the last one kept by
+    at least ``min_change`` grey levels on average (``thumbnail``): a deterministic choice, so a
+    resumed run samples the same frames."""
+    last = None
+    for step in steps:
+        views = camera_views(step)
+        if step.index % stride or not views:
+            continue
+        thumb = thumbnail(views)
+        if last is not None and last.shape == thumb.shape and float(np.abs(thumb - last).mean()) < min_change:
+            continue
+        last = thumb
+        yield step
+
+
+# -- what a teacher gives -------------------------------------------------------------------------
+
+@dataclass
+class ViewLabel:
+    """A teacher's mask of the prompt's category in one view, and its confidence (the best box's
+    score; 0 where it found nothing)."""
+
+    mask: np.ndarray
+    score: float
+
+
+@dataclass
+class FrameLabel:
+    """One sampled frame: where it came from, its views and the teacher's label of each."""
+
+    recording: str
+    key: str
+    index: int
+    stamp_s: float
+    views: dict[str, np.ndarray]
+    labels: dict[str, ViewLabel]
+
+
+@dataclass(frozen=True)
+class TeacherSpec:
+    """What builds a teacher in any process (the pool's workers, a Ray task): kind, bundle, prompt."""
+
+    kind: str
+    prompt: str
+    bundle: str | None = None
+    # The stand-in teacher's mask noise (sim.mask_noise.MaskNoiseConfig as a dict), None: exact masks.
+    mask_noise: dict | None = None
+
+    def describe(self) -> dict:
+        """The teacher as labels.json and a distilled checkpoint record it."""
+        if self.kind == "stand-in":
+            noise = "exact masks" if self.mask_noise is None else f"mask noise {json.dumps(self.mask_noise, sort_keys=True)}"
+            return {"kind": "stand-in", "name": f"simulator stand-in teacher ({noise})", "prompt": self.prompt}
+        from runtime.manifest import sha256_file
+
+        bundle = Path(self.bundle).resolve()
+        return {"kind": "grounded", "name": f"Grounded SAM2 bundle {bundle}", "prompt": self.prompt,
+                "bundle": str(bundle), "manifest_sha256": sha256_file(bundle / "manifest.json")}
+
+    def build(self):
+        if self.kind == "grounded":
+            return GroundedTeacher(Path(self.bundle), self.prompt)
+        if self.kind == "stand-in":
+            from sim.mask_noise import MaskNoiseConfig
+
+            return SimulatorTeacher(None if self.mask_noise is None else MaskNoiseConfig(**self.mask_noise))
+        raise UserError(f"teacher {self.kind!r} is not one of {', '.join(TEACHERS)}")
+
+
+def check_teacher(spec: TeacherSpec) -> None:
+    """Refuse, before any frame is read, a teacher that cannot label: no prompt, or a bundle that
+    is not a Grounded SAM2 one."""
+    if not spec.prompt or not spec.prompt.strip():
+        raise UserError("the teacher needs the target's category: pass --prompt 'chair'")
+    if spec.kind == "grounded":
+        if not spec.bundle:
+            raise UserError("a Grounded SAM2 teacher needs its bundle directory (lm-export --sam2-dir DIR --detector-dir DIR)")
+        from runtime.manifest import verify_bundle
+
+        manifest = verify_bundle(Path(spec.bundle))
+        if manifest.encoder != "gsam2-head" or not isinstance(manifest.raw.get("grounding"), dict):
+            raise UserError(f"{spec.bundle} is a {manifest.encoder} bundle, not a teacher: a teacher is a Grounded SAM2 "
+                            "bundle (lm-export --sam2-dir DIR --detector-dir DIR)")
+
+
+class GroundedTeacher:
+    """The open-vocabulary detector and SAM2 of a Grounded SAM2 bundle, on onnxruntime."""
+
+    def __init__(self, bundle: Path, prompt: str) -> None:
+        from runtime.grounded.policy import GroundedPolicy
+        from runtime.settings import GroundingConfig
+
+        self.policy = GroundedPolicy.load(bundle, grounding=GroundingConfig(source="detector"))
+        self.policy.detector.set_prompt(prompt)
+        self.merge_iou = self.policy.config.merge_iou
+
+    def label(self, episode_info: Mapping[str, str], step: RecordedStep) -> dict[str, ViewLabel]:
+        from runtime.grounded.features import merge_overlapping
+
+        views = camera_views(step)
+        names = sorted(views)
+        images = [np.repeat(views[n][..., None], 3, axis=2) if views[n].ndim == 2 else views[n] for n in names]
+        detections = self.policy.detector.detect(images, names)
+        frame = self.policy.sam2.embed(images)
+        labels = {}
+        for i, (name, found) in enumerate(zip(names, detections)):
+            boxes = merge_overlapping(found, self.merge_iou)
+            mask = np.zeros(images[i].shape[:2], bool)
+            for box in boxes:
+                mask |= self.policy.sam2.segment(frame, i, box.box)[0]
+            labels[name] = ViewLabel(mask, max((float(b.score) for b in boxes), default=0.0))
+        return labels
+
+
+class SimulatorTeacher:
+    """A stand-in teacher: the simulator's masks of every chair at the recorded pose, optionally
+    with mask noise drawn from a seed of the recording and step (the same labels in any order, on
+    any worker)."""
+
+    def __init__(self, noise) -> None:
+        self.noise = noise
+        self._made: tuple[tuple[str, tuple[int, int]], object] | None = None  # the last world's renderer
+
+    def _renderer(self, world_name: str, size: tuple[int, int]):
+        if self._made is None or self._made[0] != (world_name, size):
+            if self._made is not None and not self._made[0][0].startswith(RANDOM_WORLD):
+                self._made[1].close()  # (the procedural scene's renderer is the process's, kept by sim.procedural)
+            self._made = ((world_name, size), stand_in_renderer(world_name, size))
+        return self._made[1]
+
+    def label(self, episode_info: Mapping[str, str], step: RecordedStep) -> dict[str, ViewLabel]:
+        from sim.mask_noise import noisy_mask
+
+        if step.pose is None:
+            raise UserError(f"{episode_info['recording']} has no /pose before step {step.index}: the stand-in "
+                            "teacher renders the recorded pose, so label lm-collect recordings with it")
+        views = camera_views(step)
+        size = next(iter(views.values())).shape[:2]
+        renderer = self._renderer(episode_info["world"], size)
+        rng = np.random.default_rng([self.noise.seed if self.noise else 0, zlib.crc32(episode_info["key"].encode()),
+                                     step.index])
+        labels = {}
+        for view in sorted(views):
+            mask = renderer.target_mask(view, *step.pose, category=True)
+            if self.noise is not None:
+                mask = noisy_mask(mask, self.noise, rng)
+            labels[view] = ViewLabel(mask, 1.0 if mask.any() else 0.0)
+        return labels
+
+
+#: How lm-collect's metadata names a randomised world: ``random world <seed>``.
+RANDOM_WORLD = "random world "
+
+
+def random_world(world_name: str):
+    from sim.procedural import RandomWorld
+
+    return RandomWorld.sample(int(world_name[len(RANDOM_WORLD):]))
+
+
+def stand_in_renderer(world_name: str, size: tuple[int, int]):
+    """The renderer of a recorded world (``lm-collect``'s metadata: ``MAP 1`` or ``random world S``)
+    for the stand-in teacher; evaluation worlds are refused (they are never trained on)."""
+    from drivers.base import VIEWS
+    from sim.scene import SceneRenderer
+    from sim.world import load_world
+
+    check_stand_in_world(world_name, Path("a recording"))
+    if world_name.startswith(RANDOM_WORLD):  # one procedural scene per process, re-made per seed
+        from sim.procedural import procedural_renderer
+
+        renderer = procedural_renderer(size)
+        random_world(world_name).apply(renderer)
+        return renderer
+    world = load_world(world_name)
+    placed = {world.target_body: world.target_pose} if world.target_pose else None
+    return SceneRenderer(world.scene, size, VIEWS, body_poses=placed, target_body=world.target_body,
+                         others=world.others)
+
+
+def recording_info(path: Path, spec: TeacherSpec) -> dict[str, str]:
+    """What the teacher needs to know of a recording (its path, key, world), refusing in one line a
+    recording the teacher cannot label (the stand-in needs the world that was recorded)."""
+    from runtime.recording import recording_metadata
+
+    info = {"recording": str(path), "key": recording_key(path), **recording_metadata(path)}
+    if spec.kind == "stand-in":
+        if not info.get("world"):
+            raise UserError(f"{path} names no world in its metadata: the stand-in teacher renders the recorded world, "
+                            "so label lm-collect recordings with it (or use --teacher grounded)")
+        check_stand_in_world(info["world"], path)
+    return info
+
+
+def check_stand_in_world(world_name: str, path: Path) -> None:
+    """A world the stand-in teacher may render: a randomised one by its seed, or a training world."""
+    from sim.world import EVALUATION_WORLDS, WORLD_NAMES
+
+    if world_name.startswith(RANDOM_WORLD):
+        if not world_name[len(RANDOM_WORLD):].isdigit():
+            raise UserError(f"{path} names the world {world_name[:60]!r}: not 'random world <seed>'; record it again")
+        return
+    name = world_name.lower().replace(" ", "")
+    if name in EVALUATION_WORLDS:
+        raise UserError(f"{path} is a recording of {world_name}, an evaluation world: its frames are never trained "
+                        "on, so label recordings of map1 or of randomised worlds (lm-collect --world random)")
+    if name not in WORLD_NAMES:
+        raise UserError(f"{path} names the world {world_name[:60]!r}, which the simulator does not know: the stand-in "
+                        "teacher labels lm-collect recordings of map1 or of randomised worlds")
+
+
+# -- frame files ----------------------------------------------------------------------------------
+
+def frame_path(out: Path, key: str, index: int) -> Path:
+    return out / "frames" / key / f"{index:06d}.npz"
+
+
+def write_frame(path: Path, frame: FrameLabel, teacher: str) -> None:
+    """One frame's file, written to a temporary name and renamed: a stopped run leaves no half file."""
+    arrays = {}
+    for view, image in frame.views.items():
+        arrays[f"image/{view}"] = image
+        arrays[f"mask/{view}"] = frame.labels[view].mask.astype(bool)
+    meta = {"format": LABELS_FORMAT, "recording": frame.recording, "key": frame.key, "index": frame.index,
+            "stamp_s": frame.stamp_s, "teacher": teacher,
+            "scores": {v: float(label.score) for v, label in frame.labels.items()}}
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=".part-", suffix=".npz")
+    try:
+        with os.fdopen(handle, "wb") as stream:
+            np.savez_compressed(stream, **arrays)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def read_frame(path: Path) -> FrameLabel:
+    """A frame file back; one that does not read is refused naming it."""
+    try:
+        with np.load(path) as data:
+            meta = json.loads(bytes(data["meta"]).decode())
+            views = {k.split("/", 1)[1]: data[k] for k in data.files if k.startswith("image/")}
+            labels = {v: ViewLabel(data[f"mask/{v}"].astype(bool), float(meta["scores"][v])) for v in views}
+    except Exception as exc:
+        raise UserError(f"{path} is not a readable label file ({type(exc).__name__}): delete it and run lm-label "
+                        "again (it labels that frame anew)") from None
+    if meta.get("format") != LABELS_FORMAT:
+        raise UserError(f"{path} is a label file of format {meta.get('format')!r}, not {LABELS_FORMAT}: label again")
+    for view, image in views.items():
+        label = labels[view]
+        if (image.dtype != np.uint8 or image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3)
+                or label.mask.shape != image.shape[:2] or not 0.0 <= label.score <= 1.0):
+            raise UserError(f"{path}: view {view[:40]!r} is not an 8-bit image with a mask of its size and a score in "
+                            "[0, 1]: delete the file and run lm-label again")
+    return FrameLabel(meta["recording"], meta["key"], int(meta["index"]), float(meta["stamp_s"]), views, labels)
+
+
+# -- the filter -----------------------------------------------------------------------------------
+
+def label_verdict(label: ViewLabel, previous: ViewLabel | None, config: LabelConfig) -> str | None:
+    """None to keep a view's label, else why not: "low score" (a mask the teacher is unsure of; a
+    view where it found nothing is kept as a negative) or "jump" (against the same view one labelled
+    frame before: shapes that differ, centre on centre, or a mask that appears or vanishes away from
+    the image's edge, where a chair seen from a moving robot enters and leaves)."""
+    pixels = int(label.mask.sum())
+    if pixels and label.score < config.min_score:
+        return "low score"
+    if previous is None or previous.mask.shape != label.mask.shape:
+        return None
+    before = int(previous.mask.sum())
+    if pixels < config.min_pixels and before < config.min_pixels:
+        return None
+    if pixels < config.min_pixels or before < config.min_pixels:
+        present = label.mask if pixels >= config.min_pixels else previous.mask
+        return None if touches_edge(present) else "jump"
+    return None if centred_iou(label.mask, previous.mask) >= config.min_neighbour_iou else "jump"
+
+
+def touches_edge(mask: np.ndarray) -> bool:
+    return bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
+
+
+def centred_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """IoU of two masks after moving ``b`` so that its centre lies on ``a``'s: their shapes compared,
+    not their places (a robot that turns moves a chair across a view without changing it). Where
+    either touches the image's edge, the masks are cut to the rows and columns both can show."""
+    ya, xa = np.nonzero(a)
+    yb, xb = np.nonzero(b)
+    dx, dy = float(xa.mean() - xb.mean()), float(ya.mean() - yb.mean())
+    height, width = a.shape
+    moved = cv2.warpAffine(b.astype(np.uint8), np.float32([[1, 0, dx], [0, 1, dy]]), (width, height),
+                           flags=cv2.INTER_NEAREST, borderValue=0).astype(bool)
+    if touches_edge(a) or touches_edge(b):  # a part outside one view: compare what both can show
+        seen = cv2.warpAffine(np.ones_like(b, np.uint8), np.float32([[1, 0, dx], [0, 1, dy]]), (width, height),
+                              flags=cv2.INTER_NEAREST, borderValue=0).astype(bool)
+        a = a & seen
+        moved = moved & seen
+    union = int((a | moved).sum())
+    return 1.0 if union == 0 else int((a & moved).sum()) / union
+
+
+# -- labelling ------------------------------------------------------------------------------------
+
+@dataclass
+class LabelRun:
+    """What ``label_recordings`` did: frames labelled now, found from before, and the index."""
+
+    labelled: int = 0
+    resumed: int = 0
+    index: dict = field(default_factory=dict)
+
+
+_TEACHERS: dict = {}
+
+
+def label_frame(task: tuple) -> str:
+    """Label one frame and write its file (a worker process's or a Ray task's body); returns its path."""
+    spec, info, step, path, teacher_name = task
+    which = json.dumps(asdict(spec), sort_keys=True)
+    if which not in _TEACHERS:  # one teacher per process, built at its first frame
+        _TEACHERS.clear()
+        _TEACHERS[which] = spec.build()
+    labels = _TEACHERS[which].label(info, step)
+    views = camera_views(step)
+    write_frame(Path(path), FrameLabel(info["recording"], info["key"], step.index, step.stamp_s, views, labels),
+                teacher_name)
+    return path
+
+
+def frame_tasks(files: Sequence[Path], spec: TeacherSpec, out: Path, config: LabelConfig,
+                done: Callable[[Path], None]) -> Iterator[tuple]:
+    """One task per sampled frame without a file yet; ``done`` is told of each that has one."""
+    from runtime.recording import iter_steps
+
+    teacher_name = spec.describe()["name"]
+    for path in files:
+        info = recording_info(path, spec)
+        for step in sample_steps(iter_steps(path), config.stride, config.min_change):
+            target = frame_path(out, info["key"], step.index)
+            if target.is_file():
+                done(target)
+                continue
+            yield spec, info, step, str(target), teacher_name
+
+
+def label_recordings(files: Sequence[Path], spec: TeacherSpec, out: Path, config: LabelConfig,
+                     ray: RayConfig | None = None, progress: Callable[[int, int, float], None] | None = None) -> LabelRun:
+    """Label every sampled frame of ``files`` into ``out`` (resuming: frames with a file are not
+    labelled again), then filter and write ``labels.json``. Frames go to this process, a pool of
+    ``config.workers``, or, given ``ray``, one Ray task each."""
+    import time
+
+    run = LabelRun()
+    teacher = spec.describe()
+    check_resumable(out, teacher)
+
+    def resumed(_path: Path) -> None:
+        run.resumed += 1
+
+    tasks = list(frame_tasks(files, spec, out, config, resumed))
+    began = time.monotonic()
+    for _ in run_tasks(label_frame, tasks, config.workers, ray):
+        run.labelled += 1
+        if progress:
+            progress(run.labelled, len(tasks), time.monotonic() - began)
+    run.index = filter_labels(out, teacher, config)
+    return run
+
+
+def run_tasks(function: Callable, tasks: list, workers: int, ray: RayConfig | None = None) -> Iterator:
+    """``function`` over ``tasks``, results in any order: here, on a process pool, or on Ray."""
+    if ray is not None:
+        from sim.ray_engine import ray_map
+
+        yield from (result for _, result in ray_map(function, tasks, ray))
+    elif workers > 1 and len(tasks) > 1:
+        import multiprocessing
+
+        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+            yield from pool.imap_unordered(function, tasks)
+    else:
+        for task in tasks:
+            yield function(task)
+
+
+def check_resumable(out: Path, teacher: dict) -> None:
+    """A directory labelled before by another teacher (or prompt) is not mixed with this one's:
+    ``teacher.json``, written before the first frame, says whose frames are there (a run stopped
+    before its ``labels.json`` leaves it too)."""
+    mine = out / "teacher.json"
+    if not mine.is_file():
+        out.mkdir(parents=True, exist_ok=True)
+        mine.write_text(json.dumps(teacher, indent=1) + "\n")
+        return
+    try:
+        before = json.loads(mine.read_text())
+        names = {k: before.get(k) for k in ("name", "prompt")}
+    except (ValueError, AttributeError):
+        raise UserError(f"{mine} is not a teacher record: pick another -o, or delete the directory") from None
+    if names != {k: teacher[k] for k in ("name", "prompt")}:
+        raise UserError(f"{out} holds labels by {names['name']} for {names['prompt']!r}, not by "
+                        f"{teacher['name']} for {teacher['prompt']!r}: pick another -o")
+
+
+def filter_labels(out: Path, teacher: dict, config: LabelConfig) -> dict:
+    """Read every frame file in recording order, keep or refuse each view's label, write labels.json."""
+    frames, counts = [], {"frames": 0, "views": 0, "kept": 0, "kept_with_target": 0, "low score": 0, "jump": 0}
+    root = out / "frames"
+    for directory in sorted(p for p in root.iterdir() if p.is_dir()) if root.is_dir() else []:
+        previous: dict[str, ViewLabel] = {}
+        for path in sorted(directory.glob("[0-9]*.npz")):
+            frame = read_frame(path)
+            kept = []
+            for view in sorted(frame.labels):
+                reason = label_verdict(frame.labels[view], previous.get(view), config)
+                counts["views"] += 1
+                if reason is None:
+                    kept.append(view)
+                    counts["kept"] += 1
+                    counts["kept_with_target"] += bool(frame.labels[view].mask.any())
+                else:
+                    counts[reason] += 1
+            previous = frame.labels
+            counts["frames"] += 1
+            frames.append({"file": str(path.relative_to(out)), "recording": frame.recording, "key": frame.key,
+                           "index": frame.index, "stamp_s": frame.stamp_s, "kept": kept})
+    index = {"format": LABELS_FORMAT, "teacher": teacher, "settings": asdict(config), "counts": counts,
+             "recordings": sorted({f["key"] for f in frames}), "frames": frames}
+    temporary = out / ".labels.json.part"
+    temporary.write_text(json.dumps(index, indent=1) + "\n")
+    os.replace(temporary, out / "labels.json")
+    return index
+
+
+# -- reading labels back for training --------------------------------------------------------------
+
+def read_labels_index(directory: str | Path) -> dict:
+    """``labels.json`` of an ``lm-label`` output, refused in one line when it is missing or foreign."""
+    path = Path(directory) / "labels.json"
+    if not path.is_file():
+        raise UserError(f"{directory} holds no labels.json: make it with lm-label RECORDINGS -o {directory}")
+    try:
+        index = json.loads(path.read_text())
+    except ValueError:
+        raise UserError(f"{path} is not JSON: run lm-label again into this directory") from None
+    if not isinstance(index, dict) or index.get("format") != LABELS_FORMAT:
+        raise UserError(f"{path} is not an lm-label index of format {LABELS_FORMAT}: run lm-label again")
+    problem = index_problem(index)
+    if problem:
+        raise UserError(f"{path}: {problem}: run lm-label again into this directory (it rewrites the index)")
+    return index
+
+
+def index_problem(index: dict) -> str | None:
+    """What is wrong with a labels.json's shape, or None: the teacher, the counts, every frame's
+    file (inside the directory), recording key and kept views."""
+    teacher, counts, frames = index.get("teacher"), index.get("counts"), index.get("frames")
+    if not isinstance(teacher, dict) or not isinstance(teacher.get("name"), str):
+        return "its teacher is not named"
+    if not isinstance(counts, dict) or not all(isinstance(v, int) for v in counts.values()):
+        return "its counts are not whole numbers"
+    if not isinstance(frames, list):
+        return "its frames are not a list"
+    for i, entry in enumerate(frames):
+        if not isinstance(entry, dict):
+            return f"frame {i} is not an object"
+        file, key, kept = entry.get("file"), entry.get("key"), entry.get("kept")
+        if not isinstance(file, str) or Path(file).is_absolute() or ".." in Path(file).parts or not file.startswith("frames/"):
+            return f"frame {i}'s file is not a path under frames/"
+        if not isinstance(key, str) or not key:
+            return f"frame {i} has no recording key"
+        if not isinstance(kept, list) or not all(isinstance(v, str) for v in kept):
+            return f"frame {i}'s kept views are not a list of names"
+    return None
+
+
+def labelled_views(directory: str | Path, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, list[str], dict]:
+    """Every kept label of an ``lm-label`` directory at ``size`` (height, width): views (N, H, W, 3)
+    uint8, masks (N, H, W) bool, the recording key of each row, and the index."""
+    directory = Path(directory)
+    index = read_labels_index(directory)
+    images, masks, keys = [], [], []
+    for entry in index["frames"]:
+        if not entry["kept"]:
+            continue
+        frame = read_frame(directory / entry["file"])
+        for view in entry["kept"]:
+            image = frame.views[view]
+            image = np.repeat(image[..., None], 3, axis=2) if image.ndim == 2 else image
+            images.append(cv2.resize(image, (size[1], size[0]), interpolation=cv2.INTER_AREA))
+            masks.append(cv2.resize(frame.labels[view].mask.astype(np.uint8), (size[1], size[0]),
+                                    interpolation=cv2.INTER_NEAREST) > 0)
+            keys.append(entry["key"])
+    if not images:
+        raise UserError(f"{directory} has no kept labels (counts: {index['counts']}): label more recordings, or "
+                        "loosen label.min_score / label.min_neighbour_iou")
+    return np.stack(images), np.stack(masks), keys, index
+
+
+def split_by_recording(keys: Sequence[str], share: float, seed: int) -> np.ndarray:
+    """A boolean row mask of the held-out rows: whole recordings, about ``share`` of them (at least
+    one, and at least one left to train on), never frames of one recording on both sides."""
+    names = sorted(set(keys))
+    if len(names) < 2:
+        raise UserError("distillation needs labels from at least two recordings (one is held out to select on): "
+                        "label more recordings")
+    rng = np.random.default_rng([seed, 5])
+    count = min(len(names) - 1, max(1, math.floor(share * len(names) + 0.5)))
+    held = set(rng.choice(names, count, replace=False).tolist())
+    return np.asarray([k in held for k in keys])
