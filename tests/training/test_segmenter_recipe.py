@@ -77,7 +77,7 @@ def test_a_constant_mask_scores_its_overlap_with_the_held_out_masks():
 
 @pytest.mark.parametrize("argv, reason", [
     (["--recipe", "segmenter", "somewhere"], "add --init SEG.pt"),
-    (["--recipe", "segmenter", "--init", "seg.pt"], "pass their directories as DATA"),
+    (["--recipe", "segmenter", "--init", "seg.pt"], "or on a teacher's labels (--labels DIR): pass one"),
     (["--recipe", "object-centric", "--init", "seg.pt"], "--init is for --recipe segmenter"),
     (["data", "--init", "seg.pt"], "use it with --recipe segmenter"),
 ])
@@ -144,8 +144,9 @@ def test_on_clean_held_out_renders_a_trained_segmenters_geometry_agrees_with_the
     assert agreement["poses_found_by_one_side"] <= 0.05 * agreement["poses_seen"]
     assert agreement["floor_point_error_m_p50"] <= 0.08 and agreement["floor_point_error_m_p90"] <= 0.3
     assert agreement["bearing_error_deg_p50"] <= 1.0 and agreement["bearing_error_deg_p90"] <= 3.0
-    # against every chair's masks, in rooms with up to three chairs: 0.58 mean, 0.70 pooled at f9b6bdc's
-    # segmenter (ba90a6f's, trained before the other chairs' placement was mended, 0.54 and 0.70 here)
+    # against every chair's masks, in rooms with up to three chairs: 0.54 mean, 0.70 pooled at ba90a6f's
+    # segmenter on the worlds as placed since f9b6bdc (f9b6bdc's own: 0.58 and 0.70; not shipped, see
+    # docs/results/2026-12-24-placement-mended.md)
     iou = mask_iou(predicted, truth)
     assert iou["mean_iou"] > 0.5 and iou["pooled_iou"] > 0.65
 
