@@ -432,12 +432,11 @@ def label_frame(task: tuple) -> str:
     return path
 
 
-def frame_tasks(files: Sequence[Path], spec: TeacherSpec, out: Path, config: LabelConfig,
+def frame_tasks(files: Sequence[Path], spec: TeacherSpec, teacher_name: str, out: Path, config: LabelConfig,
                 done: Callable[[Path], None]) -> Iterator[tuple]:
     """One task per sampled frame without a file yet; ``done`` is told of each that has one."""
     from runtime.recording import iter_steps
 
-    teacher_name = spec.describe()["name"]
     for path in files:
         info = recording_info(path, spec)
         for step in sample_steps(iter_steps(path), config.stride, config.min_change):
@@ -462,7 +461,7 @@ def label_recordings(files: Sequence[Path], spec: TeacherSpec, out: Path, config
     def resumed(_path: Path) -> None:
         run.resumed += 1
 
-    tasks = list(frame_tasks(files, spec, out, config, resumed))
+    tasks = list(frame_tasks(files, spec, teacher["name"], out, config, resumed))
     began = time.monotonic()
     for _ in run_tasks(label_frame, tasks, config.workers, ray):
         run.labelled += 1
