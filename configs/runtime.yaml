@@ -250,6 +250,10 @@ tracking:
   appearance_margin: 0.15
   # Objects smaller than this share of a view's pixels are not candidates (the segmenter's specks).
   min_object_share: 0.001
+  # An object that does not look like the target is cut to the pixels of the target's own colours
+  # (bins holding at least this share of its histogram) and looked at again: the target where its
+  # mask runs into another chair's beside or behind it (0: never cut).
+  split_mass: 0.04
 
 # Before the head's stop goes through (geometry bundles), turn and step until the views agree
 # with the goal views: the target centred and at its range, the room around it where it was.

@@ -67,7 +67,7 @@ class MockConfig:
     image_size: Annotated[tuple[int, int], In(ge=16, le=4096, each=True, unit="px")] = (224, 224)
     # Seconds to wait for the mock robot to come up.
     start_timeout_s: Annotated[float, In(gt=0, le=600, unit="s")] = 30.0
-    # The world lm-run --mock drives in (map1 ... map5, or a world YAML file): MAP 5, a new chair in
+    # The world lm-run --mock drives in (map1 ... map5, random:SEED, or a world YAML file): MAP 5, a new chair in
     # a new room, by default.
     world: Annotated[str, In(nonempty=True)] = "map5"
     # Where the first episode starts, as the thesis' starts are given around the world's goal pose

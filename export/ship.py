@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 HEAD_RECIPE = "lm-train --recipe object-centric --set recipe.hidden_dim=512 --set recipe.decoder_layers=4 -o HEAD.pt"
 #: The segmenter's recipe (run 3 of docs/results/2026-12-18-segmenter.md) and the commit it ran at.
 SEGMENTER_RECIPE = "lm-train --recipe segmenter -o SEG.pt"
-SEGMENTER_COMMIT = "ba90a6f"
+SEGMENTER_COMMIT = "f9b6bdc"
 
 
 def repository_path(path: Path) -> str:

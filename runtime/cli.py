@@ -48,7 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--prompt", help="text naming the target object (used by Grounded SAM2 bundles)")
     parser.add_argument("--record-goal", metavar="DIR", help="save the current views as a goal set in DIR, then exit")
     mock = parser.add_argument_group("the mock (with --mock, when lm-run starts it)")
-    mock.add_argument("--world", help="map1 ... map5 or a world YAML file (mock.world; default MAP 5: a new chair in a new room)")
+    mock.add_argument("--world", help="map1 ... map5, random:SEED or a world YAML file (mock.world; default MAP 5: a new chair in a new room)")
     mock.add_argument("--start", metavar="R,A,O", help="the first episode's start around the goal pose: R m, approach "
                       "A deg from the target's front, heading O deg from the goal's (mock.start); every episode starts there")
     mock.add_argument("--episodes", type=int_in(1, 10_000), default=1,

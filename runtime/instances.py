@@ -159,6 +159,36 @@ def appearance(image: np.ndarray, mask: np.ndarray) -> Appearance | None:
     return Appearance(hist / hist.sum(), lightness / lightness.sum(), True)
 
 
+def pixel_bins(image: np.ndarray, colour: bool) -> np.ndarray:
+    """Each pixel's histogram bin, as ``appearance`` counts it (nearest bin): with ``colour``, the
+    hue bin of a coloured pixel or the lightness bin (after the hue bins) of a grey one; else the
+    lightness bin of ``GREY_BINS``."""
+    if not colour:
+        plane = image if image.ndim == 2 else cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
+        return np.minimum(plane.astype(np.int64) * GREY_BINS // 256, GREY_BINS - 1)
+    lab = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2LAB).astype(np.float64)
+    a, b = lab[..., 1] - 128.0, lab[..., 2] - 128.0
+    hue = np.floor(((np.arctan2(b, a) / (2 * math.pi)) % 1.0) * HUE_BINS).astype(np.int64) % HUE_BINS
+    dark = HUE_BINS + np.minimum(lab[..., 0].astype(np.int64) * DARK_BINS // 256, DARK_BINS - 1)
+    return np.where(np.hypot(a, b) > CHROMA_COLOURED, hue, dark)
+
+
+def like_pixels(image: np.ndarray, mask: np.ndarray, look: "Appearance", min_mass: float) -> np.ndarray:
+    """The pixels under ``mask`` whose bin holds at least ``min_mass`` of ``look``'s histogram: the
+    target's own colours, where its mask has run into another object's."""
+    mask = np.asarray(mask, bool)
+    if image.shape[:2] != mask.shape:
+        image = cv2.resize(image, (mask.shape[1], mask.shape[0]), interpolation=cv2.INTER_AREA)
+    colour = look.colour and not _is_grey(image)
+    hist = look.hist if colour else look.lightness
+    out = np.zeros_like(mask)
+    rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+    if rows.size:  # the bins of the mask's bounding box only: a few thousand pixels, not the view
+        box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+        out[box] = mask[box] & (hist[pixel_bins(image[box], colour)] >= min_mass)
+    return out
+
+
 def colour_word(prompt: str | None) -> str | None:
     """The first colour word of a prompt ("grey chair" -> "grey"), or None."""
     for word in re.findall(r"[a-z]+", (prompt or "").lower()):

@@ -42,7 +42,7 @@ import numpy as np
 from configs.schema import In, checked
 
 from runtime.geometry import GeometrySpec, column_bearings, front_camera
-from runtime.instances import Instance, Part, TargetIdentity, group_parts, measure, span_gap
+from runtime.instances import Instance, Part, TargetIdentity, group_parts, like_pixels, measure, span_gap
 
 
 @dataclass(frozen=True)
@@ -72,6 +72,10 @@ class TrackingConfig:
     appearance_margin: Annotated[float, In(ge=0, le=1)] = 0.15
     # Objects smaller than this share of a view's pixels are not candidates (the segmenter's specks).
     min_object_share: Annotated[float, In(ge=0, lt=1)] = 0.001
+    # An object that does not look like the target is cut to the pixels of the target's own colours
+    # (the bins holding at least this share of its histogram) and looked at again: the target where
+    # its mask runs into another chair's beside or behind it (0: never cut).
+    split_mass: Annotated[float, In(ge=0, lt=1, zero="never cut")] = 0.04
 
 
 @dataclass
@@ -80,6 +84,13 @@ class _ViewTrack:
     spans: tuple[Part, ...]
     at_edge: bool
     held: int = 0
+
+
+def _part(view: str, label: int, stats: np.ndarray, bearings: np.ndarray) -> Part:
+    """A component as a ``Part``: its area and body-frame bearing span (from its stats row)."""
+    x, width, area = int(stats[cv2.CC_STAT_LEFT]), int(stats[cv2.CC_STAT_WIDTH]), int(stats[cv2.CC_STAT_AREA])
+    left, right = float(bearings[x]), float(bearings[x + width - 1])  # bearings fall left to right
+    return Part(view, label, area, (left + right) / 2, (left - right) / 2)
 
 
 def _gap(a: Part, b: Part) -> float:
@@ -116,12 +127,7 @@ class TargetTracker:
             return None, []
         count, labels, stats, _ = cv2.connectedComponentsWithStats(np.asarray(mask, np.uint8), connectivity=8)
         bearings = column_bearings(self.spec, self.spec.camera(view), mask.shape[1])
-        out = []
-        for label in range(1, count):
-            x, width, area = int(stats[label, cv2.CC_STAT_LEFT]), int(stats[label, cv2.CC_STAT_WIDTH]), int(stats[label, cv2.CC_STAT_AREA])
-            left, right = float(bearings[x]), float(bearings[x + width - 1])  # bearings fall left to right
-            out.append(Part(view, label, area, (left + right) / 2, (left - right) / 2))
-        return labels, out
+        return labels, [_part(view, label, stats[label], bearings) for label in range(1, count)]
 
     def _fresh(self, parts: dict[str, list[Part]]) -> dict[str, list[Part]]:
         """No target followed: the largest component, those near it, and those not much smaller."""
@@ -139,6 +145,49 @@ class TargetTracker:
     def _split(self, masks: Mapping[str, np.ndarray | None]):
         labelled = {view: self._components(view, masks.get(view)) for view in self.spec.views}
         return {v: lab for v, (lab, _) in labelled.items()}, {v: cs for v, (_, cs) in labelled.items()}
+
+    def _alike(self, choice) -> bool:
+        """Whether a choice holds objects, each within the identity's usual acceptance of the target."""
+        return bool(choice.instances) and all(
+            i.look is not None and self.identity.look.distance(i.look) <= self.identity.accept for i in choice.instances)
+
+    def _cut_by_look(self, found: list[Instance], labels: dict, parts: dict[str, list[Part]],
+                     images: Mapping[str, np.ndarray]) -> tuple[list[Instance], dict, dict] | None:
+        """``found`` with each object unlike the target cut in two: its pixels of the target's own
+        colours and the rest, each a new object (with new labels and parts; the inputs are left as
+        they are). None when no object was cut."""
+        look, accept = self.identity.look, self.identity.accept
+        cut_labels, cut_parts, out, cut = dict(labels), {v: list(cs) for v, cs in parts.items()}, [], False
+        for instance in found:
+            if instance.look is None or look.distance(instance.look) <= accept or not all(
+                    images.get(v) is not None for v in instance.views):
+                out.append(instance)
+                continue
+            pieces: dict[bool, list[Part]] = {True: [], False: []}
+            for view in instance.views:
+                region = np.isin(labels[view], instance.labels(view))
+                like = like_pixels(np.asarray(images[view]), region, look, self.config.split_mass)
+                relabelled = cut_labels[view].copy()
+                relabelled[region] = 0
+                cut_parts[view] = [p for p in cut_parts[view] if p.label not in instance.labels(view)]
+                bearings = column_bearings(self.spec, self.spec.camera(view), region.shape[1])
+                for side, pixels in ((True, like), (False, region & ~like)):
+                    count, comps, stats, _ = cv2.connectedComponentsWithStats(pixels.astype(np.uint8), connectivity=8)
+                    for c in range(1, count):
+                        if stats[c, cv2.CC_STAT_AREA] < max(1.0, self.config.min_object_share * region.size):
+                            continue  # a speck of either side: left out of both
+                        label = int(relabelled.max()) + 1
+                        relabelled[comps == c] = label
+                        part = _part(view, label, stats[c], bearings)
+                        pieces[side].append(part)
+                        cut_parts[view].append(part)
+                cut_labels[view] = relabelled
+            for side in (True, False):  # each side's pieces grouped by bearing, as a frame's parts are
+                for piece in group_parts(pieces[side], self._merge):
+                    measure(piece, cut_labels, images)
+                    out.append(piece)
+            cut = True
+        return (out, cut_labels, cut_parts) if cut else None
 
     def _masks(self, labels: dict, kept: dict[str, list[Part]], every: dict[str, list[Part]],
                masks: Mapping[str, np.ndarray | None]) -> dict[str, np.ndarray | None]:
@@ -189,12 +238,24 @@ class TargetTracker:
             return self.select(masks)
         return self._masks(labels, self._kept((chosen,)), parts, masks)
 
-    def _identify(self, found: list[Instance], following: bool) -> dict[str, list[Part]]:
-        """The target's parts among this frame's objects (``found``, measured once a step)."""
+    def _identify(self, found: list[Instance], following: bool, labels: dict, parts: dict[str, list[Part]],
+                  images: Mapping[str, np.ndarray]) -> dict[str, list[Part]]:
+        """The target's parts among this frame's objects (``found``, measured once a step). Where
+        none looks like it (or only a lone one, at the leniency kept for one followed object), the
+        objects unlike it are cut by its colours and looked at again; a piece chosen replaces its
+        object in ``labels`` and ``parts``."""
         if following:
             spans = [s for track in self._views.values() for s in track.spans]
             found = [i for i in found if min(i.gap(s.centre, s.half) for s in spans) <= self._gate]
         choice = self.identity.choose(found, following)
+        if not choice.ambiguous and not self._alike(choice) and self.config.split_mass > 0:
+            cut = self._cut_by_look(found, labels, parts, images)
+            if cut is not None:
+                pieces = self.identity.choose(cut[0], following)
+                if self._alike(pieces) or (not choice.instances and (pieces.instances or pieces.ambiguous)):
+                    choice = pieces
+                    labels.update(cut[1])
+                    parts.update(cut[2])
         self.ambiguous = choice.ambiguous
         return self._kept(choice.instances)
 
@@ -209,7 +270,7 @@ class TargetTracker:
         self.ambiguous = ""
         found = self.instances(labels, parts, images) if identify else []
         if identify:
-            kept = self._identify(found, self.following)
+            kept = self._identify(found, self.following, labels, parts, images)
         else:
             kept = self._near_target(parts) if self.following else self._fresh(parts)
         out = self._masks(labels, kept, parts, masks)
@@ -222,7 +283,7 @@ class TargetTracker:
                 out[view] = last.mask
                 tracks[view] = _ViewTrack(last.mask, last.spans, last.at_edge, last.held + 1)
         if not tracks and self.following:  # the target is not where it was: take what is seen afresh
-            kept = self._identify(found, False) if identify else self._fresh(parts)
+            kept = self._identify(found, False, labels, parts, images) if identify else self._fresh(parts)
             out = self._masks(labels, kept, parts, masks)
             tracks = {v: self._track(m, kept[v]) for v, m in out.items() if m is not None}
         self._views = tracks

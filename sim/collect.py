@@ -18,6 +18,7 @@ import numpy as np
 
 from configs.errors import UserError, add_debug_flag, run_reporting_errors
 from configs.loader import check_output_dir, int_in, parse_image_size
+from sim.world import HELD_OUT_RANDOM_SEEDS, RANDOM_PREFIX  # --world random: each episode's world is random:<seed> (sim/procedural.py)
 from drivers.base import VIEWS, target_stream
 
 def collect_episode(task) -> dict:
@@ -69,9 +70,6 @@ def record_target_masks(recorder, renderer, prefix: str, pose, stamp: float) -> 
 
 
 _RENDERERS: dict = {}
-#: ``--world random``: each episode's world is ``random:<seed>`` (sim/procedural.py).
-RANDOM_PREFIX = "random:"
-
 
 
 def _renderer(world, image_size):
@@ -116,6 +114,9 @@ def main(argv: list[str] | None = None) -> int:
             world_name, goal = "random worlds", None
         else:
             world = load_world(args.world)
+            if world.seed is not None:
+                raise UserError(f"--world {args.world}: lm-collect draws its randomised worlds itself (--world random "
+                                "--seed S), away from the seeds held out for lm-eval's sweeps")
             held_out = evaluation_world_like(world, args.grid)
             if held_out:
                 raise UserError(f"--world {args.world} is {held_out}, an evaluation world held out from collection "
@@ -159,6 +160,10 @@ def random_world_tasks(args, config, image_size, out: Path) -> list[tuple]:
 
     if not args.episodes:
         raise UserError("--world random needs --episodes N (one randomised world per episode)")
+    held = HELD_OUT_RANDOM_SEEDS
+    if args.seed < held.stop and args.seed + args.episodes > held.start:
+        raise UserError(f"--seed {args.seed} with --episodes {args.episodes} reaches seeds {held.start:,}-"
+                        f"{held.stop - 1:,}, held out for lm-eval's sweeps: collect below or above them")
     tasks = []
     for i in range(args.episodes):
         seed = args.seed + i

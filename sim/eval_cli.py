@@ -19,11 +19,15 @@ from pathlib import Path
 from configs.errors import UserError, add_debug_flag, run_reporting_errors
 from configs.loader import check_output_dir, int_in
 from drivers.base import VIEWS, DriverError
+from sim.world import HELD_OUT_RANDOM_SEED, grid_size
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="lm-eval", description=__doc__.splitlines()[0])
-    parser.add_argument("--world", default="map2", help="map1 ... map5 or a world YAML file (default map2)")
+    parser.add_argument("--world", default="map2",
+                        help="map1 ... map5, a world YAML file, random:SEED (a randomised world), or random:SEED+N "
+                             "(N randomised worlds from SEED, the starts dealt out among them; seeds "
+                             f"{HELD_OUT_RANDOM_SEED:,}-{HELD_OUT_RANDOM_SEED + 999_999:,} are no recipe's) (default map2)")
     who = parser.add_mutually_exclusive_group(required=True)
     who.add_argument("--model", metavar="BUNDLE", help="bundle directory from lm-export")
     who.add_argument("--expert", action="store_true", help="evaluate the demonstration expert (checks the harness)")
@@ -41,7 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--spot-image-size",
                         help="--robot spot: HEIGHTxWIDTH of each body camera (default 480x640, a real Spot's)")
     parser.add_argument("--workers", type=int_in(1, 64), default=1,
-                        help="evaluate in this many processes, each with its own mock robot (default 1)")
+                        help="evaluate in this many processes, each with its own mock robot (default 1; a sweep "
+                             "of randomised worlds runs each world on a mock of its own, this many at a time)")
     parser.add_argument("--ray", action="store_true",
                         help="run the --workers shares as Ray tasks, each with its own mock robot, on the cluster "
                              "RAY_ADDRESS names or a local instance (pip install .[scale]; ray: in configs/sim.yaml)")
@@ -88,7 +93,7 @@ def _mock_share(args, config, world, policy, worker, workers, say) -> dict:
     robot = f"lastmeter/eval-{os.getpid()}"
     config = dataclasses.replace(config, zenoh=dataclasses.replace(config.zenoh, robot=robot))
     mock_args = ("--mask-noise", f"--set=mask_noise.seed={config.mask_noise.seed + worker}") if args.mask_noise else ()
-    driver = make_driver("mock", config, policy.streams if policy is not None else VIEWS, world=str(world.path),
+    driver = make_driver("mock", config, policy.streams if policy is not None else VIEWS, world=world.spec,
                          target_masks=oracle, mock_args=mock_args)
     link = None
     try:
@@ -205,19 +210,50 @@ def ended_at_others(world, records, goal) -> dict:
     episode ended in front of (``sim.world.ended_at_other``), and how many did."""
     if not world.others:
         return {}
-    from sim.scene import body_poses
-    from sim.world import ended_at_other
+    from sim.world import ended_at_other, other_poses
 
-    poses = body_poses(world.scene, world.others)
+    poses = other_poses(world)
     ends = [ended_at_other(tuple(r.final_pose), poses, tuple(goal)) for r in records]
     return {"others": {name: list(pose) for name, pose in poses.items()}, "ended_at": ends,
             "ended_at_other": sum(e is not None for e in ends)}
 
 
+def eval_worlds(name: str, starts: int) -> list:
+    """``--world``'s worlds: one, or for ``random:<first>+<count>`` that many randomised worlds
+    (each gets every count-th of the ``starts`` starts, so the grid is covered once over them)."""
+    from sim.world import RANDOM_PREFIX, load_world
+
+    if not (name.startswith(RANDOM_PREFIX) and "+" in name):
+        return [load_world(name)]
+    first, _, count = name[len(RANDOM_PREFIX):].partition("+")
+    if not (first.isdigit() and count.isdigit() and 1 <= int(count) <= starts):
+        raise UserError(f"--world {name}: a sweep is random:<first seed>+<count of worlds>, at most one world per "
+                        f"start ({starts} here), e.g. random:{HELD_OUT_RANDOM_SEED}+49")
+    return [load_world(f"{RANDOM_PREFIX}{int(first) + i}") for i in range(int(count))]
+
+
+def sweep_report(worlds: list, parts: list[dict], records: list) -> dict:
+    """What a sweep adds to the report: each world's goal, episodes and figures, each episode's
+    world, and the episodes that ended in front of one of its other chairs."""
+    from sim.world import ended_at_other, other_poses
+
+    rows, world_of, ends = [], {}, {}
+    for world, part in zip(worlds, parts):
+        poses, mine = other_poses(world), [r for _, r in part["records"]]
+        for index, record in part["records"]:
+            world_of[index] = world.name
+            ends[index] = ended_at_other(tuple(record.final_pose), poses, tuple(part["goal"]))
+        rows.append({"world": world.name, "goal_pose": list(part["goal"]), "target_pose": part["info"]["target_pose"],
+                     "others": {name: list(pose) for name, pose in poses.items()}, "episodes": len(mine),
+                     "relaxed": sum(r.score.relaxed for r in mine), "strict": sum(r.score.strict for r in mine)})
+    order = sorted(world_of)
+    return {"worlds": rows, "episode_worlds": [world_of[i] for i in order], "ended_at": [ends[i] for i in order],
+            "ended_at_other": sum(ends[i] is not None for i in order)}
+
+
 def run(args: argparse.Namespace) -> int:
     from sim.evaluate import evaluation_report, format_loop_summary, format_table, loop_summary
     from sim.plots import plot_report
-    from sim.world import load_world
 
     started = time.monotonic()
     config = eval_config(args)  # every setting checked once, here, before any worker or mock
@@ -225,26 +261,35 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("--rgb and --spot-image-size choose the simulated Spot's cameras: use them with --robot spot")
     if args.spot_image_size:
         spot_image_size(args)  # refused here, before any worker
-    world = load_world(args.world)
+    grid_starts = grid_size(args.grid or "test")
+    worlds = eval_worlds(args.world, min(args.episodes or grid_starts, grid_starts))
+    world, sweep = worlds[0], len(worlds) > 1
+    if args.robot == "spot" and world.seed is not None:
+        raise UserError("--robot spot drives the world files' scenes: evaluate randomised worlds on the mock")
     model_name = "expert" if args.expert else str(Path(args.model))
-    out_dir = Path(args.out) if args.out else Path("eval") / f"{world.path.stem}-{Path(model_name).name}"
+    slug = f"random-{world.seed}+{len(worlds)}" if sweep else world.slug
+    out_dir = Path(args.out) if args.out else Path("eval") / f"{slug}-{Path(model_name).name}"
     check_output_dir(out_dir, "--out")  # before the first episode, not after the last
-    jobs = [(args, config, world, w, args.workers) for w in range(args.workers)]
+    # One share per worker on one world; in a sweep, one share per world (world i: every len-th start).
+    jobs = ([(args, config, w, i, len(worlds)) for i, w in enumerate(worlds)] if sweep
+            else [(args, config, world, w, args.workers) for w in range(args.workers)])
     if args.ray:
         from sim.ray_engine import ray_map
 
         parts = [part for _, part in sorted(ray_map(_worker, jobs, config.ray), key=lambda pair: pair[0])]
-    elif args.workers == 1:
+    elif len(jobs) == 1:
         parts = [evaluate_share(args, config, world)]
     else:
         import multiprocessing
 
-        with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
-            parts = pool.map(_worker, jobs)
+        with multiprocessing.get_context("spawn").Pool(min(args.workers, len(jobs))) as pool:
+            parts = pool.map(_worker, jobs, chunksize=1)
     records = [record for _, record in sorted((pair for part in parts for pair in part["records"]), key=lambda p: p[0])]
     head = parts[0]
-    others = ended_at_others(world, records, head["goal"])
-    report = evaluation_report(world.name, model_name, records, head["goal"], {
+    others = (sweep_report(worlds, parts, sorted(pair for part in parts for pair in part["records"]))
+              if sweep else ended_at_others(world, records, head["goal"]))
+    name = f"random worlds {world.seed}..{world.seed + len(worlds) - 1}" if sweep else world.name
+    report = evaluation_report(name, model_name, records, head["goal"], {
         "target_pose": head["info"]["target_pose"], "world_file": str(world.path), "rate_hz": head["rate_hz"],
         "wall_time_s": time.monotonic() - started, "precision": head["precision"],
         "startup_check": head["startup_check"], "fallback": merged_fallback(parts), "workers": args.workers,
@@ -257,10 +302,13 @@ def run(args: argparse.Namespace) -> int:
               f"{report['fallback']['steps']} steps", file=sys.stderr)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
-    plots = plot_report(report, out_dir)
+    plots = [] if sweep else plot_report(report, out_dir)  # a sweep's worlds have a frame each
     print(format_table([report]))
     print(format_loop_summary(report["loop"]))
-    if others:
+    if sweep:
+        print(f"{len(worlds)} worlds, {sum(1 for row in others['worlds'] if row['relaxed'] == row['episodes'])} "
+              "with every episode reached (relaxed)")
+    if others.get("others") or sweep:
         print(f"ended in front of another {world.prompt.split()[-1] if world.prompt else 'object'}: "
               f"{others['ended_at_other']} of {len(records)} episodes")
     print(f"wrote {out_dir / 'report.json'}" + (f", {', '.join(p.name for p in plots)}" if plots else "")

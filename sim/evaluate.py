@@ -103,6 +103,9 @@ class EpisodeRecord:
     command_ms: list[float] = field(default_factory=list)
     # What a simulated robot recorded of the episode (SpotSimLink.episode_checks), where it can.
     checks: dict[str, Any] = field(default_factory=dict)
+    # What the final alignment last said (runtime/alignment.py; "" for a policy without one): why a
+    # stop went through or was given back to the head.
+    alignment: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -112,6 +115,7 @@ class EpisodeRecord:
             "final_pose": list(self.final_pose), "path": [list(p) for p in self.path],
             "score": dataclasses.asdict(self.score), "safety_stops": self.safety_stops, **self.com_px,
             "deadline_misses": self.deadline_misses, **({"checks": self.checks} if self.checks else {}),
+            **({"alignment": self.alignment} if self.alignment else {}),
         }
 
 
@@ -149,7 +153,8 @@ def run_episode(policy, driver, link: SimLink, config: SimConfig, start: Start,
     return EpisodeRecord(start, result.outcome, result.reason, result.step_count, result.duration_s, path, final,
                          score, dict(result.safety_stops), scaled, result.deadline_misses,
                          [s.frame_age_ms for s in result.steps if s.frame_age_ms is not None],
-                         [s.timings_ms["command"] for s in result.steps if "command" in s.timings_ms], checks)
+                         [s.timings_ms["command"] for s in result.steps if "command" in s.timings_ms], checks,
+                         getattr(getattr(policy, "alignment", None), "status", ""))
 
 
 def loop_summary(records: list[EpisodeRecord]) -> dict[str, Any]:

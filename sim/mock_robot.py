@@ -176,7 +176,11 @@ class SimulatedRobot:
         self.world = load_world(world)
         placed = {self.world.target_body: self.world.target_pose} if self.world.target_pose else None
         self.renderer = SceneRenderer(self.world.scene, image_size, VIEWS, body_poses=placed,
-                                      target_body=self.world.target_body)
+                                      target_body=self.world.target_body, others=self.world.others)
+        if self.world.seed is not None:  # a randomised world: its room, chairs and clutter
+            from sim.procedural import RandomWorld
+
+            RandomWorld.sample(self.world.seed).apply(self.renderer)
         self.target_pose = self.renderer.body_pose(self.world.target_body)
         self.goal_pose = self.world.goal_pose(self.target_pose)
         self.episodes = EpisodeLog(start_list(self.world, self.goal_pose, start, start_pose,
@@ -339,7 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--start", metavar="R,A,O", help="the first episode's test start around the goal pose: R m, "
                         "approach A deg, heading O deg (mock.start)")
     parser.add_argument("--one-start", action="store_true", help="every episode (episode:K) starts at the first start")
-    parser.add_argument("--world", help="map1 ... map5, or a world YAML file (sim/worlds/; default mock.world)")
+    parser.add_argument("--world", help="map1 ... map5, random:<seed>, or a world YAML file (sim/worlds/; default mock.world)")
     parser.add_argument("--plot", metavar="FILE.png", help="draw every episode's path over the room's plan when the mock stops")
     parser.add_argument("--encoding", choices=["raw", "jpeg"], help="frames on the wire (zenoh.encoding)")
     parser.add_argument("--target-masks", action="store_true",

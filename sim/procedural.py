@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from sim.scene import HIDDEN_GROUP
-from sim.world import Start, goal_in_front
+from sim.poses import Start, goal_in_front
 
 #: Distance (m) of the goal pose in front of the chair's seat, as in the evaluation worlds.
 GOAL_DISTANCE_M = 1.2

@@ -10,7 +10,7 @@ gives: each task writes the same file or returns the same value, whatever node r
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator
 
 from configs.errors import UserError
 from sim.settings import RayConfig
@@ -31,7 +31,7 @@ def init_ray():
     return ray
 
 
-def ray_map(function: Callable, tasks: Sequence, config: RayConfig | None = None) -> Iterator[tuple[int, object]]:
+def ray_map(function: Callable, tasks: Iterable, config: RayConfig | None = None) -> Iterator[tuple[int, object]]:
     """``(i, function(tasks[i]))`` for every task, run as Ray tasks, as they finish (any order);
     at most ``max_in_flight`` are submitted at once, so a million frames do not all wait in the
     object store. A task's exception is raised here, as the local pool raises it."""

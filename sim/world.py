@@ -8,6 +8,11 @@ it the goal pose is. Copy one and edit it to make a new world.
 Start poses follow the thesis' parametrisation around the goal pose: radius R (m) from the goal
 position, approach angle A (deg) from the target's front direction (0 = straight out from the
 seat, +-90 = to its sides), and heading O (deg) relative to the goal heading.
+
+``random:<seed>`` names a randomised world instead (``sim/procedural.py``: a room, a chair and its
+clutter drawn from the seed, the test grid around its goal). Seeds in ``HELD_OUT_RANDOM_SEEDS``
+(4,000,000-4,999,999) are used by no recipe, for training or selection, and never collected on:
+closed-loop checks of the whole chain on worlds like the training ones that no part has seen.
 """
 
 from __future__ import annotations
@@ -24,31 +29,21 @@ from configs.errors import UserError
 from configs.loader import build_dataclass, read_yaml
 from configs.schema import In, checked
 from runtime.geometry import wrap_deg
+from sim.poses import Start, goal_in_front  # noqa: F401 (where the worlds' users have always found them)
 
 TRAIN_GRID = {"R": (0.3, 0.45, 0.6, 0.9, 1.2), "A": tuple(range(-90, 91, 15)), "O": tuple(range(-150, 151, 30))}
 TEST_GRID = {"R": (0.5, 1.0), "A": (-80, -50, -25, 0, 25, 50, 80), "O": (-135, -90, -45, 0, 45, 90, 135)}
 WORLD_NAMES = ("map1", "map2", "map3", "map4", "map5", "map5-same-room", "two-chairs", "three-chairs", "near-twin")
 #: Worlds held out for evaluation: never collected on, measured for statistics or selected on.
 EVALUATION_WORLDS = WORLD_NAMES[1:]
-
-
-def goal_in_front(target: tuple[float, float, float], distance_m: float) -> tuple[float, float, float]:
-    """The pose ``distance_m`` in front of a target's seat (along its yaw), facing it."""
-    x, y, yaw = target
-    return x + distance_m * math.cos(yaw), y + distance_m * math.sin(yaw), math.atan2(math.sin(yaw + math.pi),
-                                                                                        math.cos(yaw + math.pi))
-
-
-@dataclass(frozen=True)
-class Start:
-    radius_m: float
-    approach_deg: float
-    heading_deg: float
-    pose: tuple[float, float, float]
-
-    @property
-    def label(self) -> str:
-        return f"R{self.radius_m:g}_A{self.approach_deg:+g}_O{self.heading_deg:+g}"
+#: ``random:<seed>``: a randomised world (sim/procedural.py) made from its seed.
+RANDOM_PREFIX = "random:"
+#: Randomised worlds of these seeds are no recipe's and nobody collects on them (lm-collect refuses):
+#: lm-eval's held-out sweeps. The recipes train below 1,000,000 and select on 1,000,000.. (the head)
+#: and 2,000,000.. (the segmenter); sim.segmenter_iou renders 3,000,000..; recordings of worlds no
+#: recipe uses (a distillation's, in tests) are made from 5,000,000 on.
+HELD_OUT_RANDOM_SEEDS = range(4_000_000, 5_000_000)
+HELD_OUT_RANDOM_SEED = HELD_OUT_RANDOM_SEEDS.start
 
 
 @dataclass(frozen=True)
@@ -87,6 +82,18 @@ class World:
     goal_distance_m: float
     starts_grid: str
     others: tuple[str, ...] = ()
+    # The seed of a randomised world (``random:<seed>``); None for a world file.
+    seed: int | None = None
+
+    @property
+    def spec(self) -> str:
+        """What names this world to another process (the mock's ``--world``)."""
+        return f"{RANDOM_PREFIX}{self.seed}" if self.seed is not None else str(self.path)
+
+    @property
+    def slug(self) -> str:
+        """A file name for it (lm-eval's default output directory)."""
+        return f"random-{self.seed}" if self.seed is not None else self.path.stem
 
     def goal_pose(self, target: tuple[float, float, float]) -> tuple[float, float, float]:
         """``goal_distance_m`` in front of the target's seat, facing it."""
@@ -101,6 +108,12 @@ class World:
         return [start_at(goal, r, a, o) for r, a, o in itertools.product(params["R"], params["A"], params["O"])]
 
 
+def grid_size(grid: str) -> int:
+    """How many starts a grid has (``test``: 98, ``train``: 715)."""
+    params = TRAIN_GRID if grid == "train" else TEST_GRID
+    return math.prod(len(values) for values in params.values())
+
+
 def start_at(goal: tuple[float, float, float], radius_m: float, approach_deg: float, heading_deg: float) -> Start:
     """The start R m from the goal position, A deg from the target's front, heading O deg from the goal's."""
     gx, gy, gyaw = goal
@@ -110,16 +123,53 @@ def start_at(goal: tuple[float, float, float], radius_m: float, approach_deg: fl
     return Start(radius_m, approach_deg, heading_deg, pose)
 
 
+def random_seed(name: str) -> int | None:
+    """The seed of a ``random:<seed>`` world name; None for any other name."""
+    if not name.startswith(RANDOM_PREFIX):
+        return None
+    text = name[len(RANDOM_PREFIX):]
+    if not text.isdigit() or len(text) > 12:
+        raise UserError(f"world {name!r}: a randomised world is random:<seed>, the seed a whole number "
+                        f"(lm-eval's held-out sweeps: {HELD_OUT_RANDOM_SEEDS.start:,}-{HELD_OUT_RANDOM_SEEDS.stop - 1:,})")
+    return int(text)
+
+
+def load_random_world(seed: int) -> World:
+    """The randomised world of ``seed`` as a ``World`` (its target, goal distance, other chairs)."""
+    from sim.procedural import GOAL_DISTANCE_M, RandomWorld, scene_path
+
+    drawn = RandomWorld.sample(seed)
+    return World(name=f"random world {seed}", path=scene_path(), scene=scene_path(), target_body="target",
+                 prompt="chair", target_pose=drawn.target_pose, goal_distance_m=GOAL_DISTANCE_M, starts_grid="test",
+                 others=tuple(drawn.others), seed=seed)
+
+
+def other_poses(world: World) -> dict[str, tuple[float, float, float]]:
+    """Where the world's other bodies of the target's kind stand (x m, y m, yaw rad)."""
+    if world.seed is not None:
+        from sim.procedural import RandomWorld
+
+        bodies = RandomWorld.sample(world.seed).bodies
+        return {name: tuple(bodies[name]) for name in world.others}
+    from sim.scene import body_poses
+
+    return body_poses(world.scene, world.others)
+
+
 def world_path(name_or_path: str) -> Path:
     if name_or_path.lower().replace(" ", "") in WORLD_NAMES:
         return Path(str(resources.files("sim") / "worlds" / f"{name_or_path.lower().replace(' ', '')}.yaml"))
     path = Path(name_or_path)
     if not path.exists():  # anything else there (a FIFO, a directory) read_yaml names
-        raise UserError(f"world {name_or_path!r} is neither one of {', '.join(WORLD_NAMES)} nor a world file")
+        raise UserError(f"world {name_or_path!r} is neither one of {', '.join(WORLD_NAMES)}, random:<seed> "
+                        "nor a world file")
     return path
 
 
 def load_world(name_or_path: str) -> World:
+    seed = random_seed(name_or_path)
+    if seed is not None:
+        return load_random_world(seed)
     path = world_path(name_or_path)
     data = read_yaml(path, "world file")
     try:

@@ -297,11 +297,16 @@ def recording_info(path: Path, spec: TeacherSpec) -> dict[str, str]:
 
 def check_stand_in_world(world_name: str, path: Path) -> None:
     """A world the stand-in teacher may render: a randomised one by its seed, or a training world."""
-    from sim.world import EVALUATION_WORLDS, WORLD_NAMES
+    from sim.world import EVALUATION_WORLDS, HELD_OUT_RANDOM_SEEDS, WORLD_NAMES
 
     if world_name.startswith(RANDOM_WORLD):
-        if not world_name[len(RANDOM_WORLD):].isdigit():
+        seed = world_name[len(RANDOM_WORLD):]
+        if not seed.isdigit():
             raise UserError(f"{path} names the world {world_name[:60]!r}: not 'random world <seed>'; record it again")
+        if int(seed) in HELD_OUT_RANDOM_SEEDS:
+            raise UserError(f"{path} is a recording of {world_name}, one of lm-eval's held-out sweep worlds "
+                            f"({HELD_OUT_RANDOM_SEEDS.start:,}-{HELD_OUT_RANDOM_SEEDS.stop - 1:,}): its frames are "
+                            "never trained on, so label recordings of other seeds")
         return
     name = world_name.lower().replace(" ", "")
     if name in EVALUATION_WORLDS:
@@ -461,27 +466,41 @@ def label_recordings(files: Sequence[Path], spec: TeacherSpec, out: Path, config
     def resumed(_path: Path) -> None:
         run.resumed += 1
 
-    tasks = list(frame_tasks(files, spec, teacher["name"], out, config, resumed))
+    # Two passes over the recordings, so that no more than a few decoded frames are held at once
+    # (an hour of four 480x640 views is some 13 GB): one counts the frames to label (for the ETA),
+    # the other hands them out as they are read.
+    total = sum(1 for _ in frame_tasks(files, spec, teacher["name"], out, config, resumed))
+    tasks = frame_tasks(files, spec, teacher["name"], out, config, lambda _path: None)
     began = time.monotonic()
-    for _ in run_tasks(label_frame, tasks, config.workers, ray):
+    for _ in run_tasks(label_frame, tasks, config.workers, ray, total):
         run.labelled += 1
         if progress:
-            progress(run.labelled, len(tasks), time.monotonic() - began)
+            progress(run.labelled, total, time.monotonic() - began)
     run.index = filter_labels(out, teacher, config)
     return run
 
 
-def run_tasks(function: Callable, tasks: list, workers: int, ray: RayConfig | None = None) -> Iterator:
-    """``function`` over ``tasks``, results in any order: here, on a process pool, or on Ray."""
+#: Tasks handed to a local pool at a time, per worker: enough to keep it busy, few enough to hold.
+POOL_BATCH_PER_WORKER = 4
+
+
+def run_tasks(function: Callable, tasks: Iterable, workers: int, ray: RayConfig | None = None,
+              total: int | None = None) -> Iterator:
+    """``function`` over ``tasks`` (read as they are needed), results in any order: here, on a
+    process pool (``POOL_BATCH_PER_WORKER`` tasks a worker at a time), or on Ray (at most
+    ``ray.max_in_flight`` at a time)."""
     if ray is not None:
         from sim.ray_engine import ray_map
 
         yield from (result for _, result in ray_map(function, tasks, ray))
-    elif workers > 1 and len(tasks) > 1:
+    elif workers > 1 and (total is None or total > 1):
+        import itertools
         import multiprocessing
 
+        queue = iter(tasks)
         with multiprocessing.get_context("spawn").Pool(workers) as pool:
-            yield from pool.imap_unordered(function, tasks)
+            while batch := list(itertools.islice(queue, workers * POOL_BATCH_PER_WORKER)):
+                yield from pool.imap_unordered(function, batch)
     else:
         for task in tasks:
             yield function(task)
@@ -601,14 +620,16 @@ def labelled_views(directory: str | Path, size: tuple[int, int]) -> tuple[np.nda
     return np.stack(images), np.stack(masks), keys, index
 
 
-def split_by_recording(keys: Sequence[str], share: float, seed: int) -> np.ndarray:
+def split_by_recording(keys: Sequence[str], share: float, seed: int, stream: int = 5,
+                       too_few: str = "distillation needs labels from at least two recordings (one is held out "
+                                      "to select on): label more recordings") -> np.ndarray:
     """A boolean row mask of the held-out rows: whole recordings, about ``share`` of them (at least
-    one, and at least one left to train on), never frames of one recording on both sides."""
+    one, and at least one left to train on), never frames of one recording on both sides. ``stream``
+    keeps each user's draw its own (labels 5, recorded episodes 3); ``too_few``: the refusal."""
     names = sorted(set(keys))
     if len(names) < 2:
-        raise UserError("distillation needs labels from at least two recordings (one is held out to select on): "
-                        "label more recordings")
-    rng = np.random.default_rng([seed, 5])
+        raise UserError(too_few)
+    rng = np.random.default_rng([seed, stream])
     count = min(len(names) - 1, max(1, math.floor(share * len(names) + 0.5)))
     held = set(rng.choice(names, count, replace=False).tolist())
     return np.asarray([k in held for k in keys])

@@ -347,19 +347,14 @@ def constant_mask_iou(train_masks: np.ndarray, held_out_masks: np.ndarray) -> fl
 
 def recorded_renders(paths: list[Path], size: tuple[int, int], holdout_share: float, seed: int) -> tuple[Renders, Renders]:
     """Recorded episodes with target masks -> (training, held-out) views, split by episode."""
-    from configs.errors import UserError
     from policy.train import load_episodes
     from sim.rig import MOCK_CAMERAS
+    from training.labels import split_by_recording
 
     views = tuple(c.view for c in MOCK_CAMERAS)
     data = load_episodes(paths, views, size, 1, target_masks=True)
-    episodes = np.asarray(data.episode)
-    names = np.unique(episodes)
-    if len(names) < 2:
-        raise UserError("fine-tuning the segmenter needs at least two recorded episodes (one is held out to select on)")
-    rng = np.random.default_rng([seed, 3])
-    held = set(rng.choice(names, max(1, round(holdout_share * len(names))), replace=False).tolist())
-    keep = np.asarray([e in held for e in episodes])
+    keep = split_by_recording([str(e) for e in data.episode], holdout_share, seed, stream=3, too_few=(
+        "fine-tuning the segmenter needs at least two recorded episodes (one is held out to select on)"))
     images, masks = np.asarray(data.views), np.asarray(data.masks)
 
     def flat(a: np.ndarray) -> np.ndarray:  # (N, V, ...) -> (N * V, ...)

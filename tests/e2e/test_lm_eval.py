@@ -65,3 +65,19 @@ def test_lm_eval_on_a_local_ray_instance_reports_what_the_process_pool_reports(t
     starts = {engine: [e["start"] for e in report["episodes"]] for engine, report in reports.items()}
     assert starts["ray"] == starts["local"] and len(starts["ray"]) == 4
     assert reports["ray"]["summary"]["relaxed_pct"] == reports["local"]["summary"]["relaxed_pct"] == 100.0
+
+
+def test_a_sweep_of_randomised_worlds_deals_the_starts_out_among_them_each_on_its_own_mock(tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "sim.eval_cli", "--world", "random:4000000+2", "--expert", "--episodes", "4",
+         "--workers", "2", "--out", tmp_path], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["world"] == "random worlds 4000000..4000001" and report["summary"]["episodes"] == 4
+    assert [row["world"] for row in report["worlds"]] == ["random world 4000000", "random world 4000001"]
+    assert report["episode_worlds"] == ["random world 4000000", "random world 4000001"] * 2  # grid order, dealt out
+    assert [row["episodes"] for row in report["worlds"]] == [2, 2] and report["worlds"][0]["goal_pose"] != \
+        report["worlds"][1]["goal_pose"]
+    assert report["summary"]["relaxed_pct"] == 100.0 and report["ended_at_other"] == 0
+    assert "2 worlds, 2 with every episode reached" in result.stdout
+    assert not (tmp_path / "trajectories.png").exists()  # one plot of several worlds' frames would mislead

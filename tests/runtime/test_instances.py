@@ -114,6 +114,23 @@ def test_a_lost_target_is_found_again_by_appearance_not_size():
     assert kept_columns(out, "front") == (80, 88) and out["left"] is None
 
 
+def test_a_target_whose_mask_runs_into_another_chairs_is_cut_out_by_its_colours():
+    tracker, _ = goal_tracker(("front", 42, 58, BLUE))
+    # at the start, the blue chair and a red one touching it are one blob: unlike the target as a whole
+    out = tracker.update(*scene(("front", 30, 50, BLUE), ("front", 50, 70, RED)))
+    assert kept_columns(out, "front") == (30, 50) and tracker.ambiguous == ""
+    out = tracker.update(*scene(("front", 32, 52, BLUE), ("front", 52, 72, RED)))  # and while it is followed
+    assert kept_columns(out, "front") == (32, 52)
+
+
+def test_cutting_by_colour_takes_no_other_chair_for_the_target_and_can_be_turned_off():
+    tracker, _ = goal_tracker(("front", 42, 58, BLUE))
+    out = tracker.update(*scene(("front", 30, 50, RED)))  # its dark pedestal is the target's colour, not its look
+    assert out == {"front": None, "left": None}
+    tracker, _ = goal_tracker(("front", 42, 58, BLUE), config=TrackingConfig(split_mass=0.0))
+    assert tracker.update(*scene(("front", 30, 50, BLUE), ("front", 50, 70, RED))) == {"front": None, "left": None}
+
+
 def test_without_images_the_tracker_cannot_tell_chairs_apart_and_keeps_both_as_before():
     tracker, _ = goal_tracker(("front", 42, 58, BLUE))
     masks, _ = scene(("front", 42, 58, BLUE), ("front", 5, 20, RED))

@@ -59,6 +59,10 @@ def test_the_loop_summary_counts_misses_over_the_run_and_what_the_robot_recorded
     (["--world", "map2", "--expert", "--episodes", "0"], "argument --episodes: 0 is outside [1, 100,000]"),
     (["--world", "map2", "--expert", "--out", __file__], "is a file: name a directory"),
     (["--world", "map2", "--expert", "--mask-noise"], "perturbs the oracle masks"),
+    (["--world", "random:x", "--expert"], "a randomised world is random:<seed>"),
+    (["--world", "random:4000000+0", "--expert"], "a sweep is random:<first seed>+<count of worlds>"),
+    (["--world", "random:4000000+5", "--expert", "--episodes", "4"], "at most one world per start (4 here)"),
+    (["--world", "random:4000000", "--expert", "--robot", "spot"], "evaluate randomised worlds on the mock"),
 ])
 def test_lm_eval_refuses_bad_input_before_starting_a_mock(capsys, argv, message):
     assert exit_code(eval_main, argv) == 2
@@ -78,6 +82,9 @@ def exit_code(main, argv) -> int:
 @pytest.mark.parametrize("argv, message", [
     (["--world", "random", "--seed", "-1"], "argument --seed: -1 is outside [0, 4,294,967,295]"),
     (["--world", "map1", "--episodes", "0"], "argument --episodes: 0 is outside [1, 1,000,000]"),
+    (["--world", "random:4000000"], "lm-collect draws its randomised worlds itself"),
+    (["--world", "random", "--seed", "3999999", "--episodes", "2"], "held out for lm-eval's sweeps"),
+    (["--world", "random", "--seed", "4999999", "--episodes", "1"], "held out for lm-eval's sweeps"),
     (["--world", "map1", "--max-steps", "0"], "argument --max-steps: 0 is outside [1, 100,000]"),
     (["--world", "map1", "--out", __file__], "is a file: name a directory"),
 ])

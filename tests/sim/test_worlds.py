@@ -80,3 +80,36 @@ def test_an_episode_ending_in_front_of_another_chair_is_named_and_one_at_the_goa
     assert ended_at_other((1.8, 0.0, 0.0), other, goal) == "chair2"  # 1.2 m in front of it, facing it
     assert ended_at_other((1.8, 0.0, math.pi), other, goal) is None  # there, but facing away
     assert ended_at_other((0.2, 0.0, 0.0), other, goal) is None  # at the goal: the neighbour does not count
+
+
+def test_a_randomised_world_by_seed_is_the_procedural_world_its_mock_and_evaluation_see():
+    from sim.procedural import RandomWorld
+    from sim.world import HELD_OUT_RANDOM_SEED, evaluation_world_like, other_poses
+
+    world = load_world(f"random:{HELD_OUT_RANDOM_SEED + 3}")
+    drawn = RandomWorld.sample(HELD_OUT_RANDOM_SEED + 3)
+    assert world.seed == HELD_OUT_RANDOM_SEED + 3 and world.spec == f"random:{HELD_OUT_RANDOM_SEED + 3}"
+    assert world.target_pose == drawn.target_pose and world.goal_pose(world.target_pose) == pytest.approx(drawn.goal_pose)
+    assert world.others == tuple(drawn.others) and other_poses(world) == {n: drawn.bodies[n] for n in drawn.others}
+    assert len(world.starts(drawn.goal_pose)) == 98 and evaluation_world_like(world, "test") is None
+    assert world.name == f"random world {HELD_OUT_RANDOM_SEED + 3}"  # what lm-label's stand-in teacher reads back
+
+
+@pytest.mark.parametrize("name", ["random:", "random:-4", "random:4e6", "random:1234567890123"])
+def test_a_randomised_world_needs_a_whole_seed(name):
+    with pytest.raises(UserError, match="random:<seed>"):
+        load_world(name)
+
+
+def test_the_mock_renders_a_randomised_world_as_the_recipes_do():
+    """The mock's renderer of ``random:<seed>`` shows what the recipes' procedural renderer shows."""
+    from sim.procedural import RandomWorld, procedural_renderer
+
+    world = load_world("random:4000001")
+    mock = SceneRenderer(world.scene, (48, 64), body_poses=None, target_body=world.target_body, others=world.others)
+    RandomWorld.sample(4000001).apply(mock)
+    recipe = procedural_renderer((48, 64))
+    RandomWorld.sample(4000001).apply(recipe)
+    goal = world.goal_pose(world.target_pose)
+    assert np.array_equal(mock.render(*goal)["front"], recipe.render(*goal)["front"])
+    assert mock.target_mask("front", *goal).any()

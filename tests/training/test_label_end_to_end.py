@@ -16,7 +16,7 @@ pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[2]
 #: Worlds no recipe trains or selects on (sim/segmenter_iou.py measures from 3,000,000).
-SEEDS = 4_000_000
+SEEDS = 5_000_000  # worlds no recipe uses, and not lm-eval's held-out sweeps
 
 
 def run(module: str, *args: str, timeout: int = 300) -> subprocess.CompletedProcess:

@@ -35,7 +35,7 @@ def scene(step: int, still: bool = False) -> dict[str, np.ndarray]:
     return views
 
 
-def record(path: Path, steps: int, still_from: int | None = None, world: str = "random world 4000000") -> Path:
+def record(path: Path, steps: int, still_from: int | None = None, world: str = "random world 5000000") -> Path:
     with EpisodeRecorder(path, metadata={"world": world}) as recorder:
         for step in range(steps):
             still = still_from is not None and step >= still_from
@@ -194,6 +194,8 @@ def lm_label(capsys, *args: str) -> tuple[int, str]:
     ("an empty directory", lambda d: [str((d / "empty").mkdir() or d / "empty")], "holds no .mcap recordings"),
     ("no camera streams", lambda d: [str(no_cameras(d / "x.mcap"))], "has no camera streams"),
     ("an evaluation world", lambda d: [str(record(d / "m.mcap", 2, world="MAP 3"))], "an evaluation world"),
+    ("a held-out sweep world", lambda d: [str(record(d / "h.mcap", 2, world="random world 4000007"))],
+     "one of lm-eval's held-out sweep worlds"),
     ("no world for the stand-in", lambda d: [str(record(d / "n.mcap", 2, world=""))], "names no world"),
 ])
 def test_bad_recordings_are_refused_in_one_line(tmp_path, capsys, problem, make, expected):
@@ -203,7 +205,7 @@ def test_bad_recordings_are_refused_in_one_line(tmp_path, capsys, problem, make,
 
 
 def no_cameras(path: Path) -> Path:
-    with EpisodeRecorder(path, metadata={"world": "random world 4000000"}) as recorder:
+    with EpisodeRecorder(path, metadata={"world": "random world 5000000"}) as recorder:
         recorder.json("/decision", {"step": 0, "logits": None, "classes": None}, 0.0)
     return path
 
@@ -278,3 +280,20 @@ def test_a_frame_file_whose_mask_does_not_fit_its_view_is_refused(tmp_path):
     write_frame(path, FrameLabel("r", "k", 0, 0.0, views, labels), "t")
     with pytest.raises(UserError, match="mask of its size"):
         read_frame(path)
+
+
+def test_frames_are_handed_to_the_pool_as_they_are_read_not_all_held_at_once():
+    from training.labels import POOL_BATCH_PER_WORKER, run_tasks
+
+    made = []
+
+    def frames():
+        for i in range(30):
+            made.append(i)
+            yield -i
+
+    done = 0
+    for result in run_tasks(abs, frames(), workers=2, total=30):
+        done += 1
+        assert len(made) - done < 2 * POOL_BATCH_PER_WORKER  # read ahead by at most one batch
+    assert done == 30 and len(made) == 30

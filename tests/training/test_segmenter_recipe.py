@@ -144,9 +144,8 @@ def test_on_clean_held_out_renders_a_trained_segmenters_geometry_agrees_with_the
     assert agreement["poses_found_by_one_side"] <= 0.05 * agreement["poses_seen"]
     assert agreement["floor_point_error_m_p50"] <= 0.08 and agreement["floor_point_error_m_p90"] <= 0.3
     assert agreement["bearing_error_deg_p50"] <= 1.0 and agreement["bearing_error_deg_p90"] <= 3.0
-    # against every chair's masks, in rooms with up to three chairs: 0.54 mean, 0.70 pooled at ba90a6f's
-    # segmenter on the worlds as placed since f9b6bdc (f9b6bdc's own: 0.58 and 0.70; not shipped, see
-    # docs/results/2026-12-24-placement-mended.md)
+    # against every chair's masks, in rooms with up to three chairs: 0.58 mean, 0.70 pooled at f9b6bdc's
+    # segmenter (ba90a6f's, trained before the other chairs' placement was mended, 0.54 and 0.70 here)
     iou = mask_iou(predicted, truth)
     assert iou["mean_iou"] > 0.5 and iou["pooled_iou"] > 0.65
 
