@@ -18,7 +18,7 @@ import numpy as np
 
 from configs.errors import UserError, add_debug_flag, run_reporting_errors
 from configs.loader import check_output_dir, int_in, parse_image_size
-from sim.world import HELD_OUT_RANDOM_SEEDS, RANDOM_PREFIX  # --world random: each episode's world is random:<seed> (sim/procedural.py)
+from sim.world import HELD_OUT_RANDOM_SEEDS, RANDOM_PREFIX, RANDOM_WORLD_NAME  # --world random: each episode's world is random:<seed> (sim/procedural.py)
 from drivers.base import VIEWS, target_stream
 
 def collect_episode(task) -> dict:
@@ -26,15 +26,15 @@ def collect_episode(task) -> dict:
     world_file, start, goal, config, out_path, image_size, max_steps, target_masks = task
     from runtime.recording import EpisodeRecorder
     from sim.expert import classes_to_logits, expert_rollout
-    from sim.world import load_world
+    from sim.world import load_world, random_seed
 
-    if world_file.startswith(RANDOM_PREFIX):  # a randomised world, made from its seed
+    seed = random_seed(world_file)
+    if seed is not None:  # a randomised world, made from its seed
         from sim.procedural import RandomWorld, procedural_renderer
 
-        seed = int(world_file[len(RANDOM_PREFIX):])
         renderer = procedural_renderer(image_size)
         RandomWorld.sample(seed).apply(renderer)
-        name = f"random world {seed}"
+        name = f"{RANDOM_WORLD_NAME}{seed}"
     else:
         world = load_world(world_file)
         renderer = _renderer(world, image_size)

@@ -232,19 +232,18 @@ def eval_worlds(name: str, starts: int) -> list:
     return [load_world(f"{RANDOM_PREFIX}{int(first) + i}") for i in range(int(count))]
 
 
-def sweep_report(worlds: list, parts: list[dict], records: list) -> dict:
+def sweep_report(worlds: list, parts: list[dict]) -> dict:
     """What a sweep adds to the report: each world's goal, episodes and figures, each episode's
-    world, and the episodes that ended in front of one of its other chairs."""
-    from sim.world import ended_at_other, other_poses
-
+    world, and the episodes that ended in front of one of its other chairs (``ended_at_others``,
+    world by world)."""
     rows, world_of, ends = [], {}, {}
     for world, part in zip(worlds, parts):
-        poses, mine = other_poses(world), [r for _, r in part["records"]]
-        for index, record in part["records"]:
-            world_of[index] = world.name
-            ends[index] = ended_at_other(tuple(record.final_pose), poses, tuple(part["goal"]))
+        indices, mine = [i for i, _ in part["records"]], [r for _, r in part["records"]]
+        others = ended_at_others(world, mine, part["goal"])
+        for index, end in zip(indices, others.get("ended_at", [None] * len(mine))):
+            world_of[index], ends[index] = world.name, end
         rows.append({"world": world.name, "goal_pose": list(part["goal"]), "target_pose": part["info"]["target_pose"],
-                     "others": {name: list(pose) for name, pose in poses.items()}, "episodes": len(mine),
+                     "others": others.get("others", {}), "episodes": len(mine),
                      "relaxed": sum(r.score.relaxed for r in mine), "strict": sum(r.score.strict for r in mine)})
     order = sorted(world_of)
     return {"worlds": rows, "episode_worlds": [world_of[i] for i in order], "ended_at": [ends[i] for i in order],
@@ -286,8 +285,7 @@ def run(args: argparse.Namespace) -> int:
             parts = pool.map(_worker, jobs, chunksize=1)
     records = [record for _, record in sorted((pair for part in parts for pair in part["records"]), key=lambda p: p[0])]
     head = parts[0]
-    others = (sweep_report(worlds, parts, sorted(pair for part in parts for pair in part["records"]))
-              if sweep else ended_at_others(world, records, head["goal"]))
+    others = sweep_report(worlds, parts) if sweep else ended_at_others(world, records, head["goal"])
     name = f"random worlds {world.seed}..{world.seed + len(worlds) - 1}" if sweep else world.name
     report = evaluation_report(name, model_name, records, head["goal"], {
         "target_pose": head["info"]["target_pose"], "world_file": str(world.path), "rate_hz": head["rate_hz"],

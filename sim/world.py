@@ -36,8 +36,11 @@ TEST_GRID = {"R": (0.5, 1.0), "A": (-80, -50, -25, 0, 25, 50, 80), "O": (-135, -
 WORLD_NAMES = ("map1", "map2", "map3", "map4", "map5", "map5-same-room", "two-chairs", "three-chairs", "near-twin")
 #: Worlds held out for evaluation: never collected on, measured for statistics or selected on.
 EVALUATION_WORLDS = WORLD_NAMES[1:]
-#: ``random:<seed>``: a randomised world (sim/procedural.py) made from its seed.
+#: ``random:<seed>``: a randomised world (sim/procedural.py) made from its seed; its name (in
+#: reports and in recordings' metadata, which lm-label's stand-in teacher reads back) is
+#: ``random world <seed>``.
 RANDOM_PREFIX = "random:"
+RANDOM_WORLD_NAME = "random world "
 #: Randomised worlds of these seeds are no recipe's and nobody collects on them (lm-collect refuses):
 #: lm-eval's held-out sweeps. The recipes train below 1,000,000 and select on 1,000,000.. (the head)
 #: and 2,000,000.. (the segmenter); sim.segmenter_iou renders 3,000,000..; recordings of worlds no
@@ -139,7 +142,7 @@ def load_random_world(seed: int) -> World:
     from sim.procedural import GOAL_DISTANCE_M, RandomWorld, scene_path
 
     drawn = RandomWorld.sample(seed)
-    return World(name=f"random world {seed}", path=scene_path(), scene=scene_path(), target_body="target",
+    return World(name=f"{RANDOM_WORLD_NAME}{seed}", path=scene_path(), scene=scene_path(), target_body="target",
                  prompt="chair", target_pose=drawn.target_pose, goal_distance_m=GOAL_DISTANCE_M, starts_grid="test",
                  others=tuple(drawn.others), seed=seed)
 

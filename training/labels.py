@@ -45,6 +45,7 @@ import numpy as np
 from configs.errors import UserError
 from runtime.recording import RecordedStep
 from sim.settings import RayConfig
+from sim.world import RANDOM_WORLD_NAME  # how lm-collect's metadata names a randomised world
 from training.settings import LabelConfig
 
 #: Written into every frame file and labels.json; a directory of another format is refused.
@@ -226,7 +227,7 @@ class SimulatorTeacher:
 
     def _renderer(self, world_name: str, size: tuple[int, int]):
         if self._made is None or self._made[0] != (world_name, size):
-            if self._made is not None and not self._made[0][0].startswith(RANDOM_WORLD):
+            if self._made is not None and not self._made[0][0].startswith(RANDOM_WORLD_NAME):
                 self._made[1].close()  # (the procedural scene's renderer is the process's, kept by sim.procedural)
             self._made = ((world_name, size), stand_in_renderer(world_name, size))
         return self._made[1]
@@ -251,14 +252,12 @@ class SimulatorTeacher:
         return labels
 
 
-#: How lm-collect's metadata names a randomised world: ``random world <seed>``.
-RANDOM_WORLD = "random world "
 
 
 def random_world(world_name: str):
     from sim.procedural import RandomWorld
 
-    return RandomWorld.sample(int(world_name[len(RANDOM_WORLD):]))
+    return RandomWorld.sample(int(world_name[len(RANDOM_WORLD_NAME):]))
 
 
 def stand_in_renderer(world_name: str, size: tuple[int, int]):
@@ -269,7 +268,7 @@ def stand_in_renderer(world_name: str, size: tuple[int, int]):
     from sim.world import load_world
 
     check_stand_in_world(world_name, Path("a recording"))
-    if world_name.startswith(RANDOM_WORLD):  # one procedural scene per process, re-made per seed
+    if world_name.startswith(RANDOM_WORLD_NAME):  # one procedural scene per process, re-made per seed
         from sim.procedural import procedural_renderer
 
         renderer = procedural_renderer(size)
@@ -299,8 +298,8 @@ def check_stand_in_world(world_name: str, path: Path) -> None:
     """A world the stand-in teacher may render: a randomised one by its seed, or a training world."""
     from sim.world import EVALUATION_WORLDS, HELD_OUT_RANDOM_SEEDS, WORLD_NAMES
 
-    if world_name.startswith(RANDOM_WORLD):
-        seed = world_name[len(RANDOM_WORLD):]
+    if world_name.startswith(RANDOM_WORLD_NAME):
+        seed = world_name[len(RANDOM_WORLD_NAME):]
         if not seed.isdigit():
             raise UserError(f"{path} names the world {world_name[:60]!r}: not 'random world <seed>'; record it again")
         if int(seed) in HELD_OUT_RANDOM_SEEDS:
