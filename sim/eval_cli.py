@@ -221,13 +221,13 @@ def ended_at_others(world, records, goal) -> dict:
 def eval_worlds(name: str, starts: int) -> list:
     """``--world``'s worlds: one, or for ``random:<first>+<count>`` that many randomised worlds
     (each gets every count-th of the ``starts`` starts, so the grid is covered once over them)."""
-    from sim.world import RANDOM_PREFIX, load_world
+    from sim.world import RANDOM_PREFIX, load_world, whole_number
 
     if not (name.startswith(RANDOM_PREFIX) and "+" in name):
         return [load_world(name)]
     first, _, count = name[len(RANDOM_PREFIX):].partition("+")
-    if not (first.isdigit() and count.isdigit() and 1 <= int(count) <= starts):
-        raise UserError(f"--world {name}: a sweep is random:<first seed>+<count of worlds>, at most one world per "
+    if not (whole_number(first) and whole_number(count) and 1 <= int(count) <= starts):
+        raise UserError(f"--world {name!r}: a sweep is random:<first seed>+<count of worlds>, at most one world per "
                         f"start ({starts} here), e.g. random:{HELD_OUT_RANDOM_SEED}+49")
     return [load_world(f"{RANDOM_PREFIX}{int(first) + i}") for i in range(int(count))]
 

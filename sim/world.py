@@ -126,12 +126,17 @@ def start_at(goal: tuple[float, float, float], radius_m: float, approach_deg: fl
     return Start(radius_m, approach_deg, heading_deg, pose)
 
 
+def whole_number(text: str) -> bool:
+    """Whether ``text`` is a seed's digits: ASCII ones only (``"²".isdigit()``, but ``int`` refuses it)."""
+    return text.isascii() and text.isdigit()
+
+
 def random_seed(name: str) -> int | None:
     """The seed of a ``random:<seed>`` world name; None for any other name."""
     if not name.startswith(RANDOM_PREFIX):
         return None
     text = name[len(RANDOM_PREFIX):]
-    if not text.isdigit() or len(text) > 12:
+    if not whole_number(text) or len(text) > 12:
         raise UserError(f"world {name!r}: a randomised world is random:<seed>, the seed a whole number "
                         f"(lm-eval's held-out sweeps: {HELD_OUT_RANDOM_SEEDS.start:,}-{HELD_OUT_RANDOM_SEEDS.stop - 1:,})")
     return int(text)

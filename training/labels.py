@@ -296,11 +296,11 @@ def recording_info(path: Path, spec: TeacherSpec) -> dict[str, str]:
 
 def check_stand_in_world(world_name: str, path: Path) -> None:
     """A world the stand-in teacher may render: a randomised one by its seed, or a training world."""
-    from sim.world import EVALUATION_WORLDS, HELD_OUT_RANDOM_SEEDS, WORLD_NAMES
+    from sim.world import EVALUATION_WORLDS, HELD_OUT_RANDOM_SEEDS, WORLD_NAMES, whole_number
 
     if world_name.startswith(RANDOM_WORLD_NAME):
         seed = world_name[len(RANDOM_WORLD_NAME):]
-        if not seed.isdigit():
+        if not whole_number(seed):
             raise UserError(f"{path} names the world {world_name[:60]!r}: not 'random world <seed>'; record it again")
         if int(seed) in HELD_OUT_RANDOM_SEEDS:
             raise UserError(f"{path} is a recording of {world_name}, one of lm-eval's held-out sweep worlds "

@@ -2,6 +2,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sim.scene import SceneRenderer
 from sim.world import WORLD_NAMES, load_world
@@ -113,3 +115,18 @@ def test_the_mock_renders_a_randomised_world_as_the_recipes_do():
     goal = world.goal_pose(world.target_pose)
     assert np.array_equal(mock.render(*goal)["front"], recipe.render(*goal)["front"])
     assert mock.target_mask("front", *goal).any()
+
+
+@given(st.text(max_size=16))
+@settings(max_examples=80, deadline=None)
+def test_any_randomised_world_name_loads_or_is_refused_in_one_line(tail):
+    """``--world random:<anything>`` (lm-eval's sweep form too): a world, or a UserError, nothing else."""
+    from sim.eval_cli import eval_worlds
+
+    for name in (f"random:{tail}", f"random:{tail}+{tail}", f"random:4000000+{tail}"):
+        try:
+            worlds = eval_worlds(name, 3)
+        except UserError as exc:
+            assert "\n" not in str(exc) and "random:" in str(exc)
+        else:
+            assert 1 <= len(worlds) <= 3 and all(w.seed is not None for w in worlds)

@@ -196,6 +196,8 @@ def lm_label(capsys, *args: str) -> tuple[int, str]:
     ("an evaluation world", lambda d: [str(record(d / "m.mcap", 2, world="MAP 3"))], "an evaluation world"),
     ("a held-out sweep world", lambda d: [str(record(d / "h.mcap", 2, world="random world 4000007"))],
      "one of lm-eval's held-out sweep worlds"),
+    ("a seed that is not digits int() reads", lambda d: [str(record(d / "s.mcap", 2, world="random world ²"))],
+     "not 'random world <seed>'"),
     ("no world for the stand-in", lambda d: [str(record(d / "n.mcap", 2, world=""))], "names no world"),
 ])
 def test_bad_recordings_are_refused_in_one_line(tmp_path, capsys, problem, make, expected):
