@@ -101,8 +101,8 @@ def test_lm_run_mock_with_no_flags_drives_the_shipped_bundle_to_the_chair_and_sa
     """The README's first command: MAP 5, the chair behind the robot, the shipped bundle, no torch.
 
     The robot turns round, drives to the blue chair and stops in front of it. From this start the
-    shipped bundle ends within the relaxed tolerance in 12 runs of 17 (the loop's timing varies from
-    run to run); otherwise its stop is early, 26-31 cm and 11-12 deg round the round seat (README,
+    shipped bundle ends within the relaxed tolerance in 12 runs of 18 (the loop's timing varies from
+    run to run); otherwise its stop is early, 21-31 cm and 10-12 deg round the round seat (README,
     docs/results/2026-12-24-random-worlds.md). So this asserts where every run ends,
     in front of that chair, and that the line says which of the two it was."""
     report, plot = tmp_path / "report.json", tmp_path / "path.png"
