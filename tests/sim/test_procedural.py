@@ -130,3 +130,48 @@ def test_the_category_mask_holds_every_chair_and_the_target_mask_the_target_alon
     pose = (other[0] + 1.5 * math.cos(bearing), other[1] + 1.5 * math.sin(bearing), bearing + math.pi)
     target, every = renderer.target_mask("front", *pose), renderer.target_mask("front", *pose, category=True)
     assert every.sum() > target.sum() + 20 and not (target & ~every).any()
+
+
+def test_some_seats_are_round_mostly_on_pedestals_and_a_twin_keeps_the_targets_seat():
+    worlds = [RandomWorld.sample(seed) for seed in range(200)]
+    round_seats = [w for w in worlds if w.geoms["seat"]["type"] == "cylinder"]
+    on_pedestal = sum(not w.geoms["pedestal"].get("hidden") for w in round_seats)
+    assert 40 <= len(round_seats) <= 100 and on_pedestal > len(round_seats) / 2
+    for w in round_seats:
+        radius, half_thickness = w.geoms["seat"]["size"]
+        assert 0.17 <= radius <= 0.28 and 0.02 <= half_thickness <= 0.05
+    for w in worlds:
+        for prefix in w.twins:
+            assert w.geoms[prefix + "seat"]["type"] == w.geoms["seat"]["type"], (w.seed, prefix)
+            assert w.geoms[prefix + "seat"]["size"] == w.geoms["seat"]["size"], (w.seed, prefix)
+
+
+def test_a_wall_sometimes_takes_the_chairs_hue():
+    import colorsys
+
+    def hue(rgba) -> float:
+        return colorsys.rgb_to_hsv(*rgba[:3])[0]
+
+    worlds = [RandomWorld.sample(seed) for seed in range(100)]
+    alike = sum(any(min(abs(hue(w.geoms[n]["rgba"]) - hue(w.geoms["seat"]["rgba"])),
+                        1 - abs(hue(w.geoms[n]["rgba"]) - hue(w.geoms["seat"]["rgba"]))) <= 0.03 + 1e-9
+                    and max(w.geoms[n]["rgba"][:3]) - min(w.geoms[n]["rgba"][:3]) > 0.05
+                    for n in ("wall_n", "wall_s", "wall_e", "wall_w")) for w in worlds)
+    assert 15 <= alike <= 50
+
+
+def test_one_renderer_draws_a_round_seat_then_a_box_seat_again():
+    from sim.procedural import procedural_renderer
+
+    renderer = procedural_renderer((64, 64))
+    worlds = [RandomWorld.sample(seed) for seed in range(20)]
+    disc = next(w for w in worlds if w.geoms["seat"]["type"] == "cylinder")
+    box = next(w for w in worlds if w.geoms["seat"]["type"] == "box")
+    import mujoco
+
+    seat = mujoco.mj_name2id(renderer.model, mujoco.mjtObj.mjOBJ_GEOM, "seat")
+    disc.apply(renderer)
+    assert renderer.model.geom_type[seat] == mujoco.mjtGeom.mjGEOM_CYLINDER
+    assert renderer.target_mask("front", *disc.goal_pose).sum() > 20
+    box.apply(renderer)
+    assert renderer.model.geom_type[seat] == mujoco.mjtGeom.mjGEOM_BOX
