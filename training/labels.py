@@ -43,6 +43,7 @@ import cv2
 import numpy as np
 
 from configs.errors import UserError
+from configs.schema import shown
 from runtime.recording import RecordedStep
 from sim.settings import RayConfig
 from sim.world import RANDOM_WORLD_NAME  # how lm-collect's metadata names a randomised world
@@ -344,24 +345,59 @@ def write_frame(path: Path, frame: FrameLabel, teacher: str) -> None:
 
 
 def read_frame(path: Path) -> FrameLabel:
-    """A frame file back; one that does not read is refused naming it."""
+    """A frame file back; one that does not read, or holds other than lm-label writes, is refused
+    in one line naming it."""
     try:
         with np.load(path) as data:
             meta = json.loads(bytes(data["meta"]).decode())
-            views = {k.split("/", 1)[1]: data[k] for k in data.files if k.startswith("image/")}
-            labels = {v: ViewLabel(data[f"mask/{v}"].astype(bool), float(meta["scores"][v])) for v in views}
+            arrays = {name: data[name] for name in data.files if name != "meta"}
     except Exception as exc:
         raise UserError(f"{path} is not a readable label file ({type(exc).__name__}): delete it and run lm-label "
                         "again (it labels that frame anew)") from None
-    if meta.get("format") != LABELS_FORMAT:
-        raise UserError(f"{path} is a label file of format {meta.get('format')!r}, not {LABELS_FORMAT}: label again")
-    for view, image in views.items():
-        label = labels[view]
-        if (image.dtype != np.uint8 or image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3)
-                or label.mask.shape != image.shape[:2] or not 0.0 <= label.score <= 1.0):
-            raise UserError(f"{path}: view {view[:40]!r} is not an 8-bit image with a mask of its size and a score in "
-                            "[0, 1]: delete the file and run lm-label again")
-    return FrameLabel(meta["recording"], meta["key"], int(meta["index"]), float(meta["stamp_s"]), views, labels)
+    if not isinstance(meta, dict) or meta.get("format") != LABELS_FORMAT:
+        found = meta.get("format") if isinstance(meta, dict) else None
+        raise UserError(f"{path} is a label file of format {shown(found)}, not {LABELS_FORMAT}: label again")
+    problem = frame_problem(meta, arrays)
+    if problem:
+        raise UserError(f"{path}: {problem}: delete the file and run lm-label again (it labels that frame anew)")
+    views = {name.split("/", 1)[1]: image for name, image in arrays.items() if name.startswith("image/")}
+    labels = {v: ViewLabel(arrays[f"mask/{v}"], float(meta["scores"][v])) for v in views}
+    return FrameLabel(meta["recording"], meta["key"], meta["index"], float(meta["stamp_s"]), views, labels)
+
+
+def _number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def frame_problem(meta: dict, arrays: Mapping[str, np.ndarray]) -> str | None:
+    """What a frame file holds that ``write_frame`` does not write, or None: the one declaration of
+    a frame file's contents (its meta's fields, an 8-bit image per view with a boolean mask of its
+    size and a score in [0, 1])."""
+    if not isinstance(meta.get("recording"), str) or not isinstance(meta.get("key"), str) or not meta["key"]:
+        return "its recording or recording key is not named"
+    index = meta.get("index")
+    if not isinstance(index, int) or isinstance(index, bool) or index < 0:
+        return "its step index is not a whole number"
+    if not _number(meta.get("stamp_s")):
+        return "its time stamp is not a number"
+    scores = meta.get("scores")
+    if not isinstance(scores, dict):
+        return "its scores are not a mapping of view to score"
+    for name, array in arrays.items():
+        kind, _, view = name.partition("/")
+        if kind not in ("image", "mask") or not view:
+            return f"it holds an array {shown(name)} that is neither a view's image nor its mask"
+        other = f"{'mask' if kind == 'image' else 'image'}/{view}"
+        if other not in arrays:
+            return f"view {shown(view)} has its {kind} but no {other.split('/')[0]}"
+        if kind == "mask":
+            continue
+        mask, score = arrays[other], scores.get(view)
+        if (array.dtype != np.uint8 or array.ndim not in (2, 3) or (array.ndim == 3 and array.shape[2] != 3)
+                or min(array.shape[:2], default=0) == 0 or mask.dtype != np.bool_ or mask.shape != array.shape[:2]
+                or not _number(score) or not 0.0 <= score <= 1.0):
+            return f"view {shown(view)} is not an 8-bit image with a mask of its size and a score in [0, 1]"
+    return None
 
 
 # -- the filter -----------------------------------------------------------------------------------
@@ -587,9 +623,10 @@ def index_problem(index: dict) -> str | None:
         if not isinstance(entry, dict):
             return f"frame {i} is not an object"
         file, key, kept = entry.get("file"), entry.get("key"), entry.get("kept")
-        if not isinstance(file, str) or Path(file).is_absolute() or ".." in Path(file).parts or not file.startswith("frames/"):
+        if (not isinstance(file, str) or not file.isprintable() or Path(file).is_absolute() or ".." in Path(file).parts
+                or not file.startswith("frames/")):
             return f"frame {i}'s file is not a path under frames/"
-        if not isinstance(key, str) or not key:
+        if not isinstance(key, str) or not key or not key.isprintable():
             return f"frame {i} has no recording key"
         if not isinstance(kept, list) or not all(isinstance(v, str) for v in kept):
             return f"frame {i}'s kept views are not a list of names"
@@ -606,6 +643,10 @@ def labelled_views(directory: str | Path, size: tuple[int, int]) -> tuple[np.nda
         if not entry["kept"]:
             continue
         frame = read_frame(directory / entry["file"])
+        unknown = [view for view in entry["kept"] if view not in frame.views]
+        if unknown:
+            raise UserError(f"{directory / 'labels.json'} keeps view {shown(unknown[0])} of {entry['file'][:80]}, which "
+                            "that frame does not hold: run lm-label again into this directory (it rewrites the index)")
         for view in entry["kept"]:
             image = frame.views[view]
             image = np.repeat(image[..., None], 3, axis=2) if image.ndim == 2 else image
