@@ -8,9 +8,7 @@ and of every distractor. Up to two other chairs (another colour, the target's sh
 beside the target, behind the goal, or anywhere off the starts) come from a third stream: every chair is a chair
 to the segmenter, and the head's rollouts follow the goal's one among them. Hard negatives for the segmenter come from a second random stream (so
 the rest of each seed's world is unchanged): a potted plant, a shelf, boards on the walls, and
-now and then a distractor in the chair's own colour. A fourth stream draws the looks that the
-segmenter missed most on held-out worlds: round seats (most on a pedestal, as office chairs) and
-a wall or the floor in the chair's own hue. ``apply(renderer)`` writes it into ``sim/scenes/procedural.xml``'s model
+now and then a distractor in the chair's own colour. ``apply(renderer)`` writes it into ``sim/scenes/procedural.xml``'s model
 without recompiling, so one renderer serves every seed. The same seed gives the same world.
 
 These worlds are for collection and for selecting checkpoints on held-out seeds; the evaluation
@@ -44,10 +42,6 @@ DISTRACTOR_RADII_M = (0.75, 0.75, 0.4, 0.4, 0.4, 0.4, 0.4, 0.85)
 #: Other chairs (bodies ``other_chair1``..), each placed with its probability.
 OTHER_CHAIRS, OTHER_CHAIR_P = 2, (0.6, 0.3)
 OTHER_CHAIR_BODIES = tuple(f"other_chair{i}" for i in range(1, OTHER_CHAIRS + 1))
-#: A chair stands on a pedestal (else on four legs) with this probability; a seat is round with
-#: ROUND_SEAT_P[on a pedestal]; a wall or the floor takes the target's hue with the last two.
-PEDESTAL_P, ROUND_SEAT_P = 0.5, (0.15, 0.5)
-CHAIR_HUE_WALL_P, CHAIR_HUE_FLOOR_P = 0.3, 0.1
 CHAIR_GEOMS = ("seat", "back", "leg1", "leg2", "leg3", "leg4", "pedestal", "foot", "arm1", "arm2")
 
 
@@ -74,13 +68,6 @@ def _colour(rng: np.random.Generator, saturation: tuple[float, float], value: tu
     return [r, g, b, 1.0]
 
 
-def _near(rng: np.random.Generator, hue: float, saturation: float, value: float) -> list[float]:
-    """A colour of ``hue`` give or take a little, as saturated or less, as bright give or take."""
-    r, g, b = colorsys.hsv_to_rgb((hue + rng.uniform(-0.03, 0.03)) % 1.0, saturation * rng.uniform(0.5, 1.0),
-                                  float(np.clip(value + rng.uniform(-0.15, 0.15), 0.1, 1.0)))
-    return [r, g, b, 1.0]
-
-
 def _green(rng: np.random.Generator) -> list[float]:
     r, g, b = colorsys.hsv_to_rgb(rng.uniform(0.2, 0.45), rng.uniform(0.35, 0.9), rng.uniform(0.2, 0.7))
     return [r, g, b, 1.0]
@@ -99,7 +86,6 @@ class RandomWorld:
     lights: list[tuple[list[float], list[float]]] = field(default_factory=list)  # (pos, diffuse)
     headlight: tuple[float, float] = (0.45, 0.5)
     others: list[str] = field(default_factory=list)  # the other chairs' bodies this seed places
-    twins: list[str] = field(default_factory=list)  # the other chairs' prefixes that copy the target's shape
 
     @property
     def goal_pose(self) -> tuple[float, float, float]:
@@ -128,7 +114,6 @@ class RandomWorld:
         # Second and third streams, so that the chair, room and distractors of every seed stay as they were.
         world._sample_clutter(np.random.default_rng([7002, seed]))
         world._sample_other_chairs(np.random.default_rng([7003, seed]))
-        world._sample_looks(np.random.default_rng([7004, seed]))
         return world
 
     def _chair_clear(self) -> bool:
@@ -165,7 +150,7 @@ class RandomWorld:
         geoms = {}
         geoms["seat"] = {"pos": [0, 0, seat_h], "size": [sx, sy, seat_t], "rgba": colour}
         geoms["back"] = {"pos": [-sx + back_t, 0, top + back_h], "size": [back_t, back_w, back_h], "rgba": back_colour}
-        pedestal = rng.random() < PEDESTAL_P
+        pedestal = rng.random() < 0.35
         radius = float(rng.uniform(0.012, 0.03))
         inset = float(rng.uniform(0.0, 0.04))
         for i, (ix, iy) in enumerate(((1, 1), (1, -1), (-1, 1), (-1, -1)), 1):
@@ -200,7 +185,6 @@ class RandomWorld:
                 colour = [r, g, b, 1.0]
             twin = rng.random() < 0.5
             if twin:
-                self.twins.append(prefix)
                 for name in CHAIR_GEOMS:
                     self.geoms[prefix + name] = {**self.geoms[name], "rgba": list(self.geoms[name]["rgba"])}
                 for name in ("seat", "back", "arm1", "arm2"):
@@ -215,29 +199,6 @@ class RandomWorld:
             else:
                 placed.append(pose[:2])
                 self.others.append(body)
-
-    def _sample_looks(self, rng: np.random.Generator) -> None:
-        """Round seats and the chair's hue on the room, drawn apart so that every seed's layout stays.
-
-        A seat is a box or a disc as wide (``type`` of the ``seat`` geoms; a twin keeps the target's
-        shape). A wall, now and then, takes the chair's hue, and the floor more rarely, so that the
-        segmenter learns the shape of a chair and not only that it stands out of its room."""
-        for prefix in ("", *(f"o{i}_" for i in range(1, OTHER_CHAIRS + 1))):
-            seat = self.geoms[prefix + "seat"]
-            pedestal = not self.geoms[prefix + "pedestal"].get("hidden")
-            if prefix in self.twins:
-                round_seat = self.geoms["seat"]["type"] == "cylinder"
-            else:
-                round_seat = rng.random() < ROUND_SEAT_P[pedestal]
-            if round_seat:  # a disc as wide as the box was, as thick (a twin's box is the target's)
-                seat["size"] = [max(seat["size"][0], seat["size"][1]), seat["size"][2]]
-            seat["type"] = "cylinder" if round_seat else "box"
-        hue, saturation, value = colorsys.rgb_to_hsv(*self.geoms["seat"]["rgba"][:3])
-        if rng.random() < CHAIR_HUE_WALL_P:
-            wall = ("wall_n", "wall_s", "wall_e", "wall_w")[int(rng.integers(4))]
-            self.geoms[wall]["rgba"] = _near(rng, hue, saturation, value)
-        if rng.random() < CHAIR_HUE_FLOOR_P:
-            self.floor_rgba = _near(rng, hue, saturation, value * 0.7)
 
     def _place_other_chair(self, rng: np.random.Generator, placed: list[tuple[float, float]]) -> tuple[float, float, float] | None:
         tx, ty, tyaw = self.target_pose
@@ -352,8 +313,6 @@ class RandomWorld:
             geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
             if geom < 0:
                 continue
-            if "type" in values:
-                model.geom_type[geom] = _GEOM_TYPES[values["type"]](mujoco)
             if "pos" in values:
                 model.geom_pos[geom] = values["pos"]
             if "size" in values:
@@ -374,9 +333,6 @@ class RandomWorld:
         model.vis.headlight.ambient[:] = [self.headlight[0]] * 3
         model.vis.headlight.diffuse[:] = [self.headlight[1]] * 3
         mujoco.mj_kinematics(model, renderer.data)
-
-
-_GEOM_TYPES = {"box": lambda mujoco: mujoco.mjtGeom.mjGEOM_BOX, "cylinder": lambda mujoco: mujoco.mjtGeom.mjGEOM_CYLINDER}
 
 
 def random_start(goal: tuple[float, float, float], rng: np.random.Generator, max_radius_m: float = START_RADIUS_M) -> Start:
