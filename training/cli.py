@@ -138,10 +138,12 @@ def run_segmenter_recipe(args: argparse.Namespace, settings: TrainConfig) -> int
                               Path(args.init) if args.init else None, [Path(p) for p in args.data],
                               Path(args.labels) if args.labels else None)
     out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
-    best = result["history"][result["selected_epoch"] - 1]
+    best = next(h for h in result["history"] if h["epoch"] == result["selected_epoch"])
     against = " against the teacher on held-out recordings" if args.labels else ""
-    print(f"selected epoch {result['selected_epoch']}: held-out mask IoU{against} {best['held_out_mean_iou']:.3f} (a "
-          f"constant mask: {result['constant_mask_iou']:.3f}); wrote {out} in {result['wall_time_s']:.0f} s")
+    chosen = (f"no epoch beat the segmenter it started from (held-out mask IoU{against} {best['held_out_mean_iou']:.3f}): "
+              "wrote it unchanged; give it more or other recordings" if result["selected_epoch"] == 0 else
+              f"selected epoch {result['selected_epoch']}: held-out mask IoU{against} {best['held_out_mean_iou']:.3f}")
+    print(f"{chosen} (a constant mask: {result['constant_mask_iou']:.3f}); wrote {out} in {result['wall_time_s']:.0f} s")
     return 0
 
 

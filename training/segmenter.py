@@ -213,9 +213,19 @@ def _loss(logits, target):
     return bce + dice
 
 
+def _scored(model, held_out: Renders, epoch: int, loss: float | None, began: float) -> dict:
+    score = mask_iou(predict(model, held_out.images), held_out.masks)
+    return {"epoch": epoch, "loss": loss, **{f"held_out_{k}": v for k, v in score.items()},
+            "elapsed_s": time.monotonic() - began}
+
+
 def fit_segmenter(model, train: Renders, held_out: Renders, recipe: SegmenterRecipeConfig,
-                  say: Callable[[str], None]) -> list[dict]:
-    """Train ``model`` in place; it ends with the weights of the best held-out epoch. Returns the history."""
+                  say: Callable[[str], None], start_scored: bool = False) -> list[dict]:
+    """Train ``model`` in place; it ends with the weights of the best held-out epoch. Returns the history.
+
+    ``start_scored`` (fine-tuning a segmenter): the model as given is epoch 0 of the history and
+    one of the candidates, so a fine-tuning that only makes it worse on held-out data writes it
+    back unchanged rather than the least bad epoch."""
     import torch
 
     torch.manual_seed(recipe.seed)
@@ -225,6 +235,11 @@ def fit_segmenter(model, train: Renders, held_out: Renders, recipe: SegmenterRec
     schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=recipe.lr, total_steps=max(1, steps), pct_start=0.15)
     history, best = [], None
     began = time.monotonic()
+    if start_scored:
+        entry = _scored(model, held_out, 0, None, began)
+        history.append(entry)
+        say(f"as it starts: held-out IoU {entry['held_out_mean_iou']:.3f} (pooled {entry['held_out_pooled_iou']:.3f})")
+        best = (entry["held_out_mean_iou"], 0, {k: v.clone() for k, v in model.state_dict().items()})
     for epoch in range(1, recipe.epochs + 1):
         model.train()
         order = rng.permutation(len(train))
@@ -238,18 +253,24 @@ def fit_segmenter(model, train: Renders, held_out: Renders, recipe: SegmenterRec
             optimiser.step()
             schedule.step()
             total += float(loss.detach()) * len(index)
-        score = mask_iou(predict(model, held_out.images), held_out.masks)
-        entry = {"epoch": epoch, "loss": total / len(train), **{f"held_out_{k}": v for k, v in score.items()},
-                 "elapsed_s": time.monotonic() - began}
+        entry = _scored(model, held_out, epoch, total / len(train), began)
+        score = {k.removeprefix("held_out_"): v for k, v in entry.items() if k.startswith("held_out_")}
         history.append(entry)
         say(f"epoch {epoch}: loss {entry['loss']:.3f}, held-out IoU {score['mean_iou']:.3f} (pooled "
             f"{score['pooled_iou']:.3f}), missed {score['missed_views']} and false {score['false_views']} of "
             f"{score['views']} views, {entry['elapsed_s']:.0f} s")
-        if best is None or score["mean_iou"] >= best[0]:
+        # the later of equal epochs; the start only gives way to an epoch that beats it
+        if best is None or score["mean_iou"] > best[0] or (score["mean_iou"] == best[0] and best[1] != 0):
             best = (score["mean_iou"], epoch, {k: v.clone() for k, v in model.state_dict().items()})
     model.load_state_dict(best[2])
     model.eval()
     return history
+
+
+def selected_entry(history: list[dict]) -> dict:
+    """The history's selected epoch, as ``fit_segmenter`` keeps it: the best held-out mean IoU, the
+    start (epoch 0) among equals, else the later of them."""
+    return max(history, key=lambda h: (h["held_out_mean_iou"], h["epoch"] == 0, h["epoch"]))
 
 
 def segmenter_recipe(out: Path, recipe: SegmenterRecipeConfig, say: Callable[[str], None],
@@ -285,8 +306,8 @@ def segmenter_recipe(out: Path, recipe: SegmenterRecipeConfig, say: Callable[[st
         say(f"rendered {len(train)} training views ({train.masks.any((1, 2)).mean():.0%} show a chair) and "
             f"{len(held_out)} held-out views in {time.monotonic() - began:.0f} s")
     constant = constant_mask_iou(train.masks, held_out.masks)
-    history = fit_segmenter(model, train, held_out, recipe, say)
-    best = max(history, key=lambda h: h["held_out_mean_iou"])
+    history = fit_segmenter(model, train, held_out, recipe, say, start_scored=init is not None)
+    best = selected_entry(history)
     result = {"recipe": "segmenter", "selected_epoch": best["epoch"], "history": history,
               "constant_mask_iou": constant, "train_views": len(train), "held_out_views": len(held_out),
               "wall_time_s": time.monotonic() - began, "config": model.config.to_dict(),

@@ -60,10 +60,31 @@ def test_the_written_checkpoint_is_the_selected_epoch(trained):
     model = load_segmenter(out)
     held = render_worlds(world_tasks(TINY, holdout=True), 1)
     score = mask_iou(predict(model, held.images), held.masks)["mean_iou"]
-    best = result["history"][result["selected_epoch"] - 1]["held_out_mean_iou"]
+    best = next(h for h in result["history"] if h["epoch"] == result["selected_epoch"])["held_out_mean_iou"]
     assert score == pytest.approx(best, abs=1e-6)
     assert model.training_info["selected_epoch"] == result["selected_epoch"]
     assert model.training_info["views"] == "mock rig renders"  # what the bundle's manifest will say it saw
+
+
+def test_a_fine_tuning_that_only_makes_the_start_worse_writes_the_start_back_unchanged():
+    import torch
+
+    from policy.segmenter import Segmenter, SegmenterConfig
+    from training.segmenter import Renders, fit_segmenter
+
+    torch.manual_seed(0)
+    model = Segmenter(SegmenterConfig(widths=(4, 8, 8, 8, 8), input_size=(32, 32)))
+    rng = np.random.default_rng(0)
+    images = rng.integers(0, 255, (6, 32, 32, 3), dtype=np.uint8)
+    held = Renders(images, predict(model, images))  # the start agrees with its held-out masks exactly
+    assert held.masks.any()
+    train = Renders(images, ~held.masks)  # and every step of training pulls it the other way
+    start = {k: v.clone() for k, v in model.state_dict().items()}
+    recipe = SegmenterRecipeConfig(epochs=4, batch_size=6, crop=32, lr=5e-2, workers=1)
+    history = fit_segmenter(model, train, held, recipe, lambda text: None, start_scored=True)
+    assert [h["epoch"] for h in history] == [0, 1, 2, 3, 4] and history[0]["held_out_mean_iou"] == pytest.approx(1.0)
+    assert history[-1]["held_out_mean_iou"] < 1.0  # training did move it, and no epoch beat the start
+    assert all(torch.equal(v, start[k]) for k, v in model.state_dict().items())
 
 
 def test_a_constant_mask_scores_its_overlap_with_the_held_out_masks():
@@ -165,10 +186,12 @@ def test_lm_train_fine_tunes_a_segmenter_on_recorded_episodes_with_masks(tmp_pat
                        "--set", "segmenter.epochs=2", "--set", "segmenter.batch_size=8", "--set", "segmenter.crop=32"]) == 0
     result = json.loads(out.with_suffix(".json").read_text())
     assert result["init"] == str(start) and result["recordings"] == [str(demos)]
-    assert result["train_views"] > 0 and result["held_out_views"] > 0 and len(result["history"]) == 2
+    assert result["train_views"] > 0 and result["held_out_views"] > 0
+    assert [h["epoch"] for h in result["history"]] == [0, 1, 2]  # the segmenter as given is a candidate too
     tuned = load_segmenter(out)
     assert tuned.config.input_size == (48, 48) and tuned.training_info["views"] == "recordings (fine-tuned from unknown)"
-    assert "selected epoch" in capsys.readouterr().out
+    said = capsys.readouterr().out
+    assert ("no epoch beat the segmenter it started from" if result["selected_epoch"] == 0 else "selected epoch") in said
 
 
 def test_spots_renders_are_greyscale_views_made_by_the_drivers_stitching_at_the_segmenters_input():
