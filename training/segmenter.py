@@ -233,13 +233,13 @@ def fit_segmenter(model, train: Renders, held_out: Renders, recipe: SegmenterRec
     optimiser = torch.optim.AdamW(model.parameters(), lr=recipe.lr, weight_decay=1e-4)
     steps = recipe.epochs * math.ceil(len(train) / recipe.batch_size)
     schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=recipe.lr, total_steps=max(1, steps), pct_start=0.15)
-    history, best = [], None
+    history, kept = [], None
     began = time.monotonic()
     if start_scored:
         entry = _scored(model, held_out, 0, None, began)
         history.append(entry)
         say(f"as it starts: held-out IoU {entry['held_out_mean_iou']:.3f} (pooled {entry['held_out_pooled_iou']:.3f})")
-        best = (entry["held_out_mean_iou"], 0, {k: v.clone() for k, v in model.state_dict().items()})
+        kept = {k: v.clone() for k, v in model.state_dict().items()}
     for epoch in range(1, recipe.epochs + 1):
         model.train()
         order = rng.permutation(len(train))
@@ -254,15 +254,13 @@ def fit_segmenter(model, train: Renders, held_out: Renders, recipe: SegmenterRec
             schedule.step()
             total += float(loss.detach()) * len(index)
         entry = _scored(model, held_out, epoch, total / len(train), began)
-        score = {k.removeprefix("held_out_"): v for k, v in entry.items() if k.startswith("held_out_")}
         history.append(entry)
-        say(f"epoch {epoch}: loss {entry['loss']:.3f}, held-out IoU {score['mean_iou']:.3f} (pooled "
-            f"{score['pooled_iou']:.3f}), missed {score['missed_views']} and false {score['false_views']} of "
-            f"{score['views']} views, {entry['elapsed_s']:.0f} s")
-        # the later of equal epochs; the start only gives way to an epoch that beats it
-        if best is None or score["mean_iou"] > best[0] or (score["mean_iou"] == best[0] and best[1] != 0):
-            best = (score["mean_iou"], epoch, {k: v.clone() for k, v in model.state_dict().items()})
-    model.load_state_dict(best[2])
+        say(f"epoch {epoch}: loss {entry['loss']:.3f}, held-out IoU {entry['held_out_mean_iou']:.3f} (pooled "
+            f"{entry['held_out_pooled_iou']:.3f}), missed {entry['held_out_missed_views']} and false "
+            f"{entry['held_out_false_views']} of {entry['held_out_views']} views, {entry['elapsed_s']:.0f} s")
+        if selected_entry(history) is entry:
+            kept = {k: v.clone() for k, v in model.state_dict().items()}
+    model.load_state_dict(kept)
     model.eval()
     return history
 
