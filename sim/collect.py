@@ -18,7 +18,7 @@ import numpy as np
 
 from configs.errors import UserError, add_debug_flag, run_reporting_errors
 from configs.loader import check_output_dir, int_in, parse_image_size
-from sim.world import HELD_OUT_RANDOM_SEEDS, RANDOM_PREFIX, RANDOM_WORLD_NAME  # --world random: each episode's world is random:<seed> (sim/procedural.py)
+from sim.world import HELD_OUT_RANDOM_SEEDS, HELD_OUT_RANDOM_SEEDS_TEXT, RANDOM_PREFIX, RANDOM_WORLD_NAME  # --world random: each episode's world is random:<seed> (sim/procedural.py)
 from drivers.base import VIEWS, target_stream
 
 def collect_episode(task) -> dict:
@@ -162,8 +162,8 @@ def random_world_tasks(args, config, image_size, out: Path) -> list[tuple]:
         raise UserError("--world random needs --episodes N (one randomised world per episode)")
     held = HELD_OUT_RANDOM_SEEDS
     if args.seed < held.stop and args.seed + args.episodes > held.start:
-        raise UserError(f"--seed {args.seed} with --episodes {args.episodes} reaches seeds {held.start:,}-"
-                        f"{held.stop - 1:,}, held out for lm-eval's sweeps: collect below or above them")
+        raise UserError(f"--seed {args.seed} with --episodes {args.episodes} reaches seeds {HELD_OUT_RANDOM_SEEDS_TEXT}, "
+                        "held out for lm-eval's sweeps: collect below or above them")
     tasks = []
     for i in range(args.episodes):
         seed = args.seed + i

@@ -19,7 +19,7 @@ from pathlib import Path
 from configs.errors import UserError, add_debug_flag, run_reporting_errors
 from configs.loader import check_output_dir, int_in
 from drivers.base import VIEWS, DriverError
-from sim.world import HELD_OUT_RANDOM_SEED, grid_size
+from sim.world import HELD_OUT_RANDOM_SEED, HELD_OUT_RANDOM_SEEDS_TEXT, grid_size
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -27,7 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--world", default="map2",
                         help="map1 ... map5, a world YAML file, random:SEED (a randomised world), or random:SEED+N "
                              "(N randomised worlds from SEED, the starts dealt out among them; seeds "
-                             f"{HELD_OUT_RANDOM_SEED:,}-{HELD_OUT_RANDOM_SEED + 999_999:,} are no recipe's) (default map2)")
+                             f"{HELD_OUT_RANDOM_SEEDS_TEXT} are no recipe's) (default map2)")
     who = parser.add_mutually_exclusive_group(required=True)
     who.add_argument("--model", metavar="BUNDLE", help="bundle directory from lm-export")
     who.add_argument("--expert", action="store_true", help="evaluate the demonstration expert (checks the harness)")

@@ -47,6 +47,8 @@ RANDOM_WORLD_NAME = "random world "
 #: recipe uses (a distillation's, in tests) are made from 5,000,000 on.
 HELD_OUT_RANDOM_SEEDS = range(4_000_000, 5_000_000)
 HELD_OUT_RANDOM_SEED = HELD_OUT_RANDOM_SEEDS.start
+#: The held-out range as messages and help texts write it.
+HELD_OUT_RANDOM_SEEDS_TEXT = f"{HELD_OUT_RANDOM_SEEDS.start:,}-{HELD_OUT_RANDOM_SEEDS.stop - 1:,}"
 
 
 @dataclass(frozen=True)
@@ -138,7 +140,7 @@ def random_seed(name: str) -> int | None:
     text = name[len(RANDOM_PREFIX):]
     if not whole_number(text) or len(text) > 12:
         raise UserError(f"world {name!r}: a randomised world is random:<seed>, the seed a whole number "
-                        f"(lm-eval's held-out sweeps: {HELD_OUT_RANDOM_SEEDS.start:,}-{HELD_OUT_RANDOM_SEEDS.stop - 1:,})")
+                        f"(lm-eval's held-out sweeps: {HELD_OUT_RANDOM_SEEDS_TEXT})")
     return int(text)
 
 

@@ -297,7 +297,7 @@ def recording_info(path: Path, spec: TeacherSpec) -> dict[str, str]:
 
 def check_stand_in_world(world_name: str, path: Path) -> None:
     """A world the stand-in teacher may render: a randomised one by its seed, or a training world."""
-    from sim.world import EVALUATION_WORLDS, HELD_OUT_RANDOM_SEEDS, WORLD_NAMES, whole_number
+    from sim.world import EVALUATION_WORLDS, HELD_OUT_RANDOM_SEEDS, HELD_OUT_RANDOM_SEEDS_TEXT, WORLD_NAMES, whole_number
 
     if world_name.startswith(RANDOM_WORLD_NAME):
         seed = world_name[len(RANDOM_WORLD_NAME):]
@@ -305,7 +305,7 @@ def check_stand_in_world(world_name: str, path: Path) -> None:
             raise UserError(f"{path} names the world {world_name[:60]!r}: not 'random world <seed>'; record it again")
         if int(seed) in HELD_OUT_RANDOM_SEEDS:
             raise UserError(f"{path} is a recording of {world_name}, one of lm-eval's held-out sweep worlds "
-                            f"({HELD_OUT_RANDOM_SEEDS.start:,}-{HELD_OUT_RANDOM_SEEDS.stop - 1:,}): its frames are "
+                            f"({HELD_OUT_RANDOM_SEEDS_TEXT}): its frames are "
                             "never trained on, so label recordings of other seeds")
         return
     name = world_name.lower().replace(" ", "")
