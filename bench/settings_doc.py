@@ -49,6 +49,7 @@ def input_kinds() -> list[tuple[str, str, str, str]]:
     from configs.schema import leaves
     from drivers import zenoh_link as wire
     from runtime import goal, recording
+    from runtime.grounded.teacher import TeacherGroundingSchema, TeacherManifestSchema
     from runtime.manifest import MAX_MANIFEST_BYTES, ManifestSchema
     from drivers import mock as mock_driver
     from sim import mock_robot
@@ -84,6 +85,12 @@ def input_kinds() -> list[tuple[str, str, str, str]]:
          "sha256 that is not 64 hex digits; a graph file outside the bundle; graphs that disagree with the input size, "
          "the tokens or the views; then, at load, graphs whose inputs are not the manifest's",
          "tests/runtime/test_bad_input.py, tests/runtime/test_policy.py, tests/configs/test_inputs.py"),
+        ("teacher bundles (`lm-label --teacher DIR`)",
+         f"`runtime.grounded.teacher.TeacherManifestSchema`: {_declared(TeacherManifestSchema)}; its `grounding`: "
+         f"{_declared(TeacherGroundingSchema)}",
+         "as bundle manifests; a detector graph or SAM2 graph missing; a tokenizer outside the bundle, missing or not "
+         "its sha256; a policy bundle without Grounded SAM2's stages; every policy loader refuses the teacher format "
+         "by name", "tests/export/test_teacher_bundle.py, tests/runtime/test_bad_input.py"),
         ("goal directories (`--goal DIR`)", f"`runtime.goal.GoalImageSchema`: a file per view, at most "
          f"{goal.GOAL_IMAGE.max_bytes:,} bytes, 8-bit, {'/'.join(map(str, goal.GOAL_IMAGE.channels))} channels, "
          f"{goal.GOAL_IMAGE.min_side} to {goal.GOAL_IMAGE.max_side} px a side",

@@ -67,6 +67,9 @@ segmenter:
   worlds: 400
   map1_share: 0.1
   poses_per_world: 6
+  # The share of the randomised training worlds whose target chair stands on a pedestal, chosen by
+  # skipping seeds (the generator and the held-out worlds stay as they are; 0: as drawn, ~35%).
+  pedestal_share: 0.0
   # Poses are drawn up to this far from the goal (m), on the chair's side, any heading.
   pose_radius_m: 1.6
   # Held-out randomised worlds whose renders select the epoch.
@@ -85,6 +88,9 @@ segmenter:
   batch_size: 24
   lr: 4.0e-3
   crop: 160
+  # Half the batches shrunk by a factor from [zoom_out, 1] before the crop, as if the chairs
+  # stood farther away (1: never).
+  zoom_out: 1.0
   # Fine-tuning on recordings (--init SEG.pt DATA...): share of the episodes held out.
   holdout_share: 0.2
   workers: 2

@@ -37,16 +37,32 @@ def check_output_dir(out_dir: Path) -> None:
         )
 
 
-def _export_detector(model: Any, config: PolicyConfig, staging: Path, settings: ExportConfig, progress: Progress,
-                     vocab: Path | None, model_dir: Path | None) -> tuple[dict[str, Path], dict[str, Any]]:
-    """Export the detector graphs and tokenizer into ``staging``; return the graphs and the manifest's grounding entries."""
+def export_sam2_graphs(sam2: Any, staging: Path, settings: ExportConfig,
+                       progress: Progress) -> tuple[dict[str, Path], dict[str, Any]]:
+    """Export SAM2's image encoder and box-prompted decoder into ``staging``, checked against
+    PyTorch; return the graphs and the manifest's grounding entries."""
+    from export.sam2 import export_sam2
+    from policy.sam2 import sam2_input_size
+
+    side = sam2_input_size(sam2)
+    with progress.step(f"exporting SAM2 ({side}x{side}): image encoder and box-prompted mask decoder"):
+        graphs, parity = export_sam2(sam2, staging, settings.opset)
+    progress.note(f"SAM2 max |embedding diff| {parity.max_abs_embedding_diff:.2e}, "
+                  f"min mask IoU {parity.min_mask_iou:.3f}")
+    return graphs, {"sam2_input_size": side, "sam2_parity": parity.to_dict()}
+
+
+def export_detector_graphs(model: Any, detector: str, staging: Path, settings: ExportConfig, progress: Progress,
+                           vocab: Path | None, model_dir: Path | None) -> tuple[dict[str, Path], dict[str, Any]]:
+    """Export the ``detector`` kind's graphs and tokenizer into ``staging``; return the graphs and
+    the manifest's grounding entries."""
     kind = type(model).__name__
-    expected = {"grounding-dino": "GroundingDinoForObjectDetection", "owlv2": "Owlv2ForObjectDetection"}[config.detector]
+    expected = {"grounding-dino": "GroundingDinoForObjectDetection", "owlv2": "Owlv2ForObjectDetection"}[detector]
     if kind != expected:
-        raise UserError(f"the policy's detector is {config.detector} but --detector-dir holds a {kind}: "
+        raise UserError(f"the detector is {detector} but --detector-dir holds a {kind}: "
                         f"pass --detector to match the model directory")
     tolerance = settings.grounding.detector_tolerance
-    if config.detector == "owlv2":
+    if detector == "owlv2":
         from export.owlv2 import export_owlv2
         from policy.owlv2 import owlv2_input_size, owlv2_text_length
         from runtime.grounded.owlv2 import TOKENIZER_FILE
@@ -202,21 +218,13 @@ def export_bundle(
             progress.note(f"step + goal against encoder + head: max |logit diff| {step_check:.2e}")
         grounding = None
         if sam2 is not None:
-            from export.sam2 import export_sam2
-            from policy.sam2 import sam2_input_size
-
-            side = sam2_input_size(sam2)
-            with progress.step(f"exporting SAM2 ({side}x{side}): image encoder and box-prompted mask decoder"):
-                sam2_graphs, sam2_parity = export_sam2(sam2, staging, settings.opset)
+            sam2_graphs, grounding = export_sam2_graphs(sam2, staging, settings, progress)
             for role, path in sam2_graphs.items():
                 stamp_metadata(path, role, config)
             graphs.update(sam2_graphs)
-            progress.note(f"SAM2 max |embedding diff| {sam2_parity.max_abs_embedding_diff:.2e}, "
-                          f"min mask IoU {sam2_parity.min_mask_iou:.3f}")
-            grounding = {"sam2_input_size": side, "sam2_parity": sam2_parity.to_dict()}
         if detector is not None:
-            detector_graphs, entries = _export_detector(detector, config, staging, settings, progress,
-                                                        detector_vocab, detector_dir)
+            detector_graphs, entries = export_detector_graphs(detector, config.detector, staging, settings, progress,
+                                                              detector_vocab, detector_dir)
             for role, path in detector_graphs.items():
                 stamp_metadata(path, role, config)
             graphs.update(detector_graphs)

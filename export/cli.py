@@ -1,4 +1,7 @@
-"""``lm-export CKPT -o BUNDLE``: freeze a policy checkpoint into a checked ONNX model bundle."""
+"""``lm-export CKPT -o BUNDLE``: freeze a policy checkpoint into a checked ONNX model bundle.
+
+``lm-export --teacher --sam2-dir DIR --detector-dir DIR -o TEACHER``: lm-label's teacher alone
+(export/teacher.py)."""
 
 from __future__ import annotations
 
@@ -21,8 +24,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Freeze a lastmeter policy checkpoint into ONNX graphs, check them against "
         "PyTorch, and write a model bundle with a manifest.",
     )
-    parser.add_argument("checkpoint", help="a lastmeter.policy/1 checkpoint or a bare state_dict (.pt)")
+    parser.add_argument("checkpoint", nargs="?",
+                        help="a lastmeter.policy/1 checkpoint or a bare state_dict (.pt); none with --teacher")
     parser.add_argument("-o", "--output", help="bundle directory to write (default: CKPT name + '.bundle')")
+    parser.add_argument("--teacher", action="store_true",
+                        help="write a teacher bundle for lm-label: the detector (--detector-dir) and SAM2 "
+                             "(--sam2-dir) alone, no checkpoint and no head; lm-run refuses it")
     arch = parser.add_argument_group("architecture (for bare state_dicts; a checkpoint carries its own)")
     arch.add_argument("--encoder", choices=["resnet18", "dinov2-s", "gsam2-head"])
     arch.add_argument("--attention", choices=["uni", "bi"])
@@ -68,12 +75,19 @@ def run(args: argparse.Namespace) -> int:
     from policy.config import PolicyConfig
     from runtime.manifest import sha256_file
 
+    if args.teacher:
+        check_teacher_arguments(args)
+    elif not args.checkpoint:
+        raise UserError("pass the policy checkpoint to export (lm-export CKPT.pt), or --teacher --sam2-dir DIR "
+                        "--detector-dir DIR -o TEACHER for lm-label's teacher")
     settings = load_config(ExportConfig, default_config_path("export"), args.config, args.overrides)
     if args.opset is not None:
         try:
             settings = dataclasses.replace(settings, opset=args.opset)
         except ValueError as exc:
             raise UserError(f"--opset: {exc}") from None
+    if args.teacher:
+        return run_teacher(args, settings)
     checkpoint = Path(args.checkpoint)
     out_dir = Path(args.output) if args.output else checkpoint.with_suffix(".bundle")
     check_output_dir(out_dir)  # fail before the slow part
@@ -157,6 +171,59 @@ def run(args: argparse.Namespace) -> int:
         f"graphs {', '.join(spec['file'] for spec in manifest['graphs'].values())}"
         f"{weights_clause(manifest.get('weights'))}, parity max |logit diff| {parity['max_abs_logit_diff']:.1e} on {parity['samples']} inputs"
     )
+    return 0
+
+
+#: Options that shape a policy bundle, refused with --teacher (a teacher has no policy).
+POLICY_ONLY = (("checkpoint", "CKPT.pt"), ("encoder", "--encoder"), ("attention", "--attention"),
+               ("pooling", "--pooling"), ("image_size", "--image-size"), ("resnet_weights", "--resnet-weights"),
+               ("dinov2_dir", "--dinov2-dir"), ("segmenter", "--segmenter"), ("calibration", "--calibration"))
+
+
+def check_teacher_arguments(args: argparse.Namespace) -> None:
+    """A teacher bundle needs both models and an output, and nothing that belongs to a policy."""
+    given = [flag for name, flag in POLICY_ONLY if getattr(args, name)]
+    if given:
+        raise UserError(f"--teacher exports the detector and SAM2 alone: drop {given[0]} (a policy bundle with "
+                        "--sam2-dir and --detector-dir holds a teacher too)")
+    if args.precision != "fp32":
+        raise UserError("--teacher writes fp32 graphs only: drop --precision")
+    absent = [flag for flag in ("--sam2-dir", "--detector-dir") if not getattr(args, flag[2:].replace("-", "_"))]
+    if absent:
+        raise UserError(f"a teacher bundle needs {' and '.join(absent)} DIR (local Hugging Face model directories)")
+    if not args.output:
+        raise UserError("pass -o DIR: where to write the teacher bundle")
+
+
+def run_teacher(args: argparse.Namespace, settings) -> int:
+    """``lm-export --teacher``: load both models from their local directories and write the bundle."""
+    from export.bundle import check_output_dir
+    from export.progress import Progress
+    from export.teacher import export_teacher_bundle
+    from policy.sam2 import load_sam2
+
+    out_dir = Path(args.output)
+    check_output_dir(out_dir)
+    kind = args.detector or "grounding-dino"
+    progress = Progress(quiet=args.quiet)
+    with progress.step(f"loading SAM2 from {args.sam2_dir}"):
+        sam2 = load_sam2(args.sam2_dir)
+    with progress.step(f"loading {kind} from {args.detector_dir}"):
+        if kind == "owlv2":
+            from policy.owlv2 import load_owlv2
+
+            detector = load_owlv2(args.detector_dir)
+        else:
+            from policy.grounding_dino import load_grounding_dino
+
+            detector = load_grounding_dino(args.detector_dir)
+    vocab = Path(args.detector_vocab) if args.detector_vocab else Path(args.detector_dir) / "vocab.txt"
+    source = {"sam2_dir": str(Path(args.sam2_dir).resolve()), "detector_dir": str(Path(args.detector_dir).resolve())}
+    manifest = export_teacher_bundle(out_dir, sam2, detector, kind, settings, detector_vocab=vocab,
+                                     detector_dir=Path(args.detector_dir), source=source, progress=progress)
+    print(f"wrote {out_dir}: teacher bundle ({kind} and SAM2, no head), graphs "
+          f"{', '.join(spec['file'] for spec in manifest['graphs'].values())}{weights_clause(manifest.get('weights'))}; "
+          f"label recordings with lm-label RECORDINGS --teacher {out_dir} --prompt CATEGORY -o LABELS")
     return 0
 
 

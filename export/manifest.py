@@ -22,7 +22,7 @@ import torch
 
 from export.graphs import ENCODER_INPUT, ENCODER_OUTPUT, HEAD_OUTPUT, head_inputs
 from export.parity import ParityReport
-from export.weights import store_weights_once
+from export.weights import StoredWeights, store_weights_once
 from policy.config import IMAGENET_MEAN, IMAGENET_STD, PolicyConfig
 from runtime.manifest import BUNDLE_FORMAT, MANIFEST_NAME, action_table, sha256_file
 
@@ -40,14 +40,18 @@ def io_specs(path: Path) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
 
 def stamp_metadata(path: Path, role: str, config: PolicyConfig) -> None:
     """Each graph carries its own contract in ``metadata_props`` as well as in the manifest."""
-    model = onnx.load(str(path))
-    props = {
+    stamp_props(path, {
         "lastmeter.format": BUNDLE_FORMAT,
         "lastmeter.role": role,
         "lastmeter.encoder": config.encoder,
         "lastmeter.attention": config.attention,
         "lastmeter.policy_config": json.dumps(config.to_dict(), sort_keys=True),
-    }
+    })
+
+
+def stamp_props(path: Path, props: dict[str, str]) -> None:
+    """Replace a graph's ``metadata_props`` with ``props``."""
+    model = onnx.load(str(path))
     del model.metadata_props[:]
     for key, value in props.items():
         model.metadata_props.append(onnx.StringStringEntryProto(key=key, value=value))
@@ -76,11 +80,7 @@ def build_manifest(
     first moved into one shared weights file, each distinct tensor once (``export.weights``), so
     the sha256s describe the files as shipped."""
     height, width = config.image_size
-    weights = store_weights_once(graphs)
-    graph_specs = {}
-    for role, path in graphs.items():
-        inputs, outputs = io_specs(path)
-        graph_specs[role] = {"file": path.name, "sha256": sha256_file(path), "inputs": inputs, "outputs": outputs}
+    weights, graph_specs = stored_graphs(graphs)
     return {
         "format": BUNDLE_FORMAT,
         "created": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
@@ -114,6 +114,17 @@ def build_manifest(
         "source": source or {},
         "precision": precision,
     }
+
+
+def stored_graphs(graphs: dict[str, Path]) -> tuple[StoredWeights, dict[str, dict[str, Any]]]:
+    """The shared weights file written (``export.weights``) and each graph's manifest entry as
+    the graph is then published: file, sha256, inputs and outputs."""
+    weights = store_weights_once(graphs)
+    specs = {}
+    for role, path in graphs.items():
+        inputs, outputs = io_specs(path)
+        specs[role] = {"file": path.name, "sha256": sha256_file(path), "inputs": inputs, "outputs": outputs}
+    return weights, specs
 
 
 @contextlib.contextmanager

@@ -18,6 +18,9 @@ from configs.loader import build_dataclass, read_text
 from configs.schema import In, checked
 
 BUNDLE_FORMAT = "lastmeter.bundle/1"
+#: A teacher bundle (``lm-export --teacher``): Grounded SAM2's detector and SAM2 without a policy
+#: head. It labels recordings offline (``runtime.grounded.teacher``); no policy loader takes it.
+TEACHER_FORMAT = "lastmeter.teacher/1"
 MANIFEST_NAME = "manifest.json"
 #: A manifest is a few kilobytes; a Grounded SAM2 bundle's vocabulary sits beside it, not in it.
 MAX_MANIFEST_BYTES = 4 << 20
@@ -219,6 +222,10 @@ class Manifest:
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "manifest") -> "Manifest":
         fmt = data.get("format")
+        if fmt == TEACHER_FORMAT:
+            raise UserError(f"{source} describes a teacher bundle (a detector and SAM2, no policy head): it labels "
+                            "recordings offline (lm-label --teacher DIR) and cannot drive a robot; pass a policy "
+                            "bundle (lm-export CKPT)")
         if fmt != BUNDLE_FORMAT:
             raise UserError(
                 f"{source} has bundle format {fmt!r} but this lastmeter reads {BUNDLE_FORMAT}: "
@@ -245,6 +252,12 @@ class Manifest:
 def read_manifest(bundle_dir: str | Path) -> Manifest:
     """Read a bundle's manifest, with a one-line error for a missing or malformed one."""
     bundle_dir = Path(bundle_dir)
+    return Manifest.from_dict(read_manifest_json(bundle_dir), source=str(bundle_dir / MANIFEST_NAME))
+
+
+def read_manifest_json(bundle_dir: Path) -> dict[str, Any]:
+    """A bundle's ``manifest.json`` as a JSON object, of any format, with a one-line error for a
+    missing, oversized or malformed one."""
     if not bundle_dir.exists():
         raise UserError(f"model bundle {bundle_dir} does not exist: export one with lm-export CKPT -o {bundle_dir}")
     path = bundle_dir / MANIFEST_NAME
@@ -257,14 +270,20 @@ def read_manifest(bundle_dir: str | Path) -> Manifest:
         raise UserError(f"{path} is not valid JSON ({str(exc)[:160]}): re-export the bundle") from None
     if not isinstance(data, dict):
         raise UserError(f"{path} does not hold a JSON object: re-export the bundle")
-    return Manifest.from_dict(data, source=str(path))
+    return data
 
 
 def verify_bundle(bundle_dir: str | Path) -> Manifest:
     """Read the manifest and check every graph file, and the weights file the graphs share, against its sha256."""
     bundle_dir = Path(bundle_dir)
     manifest = read_manifest(bundle_dir)
-    weights = manifest.raw.get("weights")
+    verify_files(bundle_dir, manifest.raw, manifest.graphs)
+    return manifest
+
+
+def verify_files(bundle_dir: Path, raw: dict[str, Any], graphs: dict[str, GraphSpec]) -> None:
+    """Check the graph files a manifest names, and the weights file they share, against its sha256s."""
+    weights = raw.get("weights")
     if weights is None and (bundle_dir / WEIGHTS_FILE).exists():
         raise UserError(f"{bundle_dir} has a {WEIGHTS_FILE} that its manifest does not describe: re-export the bundle")
     if weights is not None:  # bundles before 2026-12-20 keep their weights inside each graph
@@ -276,7 +295,7 @@ def verify_bundle(bundle_dir: str | Path) -> Manifest:
             raise UserError(f"bundle {bundle_dir} lacks {WEIGHTS_FILE}, the weights its graphs share: "
                             "copy the whole bundle directory, or re-export the bundle")
         check_sha256(path, weights["sha256"])
-    for name, spec in manifest.graphs.items():
+    for name, spec in graphs.items():
         relative = Path(str(spec.file))
         if relative.is_absolute() or ".." in relative.parts or not relative.parts:
             raise UserError(f"{bundle_dir}'s manifest names its {name} graph {spec.file!r}, outside the bundle: "
@@ -285,7 +304,6 @@ def verify_bundle(bundle_dir: str | Path) -> Manifest:
         if not path.is_file():
             raise UserError(f"bundle {bundle_dir} lacks its {name} graph {spec.file}: re-export the bundle")
         check_sha256(path, spec.sha256)
-    return manifest
 
 
 def check_sha256(path: Path, expected: str) -> None:

@@ -11,13 +11,25 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Protocol
 
 import onnxruntime as ort
 
 from configs.errors import UserError
 from runtime import int8_kernels
-from runtime.manifest import Manifest
+from runtime.manifest import GraphSpec
 from runtime.settings import InferenceConfig
+
+
+class GraphManifest(Protocol):
+    """What opening sessions reads of a manifest: a policy bundle's (``runtime.manifest.Manifest``)
+    or a teacher's (``runtime.grounded.teacher.TeacherManifest``)."""
+
+    @property
+    def graphs(self) -> dict[str, GraphSpec]: ...
+
+    @property
+    def precision(self) -> str: ...
 
 log = logging.getLogger(__name__)
 
@@ -114,7 +126,7 @@ def _check_io(session: ort.InferenceSession, spec, name: str, bundle: Path) -> N
             )
 
 
-def open_sessions(bundle: Path, manifest: Manifest, names: tuple[str, ...], config: InferenceConfig,
+def open_sessions(bundle: Path, manifest: GraphManifest, names: tuple[str, ...], config: InferenceConfig,
                   routing: dict[str, int8_kernels.Routing] | None = None) -> dict[str, ort.InferenceSession]:
     """One onnxruntime session per named graph, its IO checked against the manifest.
 

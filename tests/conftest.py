@@ -165,6 +165,19 @@ def tiny_owlv2_bundle(tmp_path_factory, tiny_gsam2_bundle, tiny_owlv2_dir):
 
 
 @pytest.fixture(scope="session")
+def tiny_teacher_bundle(tiny_gsam2_bundle):
+    """A teacher bundle (lm-export --teacher) of the Grounded SAM2 bundle's tiny Grounding DINO and SAM2."""
+    from export.cli import main as export_main
+
+    root = tiny_gsam2_bundle.parent
+    code = export_main(["--teacher", "--sam2-dir", str(root / "sam2"), "--detector-dir", str(root / "gdino"),
+                        "-o", str(root / "teacher"), "--set", "grounding.detector_size=[96,128]",
+                        "--set", "grounding.text_length=12", "-q"])
+    assert code == 0
+    return root / "teacher"
+
+
+@pytest.fixture(scope="session")
 def images_dir(tmp_path_factory):
     """48 camera-like 64x64 PNG frames: calibration data for int8 exports and lm-bench."""
     import cv2
@@ -194,7 +207,7 @@ def resnet_checkpoint(tmp_path_factory):
 SLOW_DIRECTORIES = ("e2e", "training", "spot")
 SLOW_FILES = {"export/test_precision.py", "export/test_finetune.py", "export/test_rounding.py", "export/test_sam2.py",
               "export/test_detector.py", "export/test_owlv2.py"}
-SLOW_FIXTURES = {"tiny_gsam2_bundle", "tiny_owlv2_bundle", "tiny_owlv2_dir"}
+SLOW_FIXTURES = {"tiny_gsam2_bundle", "tiny_owlv2_bundle", "tiny_owlv2_dir", "tiny_teacher_bundle"}
 
 # -- what runs together -----------------------------------------------------------------------
 # Under xdist (--dist loadgroup) the tests that share something costly run on one worker, so it is
@@ -202,7 +215,8 @@ SLOW_FIXTURES = {"tiny_gsam2_bundle", "tiny_owlv2_bundle", "tiny_owlv2_dir"}
 # users of a module-scoped fixture run together (of a parametrised one, per parameter), and these
 # fixtures and modules form one group because they export the same Grounding DINO, SAM2 and OWLv2.
 GROUNDED = "grounded-sam2"
-GROUPED_FIXTURES = {"tiny_gsam2_bundle": GROUNDED, "tiny_owlv2_bundle": GROUNDED, "tiny_owlv2_dir": GROUNDED}
+GROUPED_FIXTURES = {"tiny_gsam2_bundle": GROUNDED, "tiny_owlv2_bundle": GROUNDED, "tiny_owlv2_dir": GROUNDED,
+                    "tiny_teacher_bundle": GROUNDED}
 GROUPED_FILES = {"export/test_detector.py": GROUNDED, "export/test_sam2.py": GROUNDED, "export/test_owlv2.py": GROUNDED}
 # The tests that drive a robot in real time (a mock or fake Spot in a process, a loop at its rate,
 # timing asserted) run one at a time, beside the other worker's tests rather than another robot's.

@@ -3,6 +3,7 @@
     lm-train DATA... -o OUT.pt [--encoder resnet18] [--image-size 224x224] [--epochs 30] ...
     lm-train --recipe object-centric -o OUT.pt      # the object-geometry policy from scratch
     lm-train --recipe segmenter -o SEG.pt           # its category segmenter, from renders
+    lm-train --recipe segmenter --init SEG.pt -o SEG2.pt   # trained on further renders from SEG.pt
     lm-train --recipe segmenter --init SEG.pt DATA... -o SEG2.pt   # fine-tuned on recorded masks
     lm-train --recipe segmenter --init SEG.pt --labels DIR -o SEG2.pt   # distilled from lm-label's teacher
 
@@ -41,8 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
                              "on held-out worlds (recipe: in configs/train.yaml); takes no DATA. segmenter: render "
                              "randomised worlds, train the category segmenter (segmenter: in configs/train.yaml)")
     parser.add_argument("--init", metavar="SEG.pt",
-                        help="--recipe segmenter: start from this segmenter and fine-tune it on DATA (recorded "
-                             "episodes with target masks) instead of renders")
+                        help="--recipe segmenter: start from this segmenter (scored as epoch 0, kept if no epoch "
+                             "beats it) and train it further on renders, or on DATA (recorded episodes with target "
+                             "masks) instead")
     parser.add_argument("--labels", metavar="DIR",
                         help="--recipe segmenter: distil from a teacher's labels (lm-label -o DIR), mixed with renders "
                              "(segmenter.label_render_worlds), selecting on held-out recordings")
@@ -122,9 +124,6 @@ def run_segmenter_recipe(args: argparse.Namespace, settings: TrainConfig) -> int
         raise UserError("--labels distils from a teacher's labels; DATA fine-tunes on recorded target masks: pass one")
     if args.data and not args.init:
         raise UserError("--recipe segmenter renders its own data; DATA fine-tunes an existing segmenter: add --init SEG.pt")
-    if args.init and not (args.data or args.labels):
-        raise UserError("--init fine-tunes on recorded episodes with target masks (DATA) or on a teacher's labels "
-                        "(--labels DIR): pass one")
     if args.labels:
         from training.labels import read_labels_index
 

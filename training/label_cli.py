@@ -30,7 +30,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="lm-label", description=__doc__.splitlines()[0])
     parser.add_argument("recordings", nargs="+", help=".mcap recordings (lm-run --record, lm-collect) or directories of them")
     parser.add_argument("--teacher", required=True, metavar="BUNDLE|stand-in",
-                        help="a Grounded SAM2 bundle directory (lm-export --sam2-dir DIR --detector-dir DIR), or "
+                        help="a teacher bundle directory (lm-export --teacher --sam2-dir DIR --detector-dir DIR "
+                             "-o TEACHER) or a Grounded SAM2 policy bundle, or "
                              "stand-in: the simulator's masks at the recorded pose (lm-collect recordings only)")
     parser.add_argument("--prompt", required=True, help="the category to mask, as the teacher is prompted ('chair')")
     parser.add_argument("-o", "--out", required=True, help="directory for the frame files and labels.json")
@@ -64,7 +65,7 @@ def teacher_spec(args, sim) -> TeacherSpec:
         raise UserError("--mask-noise is the stand-in teacher's: drop it, or use --teacher stand-in")
     if not Path(args.teacher).is_dir():
         raise UserError(f"--teacher {args.teacher} is neither a teacher bundle directory nor stand-in: export one with "
-                        "lm-export --sam2-dir DIR --detector-dir DIR")
+                        "lm-export --teacher --sam2-dir DIR --detector-dir DIR -o TEACHER")
     return TeacherSpec("grounded", args.prompt, bundle=str(Path(args.teacher)))
 
 

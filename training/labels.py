@@ -11,8 +11,9 @@ says what the teacher was, how many labels were kept and why the others were not
 
 Teachers (``TeacherSpec``):
 
-* ``grounded``: a Grounded SAM2 bundle from ``lm-export --sam2-dir DIR --detector-dir DIR``
-  (Grounding DINO or OWLv2, then SAM2, on onnxruntime): every box the detector finds for the
+* ``grounded``: a teacher bundle from ``lm-export --teacher --sam2-dir DIR --detector-dir DIR``
+  (or a Grounded SAM2 policy bundle, its head unused; ``runtime.grounded.teacher``: Grounding DINO
+  or OWLv2, then SAM2, on onnxruntime): every box the detector finds for the
   prompt, each box's SAM2 mask, their union (the segmenter is a category segmenter); the score is
   the best box's.
 * ``stand-in``: the simulator's segmentation of every chair at the recorded pose (``/pose`` and the
@@ -156,10 +157,11 @@ class TeacherSpec:
         if self.kind == "stand-in":
             noise = "exact masks" if self.mask_noise is None else f"mask noise {json.dumps(self.mask_noise, sort_keys=True)}"
             return {"kind": "stand-in", "name": f"simulator stand-in teacher ({noise})", "prompt": self.prompt}
-        from runtime.manifest import sha256_file
+        from runtime.manifest import TEACHER_FORMAT, read_manifest_json, sha256_file
 
         bundle = Path(self.bundle).resolve()
-        return {"kind": "grounded", "name": f"Grounded SAM2 bundle {bundle}", "prompt": self.prompt,
+        what = "teacher bundle" if read_manifest_json(bundle).get("format") == TEACHER_FORMAT else "bundle"
+        return {"kind": "grounded", "name": f"Grounded SAM2 {what} {bundle}", "prompt": self.prompt,
                 "bundle": str(bundle), "manifest_sha256": sha256_file(bundle / "manifest.json")}
 
     def build(self):
@@ -179,42 +181,27 @@ def check_teacher(spec: TeacherSpec) -> None:
         raise UserError("the teacher needs the target's category: pass --prompt 'chair'")
     if spec.kind == "grounded":
         if not spec.bundle:
-            raise UserError("a Grounded SAM2 teacher needs its bundle directory (lm-export --sam2-dir DIR --detector-dir DIR)")
-        from runtime.manifest import verify_bundle
+            raise UserError("a Grounded SAM2 teacher needs its bundle directory (lm-export --teacher --sam2-dir DIR "
+                            "--detector-dir DIR -o TEACHER)")
+        from runtime.grounded.teacher import verify_teacher
 
-        manifest = verify_bundle(Path(spec.bundle))
-        if manifest.encoder != "gsam2-head" or not isinstance(manifest.raw.get("grounding"), dict):
-            raise UserError(f"{spec.bundle} is a {manifest.encoder} bundle, not a teacher: a teacher is a Grounded SAM2 "
-                            "bundle (lm-export --sam2-dir DIR --detector-dir DIR)")
+        verify_teacher(Path(spec.bundle))
 
 
 class GroundedTeacher:
-    """The open-vocabulary detector and SAM2 of a Grounded SAM2 bundle, on onnxruntime."""
+    """The open-vocabulary detector and SAM2 of a teacher bundle or a Grounded SAM2 policy bundle,
+    on onnxruntime (``runtime.grounded.teacher``); greyscale views are given to it as RGB."""
 
     def __init__(self, bundle: Path, prompt: str) -> None:
-        from runtime.grounded.policy import GroundedPolicy
-        from runtime.settings import GroundingConfig
+        from runtime.grounded.teacher import Teacher
 
-        self.policy = GroundedPolicy.load(bundle, grounding=GroundingConfig(source="detector"))
-        self.policy.detector.set_prompt(prompt)
-        self.merge_iou = self.policy.config.merge_iou
+        self.teacher = Teacher(bundle, prompt)
 
     def label(self, episode_info: Mapping[str, str], step: RecordedStep) -> dict[str, ViewLabel]:
-        from runtime.grounded.features import merge_overlapping
-
         views = camera_views(step)
         names = sorted(views)
         images = [np.repeat(views[n][..., None], 3, axis=2) if views[n].ndim == 2 else views[n] for n in names]
-        detections = self.policy.detector.detect(images, names)
-        frame = self.policy.sam2.embed(images)
-        labels = {}
-        for i, (name, found) in enumerate(zip(names, detections)):
-            boxes = merge_overlapping(found, self.merge_iou)
-            mask = np.zeros(images[i].shape[:2], bool)
-            for box in boxes:
-                mask |= self.policy.sam2.segment(frame, i, box.box)[0]
-            labels[name] = ViewLabel(mask, max((float(b.score) for b in boxes), default=0.0))
-        return labels
+        return {name: ViewLabel(mask, score) for name, (mask, score) in self.teacher.masks(images, names).items()}
 
 
 class SimulatorTeacher:

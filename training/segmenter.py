@@ -1,14 +1,14 @@
 """``lm-train --recipe segmenter``: the category segmenter (``policy.segmenter``) from renders.
 
 1. Render: in ``worlds`` randomised worlds (``sim.procedural``; ``map1_share`` of them MAP 1, the
-   training room) the robot stands at ``poses_per_world`` poses: the goal itself, then in turn a
+   training room; with ``pedestal_share`` > 0 that share of the others a pedestal chair) the robot stands at ``poses_per_world`` poses: the goal itself, then in turn a
    start around the goal (up to ``pose_radius_m`` from it, on the side away from the chair) and a
    pose anywhere around the chair (``near_chair_m`` from its centre, so close-ups where the chair
    fills a view and leaves it across an edge are seen too), any heading; each pose gives the four
    views' RGB images and the simulator's segmentation of every chair as labels (the target and
    the world's other chairs: a category segmenter).
-2. Train: random crops, flips and colour jitter; binary cross-entropy plus soft Dice on the
-   target's channel.
+2. Train: random crops (after shrinking half the batches, down to ``zoom_out``), flips and colour
+   jitter; binary cross-entropy plus soft Dice on the target's channel.
 3. Select: after each epoch, the mask IoU on renders of ``holdout_worlds`` held-out randomised
    worlds (seeds no training world uses); the best epoch is written.
 
@@ -160,11 +160,25 @@ def world_tasks(recipe: SegmenterRecipeConfig, holdout: bool = False) -> list[tu
     if holdout:
         return [("random", HOLDOUT_SEED_BASE + recipe.seed * 1000 + i, recipe.poses_per_world, size, recipe.pose_radius_m,
                  spot) for i in range(recipe.holdout_worlds)]
-    tasks = []
-    for i in range(recipe.worlds):
+    tasks, seed = [], recipe.seed * 100_000 + 50_000
+    for _ in range(recipe.worlds):
         kind = "map1" if rng.random() < recipe.map1_share else "random"
-        tasks.append((kind, recipe.seed * 100_000 + 50_000 + i, recipe.poses_per_world, size, recipe.pose_radius_m, spot))
+        if kind == "random" and recipe.pedestal_share > 0:
+            seed = next_world_with_a_pedestal(seed, rng.random() < recipe.pedestal_share)
+        tasks.append((kind, seed, recipe.poses_per_world, size, recipe.pose_radius_m, spot))
+        seed += 1
     return tasks
+
+
+def next_world_with_a_pedestal(seed: int, pedestal: bool) -> int:
+    """The first randomised world from ``seed`` on whose target chair stands on a pedestal (or on
+    legs): the share of pedestal chairs is chosen by skipping seeds, so the generator, and with it
+    every held-out world, stays as it is."""
+    from sim.procedural import RandomWorld
+
+    while RandomWorld.sample(seed).geoms["pedestal"].get("hidden") is pedestal:
+        seed += 1
+    return seed
 
 
 # -- scoring -----------------------------------------------------------------------------------
@@ -182,11 +196,30 @@ def predict(model, images: np.ndarray, batch: int = 32) -> np.ndarray:
 
 
 # -- training ----------------------------------------------------------------------------------
-def _augment(images, masks, crop: int, rng: np.random.Generator):
-    """A random crop (the network is fully convolutional, so crops keep the objects' scale),
-    a horizontal flip, brightness, contrast and per-channel gain, and pixel noise."""
+def _zoomed_out(images: np.ndarray, masks: np.ndarray, zoom_out: float, rng: np.random.Generator):
+    """Half the batches shrunk by a factor drawn from [``zoom_out``, 1], as if every chair stood
+    farther away than the renders put it: the views of a chair across a room are few pixels, and
+    poses that far are a small share of the renders. A mask pixel is kept where the target
+    covered at least half of it."""
+    import cv2
+
+    if zoom_out >= 1 or rng.random() < 0.5:
+        return images, masks
+    n, height, width = masks.shape
+    scale = float(rng.uniform(zoom_out, 1.0))
+    size = (max(1, round(width * scale)), max(1, round(height * scale)))
+    shrunk = np.stack([cv2.resize(image, size, interpolation=cv2.INTER_AREA) for image in images])
+    covered = np.stack([cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) for mask in masks])
+    return shrunk, covered >= 0.5
+
+
+def _augment(images, masks, crop: int, rng: np.random.Generator, zoom_out: float = 1.0):
+    """A random crop (the network is fully convolutional, so crops keep the objects' scale;
+    ``zoom_out`` < 1 shrinks half the batches first, ``_zoomed_out``), a horizontal flip,
+    brightness, contrast and per-channel gain, and pixel noise."""
     import torch
 
+    images, masks = _zoomed_out(images, masks, zoom_out, rng)
     n, height, width = masks.shape
     size_h, size_w = min(crop, height), min(crop, width)
     y, x = int(rng.integers(0, height - size_h + 1)), int(rng.integers(0, width - size_w + 1))
@@ -246,7 +279,7 @@ def fit_segmenter(model, train: Renders, held_out: Renders, recipe: SegmenterRec
         total = 0.0
         for start in range(0, len(order), recipe.batch_size):
             index = np.sort(order[start:start + recipe.batch_size])
-            views, target = _augment(train.images[index], train.masks[index], recipe.crop, rng)
+            views, target = _augment(train.images[index], train.masks[index], recipe.crop, rng, recipe.zoom_out)
             loss = _loss(model(views), target)
             optimiser.zero_grad()
             loss.backward()

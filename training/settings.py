@@ -65,6 +65,9 @@ class SegmenterRecipeConfig:
     worlds: Annotated[int, In(ge=1, le=1_000_000)] = 400
     map1_share: Annotated[float, In(ge=0, le=1)] = 0.1
     poses_per_world: Annotated[int, In(ge=1, le=10_000)] = 6
+    # The share of the randomised training worlds whose target chair stands on a pedestal, chosen by
+    # skipping seeds (the generator and the held-out worlds stay as they are; 0: as drawn, ~35%).
+    pedestal_share: Annotated[float, In(ge=0, le=1, zero="as the worlds are drawn")] = 0.0
     # Poses are drawn up to this far from the goal (m), on the chair's side, any heading.
     pose_radius_m: Annotated[float, In(gt=0, le=20, unit="m")] = 1.6
     # Held-out randomised worlds whose renders select the epoch.
@@ -83,6 +86,9 @@ class SegmenterRecipeConfig:
     batch_size: Annotated[int, In(ge=1, le=1_000_000)] = 24
     lr: Annotated[float, In(gt=0, lt=1)] = 4.0e-3
     crop: Annotated[int, In(ge=32, le=4096, unit="px")] = 160
+    # Half the training batches are shrunk by a factor drawn from [zoom_out, 1] before the crop,
+    # as if the chairs stood farther away (1: never).
+    zoom_out: Annotated[float, In(gt=0, le=1)] = 1.0
     # Fine-tuning on recordings (--init SEG.pt DATA...): share of the episodes held out.
     holdout_share: Annotated[float, In(gt=0, lt=1)] = 0.2
     workers: Annotated[int, In(ge=1, le=256)] = 2

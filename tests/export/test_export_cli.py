@@ -159,3 +159,26 @@ def test_a_detector_choice_for_a_policy_without_grounding_is_refused(capsys, tmp
     checkpoint = save_checkpoint(tiny_policy("resnet18"), tmp_path / "r.pt")
     code, _, err = run_cli(capsys, str(checkpoint), "-o", str(tmp_path / "b"), "--detector", "owlv2", "-q")
     assert_one_line_error(code, err, "--detector belongs to gsam2-head policies")
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    ([], "pass the policy checkpoint to export (lm-export CKPT.pt), or --teacher"),
+    (["--teacher", "head.pt", "--sam2-dir", "s", "--detector-dir", "d", "-o", "t"], "drop CKPT.pt"),
+    (["--teacher", "--sam2-dir", "s", "--detector-dir", "d", "--segmenter", "seg.pt", "-o", "t"], "drop --segmenter"),
+    (["--teacher", "--sam2-dir", "s", "--detector-dir", "d", "--image-size", "64x64", "-o", "t"], "drop --image-size"),
+    (["--teacher", "--sam2-dir", "s", "--detector-dir", "d", "--precision", "int8", "-o", "t"], "fp32 graphs only"),
+    (["--teacher", "--detector-dir", "d", "-o", "t"], "a teacher bundle needs --sam2-dir DIR"),
+    (["--teacher", "-o", "t"], "needs --sam2-dir and --detector-dir DIR"),
+    (["--teacher", "--sam2-dir", "s", "--detector-dir", "d"], "pass -o DIR"),
+], ids=["nothing", "with-checkpoint", "with-segmenter", "with-image-size", "int8", "no-sam2", "no-models", "no-output"])
+def test_a_teacher_export_with_the_wrong_arguments_is_one_line_before_anything_loads(capsys, argv, fragment):
+    code, _, err = run_cli(capsys, *argv)
+    assert_one_line_error(code, err, fragment)
+
+
+def test_a_teacher_export_into_a_directory_of_other_files_is_refused_before_loading(capsys, tmp_path):
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "notes.txt").write_text("mine")
+    code, _, err = run_cli(capsys, "--teacher", "--sam2-dir", tmp_path / "nope", "--detector-dir", tmp_path / "nope",
+                           "-o", tmp_path / "out")
+    assert_one_line_error(code, err, "already holds files that are not a model bundle")

@@ -79,6 +79,14 @@ def test_a_malformed_manifest_is_one_line(capsys, broken_bundle, change, fragmen
     one_line_error(capsys, main(["--mock", "--model", str(broken_bundle(change)), "-q"]), fragment)
 
 
+def test_a_teacher_bundle_is_refused_by_name_not_run(capsys, broken_bundle):
+    from runtime.manifest import TEACHER_FORMAT
+
+    teacher = broken_bundle(lambda m: m.update(format=TEACHER_FORMAT))
+    one_line_error(capsys, main(["--mock", "--model", str(teacher), "-q"]),
+                   "describes a teacher bundle (a detector and SAM2, no policy head): it labels recordings offline")
+
+
 def test_a_truncated_int8_graph_is_one_line_not_a_protobuf_traceback(tmp_path):
     from configs.errors import UserError
     from runtime.int8_kernels import session_source

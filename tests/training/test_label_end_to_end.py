@@ -1,6 +1,6 @@
 """lm-label end to end on short lm-collect recordings of held-out randomised worlds: the stand-in
 teacher's labels are the simulator's masks, a local Ray instance writes what the local run writes,
-a tiny Grounded SAM2 bundle labels too, and a distilled student beats the one it started from."""
+a tiny Grounded SAM2 bundle labels too (a teacher bundle of its models the same), and a distilled student beats the one it started from."""
 
 from __future__ import annotations
 
@@ -91,6 +91,21 @@ def test_a_tiny_grounded_sam2_bundle_labels_a_recording(tiny_gsam2_bundle, recor
     frame = read_frame(tmp_path / "g" / index["frames"][0]["file"])
     assert set(frame.labels) == {"front", "left", "back", "right"}
     assert all(label.mask.shape == (64, 64) and 0.0 <= label.score <= 1.0 for label in frame.labels.values())
+
+
+def test_a_teacher_bundle_labels_as_the_policy_bundle_holding_the_same_models_does(tiny_teacher_bundle,
+                                                                                    tiny_gsam2_bundle, recordings,
+                                                                                    tmp_path):
+    common = [str(recordings), "--prompt", "chair", "--stride", "10", "-q", "--set", "label.min_score=0"]
+    run("training.label_cli", *common, "--teacher", str(tiny_teacher_bundle), "-o", str(tmp_path / "alone"))
+    run("training.label_cli", *common, "--teacher", str(tiny_gsam2_bundle), "-o", str(tmp_path / "inside"))
+    a, b = frames_of(tmp_path / "alone"), frames_of(tmp_path / "inside")
+    assert a.keys() == b.keys() and len(a) >= 4
+    assert all(np.array_equal(a[name][k], b[name][k]) for name in a for k in a[name] if k != "meta")
+    alone, inside = ([json.loads(bytes(f[name]["meta"]))["scores"] for name in sorted(f)] for f in (a, b))
+    assert all(x == pytest.approx(y, abs=1e-6) for x, y in zip(alone, inside))  # the masks: the Teacher's own test
+    index = json.loads((tmp_path / "alone" / "labels.json").read_text())
+    assert index["teacher"]["name"].startswith("Grounded SAM2 teacher bundle")
 
 
 def test_a_distilled_student_beats_the_one_it_started_from_on_the_teachers_worlds(tmp_path):

@@ -42,6 +42,46 @@ def test_training_and_held_out_worlds_never_share_a_seed_and_never_touch_the_eva
     assert {t[0] for t in train + held} <= {"random", "map1"}
 
 
+def test_a_pedestal_share_picks_training_worlds_by_their_chair_and_leaves_the_default_worlds_alone():
+    from dataclasses import replace
+
+    from sim.procedural import RandomWorld
+
+    def pedestals(tasks):
+        return [not RandomWorld.sample(seed).geoms["pedestal"].get("hidden") for kind, seed, *_ in tasks if kind == "random"]
+
+    default = world_tasks(TINY)
+    assert [seed for _, seed, *_ in default] == [50_000 + i for i in range(TINY.worlds)]  # as every recipe drew them
+    assert 0 < sum(pedestals(default)) < TINY.worlds * 0.6
+    assert all(pedestals(world_tasks(replace(TINY, pedestal_share=1.0))))
+    mostly = world_tasks(replace(TINY, pedestal_share=0.8))
+    assert sum(pedestals(mostly)) > 0.6 * len(pedestals(mostly)) and len({seed for _, seed, *_ in mostly}) == TINY.worlds
+    held_out = {seed for _, seed, *_ in world_tasks(replace(TINY, pedestal_share=0.8), holdout=True)}
+    assert held_out == {seed for _, seed, *_ in world_tasks(TINY, holdout=True)}  # selection worlds unchanged
+
+
+def test_zooming_out_shrinks_half_the_batches_and_keeps_a_mask_pixel_the_target_mostly_covers():
+    from training.segmenter import _zoomed_out
+
+    images = np.zeros((2, 64, 64, 3), np.uint8)
+    masks = np.zeros((2, 64, 64), bool)
+    masks[:, 16:32, 16:32] = True  # a 16 px square
+    masks[:, 40, 40] = True  # one pixel: under half of any pixel it shrinks into
+    rng = np.random.default_rng(0)
+    shapes = []
+    for _ in range(20):
+        shrunk, covered = _zoomed_out(images, masks, 0.5, rng)
+        shapes.append(covered.shape[1])
+        assert shrunk.shape[:3] == covered.shape and 32 <= covered.shape[1] <= 64
+        scale = covered.shape[1] / 64
+        assert abs(covered[0].sum() - (16 * scale) ** 2) <= 4 * 16 * scale + 4  # the square, shrunk
+        if scale <= 0.7:  # the lone pixel covers under half of the pixel it falls in
+            beyond = int(np.ceil(34 * scale))
+            assert not covered[0, beyond:, beyond:].any()
+    assert 64 in shapes and min(shapes) < 64  # about half the batches shrunk
+    assert _zoomed_out(images, masks, 1.0, rng)[1] is masks
+
+
 @pytest.mark.slow
 def test_a_short_training_run_beats_a_constant_mask(trained):
     out, result = trained
@@ -98,7 +138,7 @@ def test_a_constant_mask_scores_its_overlap_with_the_held_out_masks():
 
 @pytest.mark.parametrize("argv, reason", [
     (["--recipe", "segmenter", "somewhere"], "add --init SEG.pt"),
-    (["--recipe", "segmenter", "--init", "seg.pt"], "or on a teacher's labels (--labels DIR): pass one"),
+    (["--recipe", "segmenter", "--init", "seg.pt", "--labels", "labels", "somewhere"], "DATA fine-tunes on recorded"),
     (["--recipe", "object-centric", "--init", "seg.pt"], "--init is for --recipe segmenter"),
     (["data", "--init", "seg.pt"], "use it with --recipe segmenter"),
 ])
