@@ -6,7 +6,8 @@ starts, as lm-eval drives from), runs the bundle's segmenter exactly as the runt
 simulator's segmentation of every chair (the target and the world's ``others``: the segmenter is a
 category segmenter): IoU per view, and what the geometry features make of
 each pose's four masks (``runtime.geometry``, after the tracker's one-frame choice): the fused
-floor point's distance from the oracle's and the difference of their bearings. ``random`` renders held-out randomised worlds (seeds
+floor point's distance from the oracle's and the difference of their bearings. ``--by-chair
+FIRST+COUNT``: the target's pixels found in held-out randomised worlds by chair kind instead. ``random`` renders held-out randomised worlds (seeds
 that no training recipe uses) at random poses around their goals instead. Evaluation only: the
 figures select nothing.
 """
@@ -70,17 +71,9 @@ def world_renders(name: str, size: tuple[int, int], random_worlds: int, seed: in
 
 def measure(bundle: Path, worlds: list[str], size: tuple[int, int], random_worlds: int, seed: int,
             threshold: float, min_pixels: int) -> list[dict]:
-    from runtime.manifest import verify_bundle
-    from runtime.segmenter import SegmenterStage
-    from runtime.sessions import open_sessions
-    from runtime.settings import InferenceConfig
     from sim.metrics import mask_iou
 
-    manifest = verify_bundle(bundle)
-    if "segmenter" not in manifest.graphs or not isinstance(manifest.raw.get("segmenter"), dict):
-        raise UserError(f"{bundle} has no segmenter: export it with lm-export CKPT --segmenter SEG.pt")
-    session = open_sessions(bundle, manifest, ("segmenter",), InferenceConfig())["segmenter"]
-    stage = SegmenterStage(session, manifest.raw["segmenter"], threshold, min_pixels)
+    stage = open_stage(bundle, threshold, min_pixels)
     rows = []
     for name in worlds:
         began = time.monotonic()
@@ -99,6 +92,57 @@ def measure(bundle: Path, worlds: list[str], size: tuple[int, int], random_world
         rows.append({"world": name, "prompt": prompt, **score, "per_view_mean_iou": per_view,
                      "seconds": time.monotonic() - began})
     return rows
+
+
+#: Views counted by ``recall_by_chair``: the target shows at least this many pixels in them.
+MIN_TARGET_PIXELS = 150
+#: A view whose target pixels the segmenter covers less than this share of is missed.
+MISSED_RECALL = 0.2
+
+
+def recall_by_chair(bundle: Path, first: int, count: int, size: tuple[int, int], threshold: float,
+                    min_pixels: int) -> list[dict]:
+    """Randomised worlds ``first`` .. ``first + count - 1``, each at its goal and four random poses
+    within 1.4 m of it: the share of the target's own pixels the segmenter covers in each view that
+    shows it (``MIN_TARGET_PIXELS`` or more), by the target's kind of chair (on a pedestal, on four
+    legs), and the views missed. A chair kind the segmenter misses more often shows here."""
+    from sim.procedural import RandomWorld, procedural_renderer, random_start
+    from sim.rig import MOCK_CAMERAS
+
+    stage = open_stage(bundle, threshold, min_pixels)
+    stage.set_prompt("chair")
+    views = [c.view for c in MOCK_CAMERAS]
+    renderer = procedural_renderer(size)
+    rng = np.random.default_rng([first, 37])
+    found: dict[str, list[float]] = {"on a pedestal": [], "on four legs": []}
+    for seed in range(first, first + count):
+        world = RandomWorld.sample(seed)
+        world.apply(renderer)
+        kind = "on four legs" if world.geoms["pedestal"].get("hidden") else "on a pedestal"
+        for pose in [world.goal_pose] + [random_start(world.goal_pose, rng, 1.4).pose for _ in range(4)]:
+            frames, target = renderer.render_with_masks(*pose, category=False)
+            masks = stage.masks({v: frames[v] for v in views}, views)
+            for v in views:
+                pixels = int(target[v].sum())
+                if pixels >= MIN_TARGET_PIXELS:
+                    hit = masks[v] & target[v] if masks[v] is not None else np.zeros_like(target[v])
+                    found[kind].append(float(hit.sum()) / pixels)
+    return [{"chair": kind, "views": len(r), "mean_recall": float(np.mean(r)) if r else float("nan"),
+             "missed_views": sum(x < MISSED_RECALL for x in r)} for kind, r in found.items()]
+
+
+def open_stage(bundle: Path, threshold: float, min_pixels: int):
+    """The bundle's segmenter as the runtime runs it (onnxruntime, its own vocabulary)."""
+    from runtime.manifest import verify_bundle
+    from runtime.segmenter import SegmenterStage
+    from runtime.sessions import open_sessions
+    from runtime.settings import InferenceConfig
+
+    manifest = verify_bundle(bundle)
+    if "segmenter" not in manifest.graphs or not isinstance(manifest.raw.get("segmenter"), dict):
+        raise UserError(f"{bundle} has no segmenter: export it with lm-export CKPT --segmenter SEG.pt")
+    session = open_sessions(bundle, manifest, ("segmenter",), InferenceConfig())["segmenter"]
+    return SegmenterStage(session, manifest.raw["segmenter"], threshold, min_pixels)
 
 
 def fused_point(features: np.ndarray, spec) -> np.ndarray:
@@ -153,6 +197,18 @@ def format_rows(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def held_out_range(text: str) -> tuple[int, int]:
+    """``FIRST+COUNT`` of held-out randomised worlds (``sim.world.HELD_OUT_RANDOM_SEEDS``), in one line if not."""
+    from sim.world import HELD_OUT_RANDOM_SEEDS, HELD_OUT_RANDOM_SEEDS_TEXT, whole_number
+
+    first, _, count = text.partition("+")
+    if not (whole_number(first) and whole_number(count) and int(count) >= 1
+            and int(first) in HELD_OUT_RANDOM_SEEDS and int(first) + int(count) - 1 in HELD_OUT_RANDOM_SEEDS):
+        raise UserError(f"--by-chair {text!r}: give FIRST+COUNT of held-out randomised worlds (seeds "
+                        f"{HELD_OUT_RANDOM_SEEDS_TEXT}), e.g. 4100000+98")
+    return int(first), int(count)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m sim.segmenter_iou", description=__doc__.splitlines()[0])
     parser.add_argument("--model", required=True, help="a geometry bundle with a segmenter (lm-export --segmenter)")
@@ -163,6 +219,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threshold", type=float, default=0.5, help="as grounding.segmenter_threshold")
     parser.add_argument("--min-pixels", type=int, default=20, help="as grounding.segmenter_min_pixels")
+    parser.add_argument("--by-chair", metavar="FIRST+COUNT",
+                        help="instead: the target's pixels found by chair kind (pedestal, four legs) in the "
+                             "randomised worlds FIRST .. FIRST+COUNT-1, e.g. 4100000+98 (held-out seeds only)")
     parser.add_argument("--json", metavar="FILE", help="also write the figures here")
     return parser
 
@@ -175,6 +234,16 @@ def main(argv: list[str] | None = None) -> int:
 
         if args.random_worlds < 1:
             raise UserError("--random-worlds must be at least 1")
+        if args.by_chair:
+            first, count = held_out_range(args.by_chair)
+            rows = recall_by_chair(Path(args.model), first, count, parse_image_size(args.image_size), args.threshold,
+                                   args.min_pixels)
+            print("| chair | views showing it | mean recall of its pixels | views missed (recall < 0.2) |\n|---|---|---|---|")
+            for r in rows:
+                print(f"| {r['chair']} | {r['views']} | {r['mean_recall']:.3f} | {r['missed_views']} |")
+            if args.json:
+                Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
+            return 0
         rows = measure(Path(args.model), args.world, parse_image_size(args.image_size), args.random_worlds, args.seed,
                        args.threshold, args.min_pixels)
         print(format_rows(rows))

@@ -16,7 +16,7 @@ tokenizer against their sha256.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -135,7 +135,8 @@ class Teacher:
         self.grounding = grounding or GroundingConfig()
         sessions = open_sessions(bundle, self.manifest, TEACHER_GRAPHS[self.manifest.detector],
                                  inference or InferenceConfig())
-        self.detector = build_detector(bundle, self.manifest.raw["grounding"], sessions, self.grounding)
+        checked = {**self.manifest.raw["grounding"], **asdict(self.manifest.grounding)}  # pad_id's default too
+        self.detector = build_detector(bundle, checked, sessions, self.grounding)
         self.sam2 = Sam2Runner(sessions["sam2_encoder"], sessions["sam2_decoder"])
         self.detector.set_prompt(prompt)
 

@@ -37,3 +37,25 @@ def test_a_bundle_without_a_segmenter_is_refused_in_one_line(tiny_bundle, capsys
     assert "has no segmenter" in err and "lm-export" in err and len(err.splitlines()) == 1
     assert main(["--model", str(tiny_bundle), "--random-worlds", "0"]) == 2
     assert "--random-worlds must be at least 1" in capsys.readouterr().err
+
+
+def test_recall_by_chair_counts_each_view_that_shows_the_target_under_its_chair_kind():
+    from pathlib import Path
+
+    from sim.procedural import RandomWorld
+    from sim.segmenter_iou import recall_by_chair
+
+    bundle = Path(__file__).resolve().parents[2] / "runtime" / "bundled" / "object-centric"
+    seeds = range(4_100_000, 4_100_003)
+    rows = {r["chair"]: r for r in recall_by_chair(bundle, seeds.start, len(seeds), (224, 224), 0.5, 20)}
+    assert set(rows) == {"on a pedestal", "on four legs"}
+    kinds = {"on four legs" if RandomWorld.sample(s).geoms["pedestal"].get("hidden") else "on a pedestal" for s in seeds}
+    assert {kind for kind, r in rows.items() if r["views"]} == kinds  # every world's target seen, under its kind
+    assert all(0 <= r["mean_recall"] <= 1 and 0 <= r["missed_views"] <= r["views"] for r in rows.values() if r["views"])
+
+
+@pytest.mark.parametrize("text", ["50000+3", "4100000+0", "4999999+2", "4100000", "x+1"])
+def test_by_chair_takes_held_out_worlds_only_in_one_line(text, capsys):
+    assert main(["--model", "unused", "--by-chair", text]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "give FIRST+COUNT of held-out randomised worlds" in err and len(err.splitlines()) == 1

@@ -80,11 +80,12 @@ def test_a_local_ray_instance_writes_what_the_local_run_writes(recordings, tmp_p
     assert local.stdout.split(" in ")[0] == ray.stdout.split(" in ")[0]
 
 
-def test_a_tiny_grounded_sam2_bundle_labels_a_recording(tiny_gsam2_bundle, recordings, tmp_path):
+def test_a_tiny_grounded_sam2_bundle_labels_a_recording_and_its_teacher_bundle_labels_the_same(
+        tiny_gsam2_bundle, tiny_teacher_bundle, recordings, tmp_path):
     from training.labels import read_frame
 
-    result = run("training.label_cli", str(recordings), "--teacher", str(tiny_gsam2_bundle), "--prompt", "chair",
-                 "-o", str(tmp_path / "g"), "--stride", "10", "-q", "--set", "label.min_score=0")
+    common = [str(recordings), "--prompt", "chair", "--stride", "10", "-q", "--set", "label.min_score=0"]
+    result = run("training.label_cli", *common, "--teacher", str(tiny_gsam2_bundle), "-o", str(tmp_path / "g"))
     index = json.loads((tmp_path / "g" / "labels.json").read_text())
     assert index["teacher"]["kind"] == "grounded" and len(index["teacher"]["manifest_sha256"]) == 64
     assert index["counts"]["frames"] >= 4 and "kept" in result.stdout
@@ -92,20 +93,14 @@ def test_a_tiny_grounded_sam2_bundle_labels_a_recording(tiny_gsam2_bundle, recor
     assert set(frame.labels) == {"front", "left", "back", "right"}
     assert all(label.mask.shape == (64, 64) and 0.0 <= label.score <= 1.0 for label in frame.labels.values())
 
-
-def test_a_teacher_bundle_labels_as_the_policy_bundle_holding_the_same_models_does(tiny_teacher_bundle,
-                                                                                    tiny_gsam2_bundle, recordings,
-                                                                                    tmp_path):
-    common = [str(recordings), "--prompt", "chair", "--stride", "10", "-q", "--set", "label.min_score=0"]
-    run("training.label_cli", *common, "--teacher", str(tiny_teacher_bundle), "-o", str(tmp_path / "alone"))
-    run("training.label_cli", *common, "--teacher", str(tiny_gsam2_bundle), "-o", str(tmp_path / "inside"))
-    a, b = frames_of(tmp_path / "alone"), frames_of(tmp_path / "inside")
-    assert a.keys() == b.keys() and len(a) >= 4
+    run("training.label_cli", *common, "--teacher", str(tiny_teacher_bundle), "-o", str(tmp_path / "t"))
+    a, b = frames_of(tmp_path / "t"), frames_of(tmp_path / "g")
+    assert a.keys() == b.keys()
     assert all(np.array_equal(a[name][k], b[name][k]) for name in a for k in a[name] if k != "meta")
     alone, inside = ([json.loads(bytes(f[name]["meta"]))["scores"] for name in sorted(f)] for f in (a, b))
     assert all(x == pytest.approx(y, abs=1e-6) for x, y in zip(alone, inside))  # the masks: the Teacher's own test
-    index = json.loads((tmp_path / "alone" / "labels.json").read_text())
-    assert index["teacher"]["name"].startswith("Grounded SAM2 teacher bundle")
+    assert json.loads((tmp_path / "t" / "labels.json").read_text())["teacher"]["name"].startswith(
+        "Grounded SAM2 teacher bundle")
 
 
 def test_a_distilled_student_beats_the_one_it_started_from_on_the_teachers_worlds(tmp_path):
