@@ -126,18 +126,8 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"--detector belongs to gsam2-head policies, not to a {config.encoder} one: drop it")
         config = dataclasses.replace(config, detector=args.detector)
         model.config = config
-    detector = None
-    if args.detector_dir:
-        with progress.step(f"loading {config.detector} from {args.detector_dir}"):
-            if config.detector == "owlv2":
-                from policy.owlv2 import load_owlv2
-
-                detector = load_owlv2(args.detector_dir)
-            else:
-                from policy.grounding_dino import load_grounding_dino
-
-                detector = load_grounding_dino(args.detector_dir)
-    vocab = Path(args.detector_vocab) if args.detector_vocab else (Path(args.detector_dir) / "vocab.txt" if args.detector_dir else None)
+    detector = load_detector(config.detector, args.detector_dir, progress) if args.detector_dir else None
+    vocab = detector_vocab(args)
     source = {"checkpoint": str(checkpoint.resolve()), "sha256": sha256_file(checkpoint)}
     segmenter, segmenter_source = None, None
     if args.segmenter:
@@ -174,6 +164,25 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def load_detector(kind: str, directory: str, progress):
+    """The ``kind`` of text-prompted detector (grounding-dino, owlv2) from its local directory."""
+    with progress.step(f"loading {kind} from {directory}"):
+        if kind == "owlv2":
+            from policy.owlv2 import load_owlv2
+
+            return load_owlv2(directory)
+        from policy.grounding_dino import load_grounding_dino
+
+        return load_grounding_dino(directory)
+
+
+def detector_vocab(args: argparse.Namespace) -> Path | None:
+    """Grounding DINO's BERT vocab.txt: --detector-vocab, else the one in --detector-dir."""
+    if args.detector_vocab:
+        return Path(args.detector_vocab)
+    return Path(args.detector_dir) / "vocab.txt" if args.detector_dir else None
+
+
 #: Options that shape a policy bundle, refused with --teacher (a teacher has no policy).
 POLICY_ONLY = (("checkpoint", "CKPT.pt"), ("encoder", "--encoder"), ("attention", "--attention"),
                ("pooling", "--pooling"), ("image_size", "--image-size"), ("resnet_weights", "--resnet-weights"),
@@ -208,18 +217,9 @@ def run_teacher(args: argparse.Namespace, settings) -> int:
     progress = Progress(quiet=args.quiet)
     with progress.step(f"loading SAM2 from {args.sam2_dir}"):
         sam2 = load_sam2(args.sam2_dir)
-    with progress.step(f"loading {kind} from {args.detector_dir}"):
-        if kind == "owlv2":
-            from policy.owlv2 import load_owlv2
-
-            detector = load_owlv2(args.detector_dir)
-        else:
-            from policy.grounding_dino import load_grounding_dino
-
-            detector = load_grounding_dino(args.detector_dir)
-    vocab = Path(args.detector_vocab) if args.detector_vocab else Path(args.detector_dir) / "vocab.txt"
+    detector = load_detector(kind, args.detector_dir, progress)
     source = {"sam2_dir": str(Path(args.sam2_dir).resolve()), "detector_dir": str(Path(args.detector_dir).resolve())}
-    manifest = export_teacher_bundle(out_dir, sam2, detector, kind, settings, detector_vocab=vocab,
+    manifest = export_teacher_bundle(out_dir, sam2, detector, kind, settings, detector_vocab=detector_vocab(args),
                                      detector_dir=Path(args.detector_dir), source=source, progress=progress)
     print(f"wrote {out_dir}: teacher bundle ({kind} and SAM2, no head), graphs "
           f"{', '.join(spec['file'] for spec in manifest['graphs'].values())}{weights_clause(manifest.get('weights'))}; "

@@ -296,14 +296,19 @@ def verify_files(bundle_dir: Path, raw: dict[str, Any], graphs: dict[str, GraphS
                             "copy the whole bundle directory, or re-export the bundle")
         check_sha256(path, weights["sha256"])
     for name, spec in graphs.items():
-        relative = Path(str(spec.file))
-        if relative.is_absolute() or ".." in relative.parts or not relative.parts:
-            raise UserError(f"{bundle_dir}'s manifest names its {name} graph {spec.file!r}, outside the bundle: "
-                            "a bundle's graphs lie in its own directory; re-export the bundle")
-        path = bundle_dir / relative
-        if not path.is_file():
-            raise UserError(f"bundle {bundle_dir} lacks its {name} graph {spec.file}: re-export the bundle")
-        check_sha256(path, spec.sha256)
+        check_bundle_file(bundle_dir, f"{name} graph", spec.file, spec.sha256)
+
+
+def check_bundle_file(bundle_dir: Path, what: str, file: Any, sha256: str) -> None:
+    """A file the manifest names (a graph, a tokenizer): inside the bundle, there, and its sha256."""
+    relative = Path(str(file))
+    if relative.is_absolute() or ".." in relative.parts or not relative.parts:
+        raise UserError(f"{bundle_dir}'s manifest names its {what} {file!r}, outside the bundle: "
+                        "a bundle's files lie in its own directory; re-export the bundle")
+    path = bundle_dir / relative
+    if not path.is_file():
+        raise UserError(f"bundle {bundle_dir} lacks its {what} {file}: re-export the bundle")
+    check_sha256(path, sha256)
 
 
 def check_sha256(path: Path, expected: str) -> None:

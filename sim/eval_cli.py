@@ -221,15 +221,16 @@ def ended_at_others(world, records, goal) -> dict:
 def eval_worlds(name: str, starts: int) -> list:
     """``--world``'s worlds: one, or for ``random:<first>+<count>`` that many randomised worlds
     (each gets every count-th of the ``starts`` starts, so the grid is covered once over them)."""
-    from sim.world import RANDOM_PREFIX, load_world, whole_number
+    from sim.world import RANDOM_PREFIX, load_world, seed_range
 
     if not (name.startswith(RANDOM_PREFIX) and "+" in name):
         return [load_world(name)]
-    first, _, count = name[len(RANDOM_PREFIX):].partition("+")
-    if not (whole_number(first) and whole_number(count) and 1 <= int(count) <= starts):
+    worlds = seed_range(name[len(RANDOM_PREFIX):])
+    if worlds is None or not 1 <= worlds[1] <= starts:
         raise UserError(f"--world {name!r}: a sweep is random:<first seed>+<count of worlds>, at most one world per "
                         f"start ({starts} here), e.g. random:{HELD_OUT_RANDOM_SEED}+49")
-    return [load_world(f"{RANDOM_PREFIX}{int(first) + i}") for i in range(int(count))]
+    first, count = worlds
+    return [load_world(f"{RANDOM_PREFIX}{first + i}") for i in range(count)]
 
 
 def sweep_report(worlds: list, parts: list[dict]) -> dict:

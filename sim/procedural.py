@@ -88,6 +88,11 @@ class RandomWorld:
     others: list[str] = field(default_factory=list)  # the other chairs' bodies this seed places
 
     @property
+    def on_pedestal(self) -> bool:
+        """Whether the target chair stands on a pedestal (the family's other kind: four legs)."""
+        return not self.geoms["pedestal"].get("hidden")
+
+    @property
     def goal_pose(self) -> tuple[float, float, float]:
         return goal_in_front(self.target_pose, GOAL_DISTANCE_M)
 

@@ -43,14 +43,14 @@ def world_renders(name: str, size: tuple[int, int], random_worlds: int, seed: in
         names.extend(views)
 
     if name == "random":
-        from sim.procedural import RandomWorld, procedural_renderer, random_start
+        from sim.procedural import RandomWorld, procedural_renderer
 
         renderer = procedural_renderer(size)
         rng = np.random.default_rng([seed, 31])
         for i in range(random_worlds):
             world = RandomWorld.sample(RANDOM_SEED_BASE + seed * 1000 + i)
             world.apply(renderer)
-            for pose in [world.goal_pose] + [random_start(world.goal_pose, rng, 1.0).pose for _ in range(4)]:
+            for pose in goal_and_starts(world, rng, 1.0):
                 add(renderer, pose)
         return np.stack(images), np.stack(masks), names, "chair"
     from sim.scene import SceneRenderer
@@ -67,6 +67,13 @@ def world_renders(name: str, size: tuple[int, int], random_worlds: int, seed: in
     finally:
         renderer.close()
     return np.stack(images), np.stack(masks), names, world.prompt
+
+
+def goal_and_starts(world, rng: np.random.Generator, radius_m: float) -> list[tuple[float, float, float]]:
+    """A randomised world's goal pose and four random starts up to ``radius_m`` from it."""
+    from sim.procedural import random_start
+
+    return [world.goal_pose] + [random_start(world.goal_pose, rng, radius_m).pose for _ in range(4)]
 
 
 def measure(bundle: Path, worlds: list[str], size: tuple[int, int], random_worlds: int, seed: int,
@@ -106,7 +113,7 @@ def recall_by_chair(bundle: Path, first: int, count: int, size: tuple[int, int],
     within 1.4 m of it: the share of the target's own pixels the segmenter covers in each view that
     shows it (``MIN_TARGET_PIXELS`` or more), by the target's kind of chair (on a pedestal, on four
     legs), and the views missed. A chair kind the segmenter misses more often shows here."""
-    from sim.procedural import RandomWorld, procedural_renderer, random_start
+    from sim.procedural import RandomWorld, procedural_renderer
     from sim.rig import MOCK_CAMERAS
 
     stage = open_stage(bundle, threshold, min_pixels)
@@ -118,8 +125,8 @@ def recall_by_chair(bundle: Path, first: int, count: int, size: tuple[int, int],
     for seed in range(first, first + count):
         world = RandomWorld.sample(seed)
         world.apply(renderer)
-        kind = "on four legs" if world.geoms["pedestal"].get("hidden") else "on a pedestal"
-        for pose in [world.goal_pose] + [random_start(world.goal_pose, rng, 1.4).pose for _ in range(4)]:
+        kind = "on a pedestal" if world.on_pedestal else "on four legs"
+        for pose in goal_and_starts(world, rng, 1.4):
             frames, target = renderer.render_with_masks(*pose, category=False)
             masks = stage.masks({v: frames[v] for v in views}, views)
             for v in views:
@@ -199,14 +206,14 @@ def format_rows(rows: list[dict]) -> str:
 
 def held_out_range(text: str) -> tuple[int, int]:
     """``FIRST+COUNT`` of held-out randomised worlds (``sim.world.HELD_OUT_RANDOM_SEEDS``), in one line if not."""
-    from sim.world import HELD_OUT_RANDOM_SEEDS, HELD_OUT_RANDOM_SEEDS_TEXT, whole_number
+    from sim.world import HELD_OUT_RANDOM_SEEDS, HELD_OUT_RANDOM_SEEDS_TEXT, seed_range
 
-    first, _, count = text.partition("+")
-    if not (whole_number(first) and whole_number(count) and int(count) >= 1
-            and int(first) in HELD_OUT_RANDOM_SEEDS and int(first) + int(count) - 1 in HELD_OUT_RANDOM_SEEDS):
+    worlds = seed_range(text)
+    held_out = worlds is not None and worlds[0] in HELD_OUT_RANDOM_SEEDS and sum(worlds) - 1 in HELD_OUT_RANDOM_SEEDS
+    if not held_out or worlds[1] < 1:
         raise UserError(f"--by-chair {text!r}: give FIRST+COUNT of held-out randomised worlds (seeds "
                         f"{HELD_OUT_RANDOM_SEEDS_TEXT}), e.g. 4100000+98")
-    return int(first), int(count)
+    return worlds
 
 
 def build_parser() -> argparse.ArgumentParser:

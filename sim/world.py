@@ -133,6 +133,14 @@ def whole_number(text: str) -> bool:
     return text.isascii() and text.isdigit()
 
 
+def seed_range(text: str) -> tuple[int, int] | None:
+    """``FIRST+COUNT`` (randomised worlds FIRST .. FIRST+COUNT-1) as two whole numbers; None if not."""
+    first, _, count = text.partition("+")
+    if not (whole_number(first) and whole_number(count)):
+        return None
+    return int(first), int(count)
+
+
 def random_seed(name: str) -> int | None:
     """The seed of a ``random:<seed>`` world name; None for any other name."""
     if not name.startswith(RANDOM_PREFIX):

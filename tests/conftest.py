@@ -164,6 +164,24 @@ def tiny_owlv2_bundle(tmp_path_factory, tiny_gsam2_bundle, tiny_owlv2_dir):
     return root / "owl_bundle"
 
 
+def edited_copy(bundle, out):
+    """A copy of ``bundle`` at ``out``, and the function that edits its manifest in place:
+    ``change(manifest_dict)`` -> ``out``, for tests of damaged bundles."""
+    import json
+    import shutil
+
+    shutil.copytree(bundle, out)
+
+    def edit(change):
+        path = out / "manifest.json"
+        data = json.loads(path.read_text())
+        change(data)
+        path.write_text(json.dumps(data))
+        return out
+
+    return edit
+
+
 @pytest.fixture(scope="session")
 def tiny_teacher_bundle(tiny_gsam2_bundle):
     """A teacher bundle (lm-export --teacher) of the Grounded SAM2 bundle's tiny Grounding DINO and SAM2."""

@@ -1,11 +1,12 @@
 """``lm-train --recipe segmenter``: the category segmenter (``policy.segmenter``) from renders.
 
 1. Render: in ``worlds`` randomised worlds (``sim.procedural``; ``map1_share`` of them MAP 1, the
-   training room; with ``pedestal_share`` > 0 that share of the others a pedestal chair) the robot stands at ``poses_per_world`` poses: the goal itself, then in turn a
-   start around the goal (up to ``pose_radius_m`` from it, on the side away from the chair) and a
-   pose anywhere around the chair (``near_chair_m`` from its centre, so close-ups where the chair
-   fills a view and leaves it across an edge are seen too), any heading; each pose gives the four
-   views' RGB images and the simulator's segmentation of every chair as labels (the target and
+   training room; with ``pedestal_share`` > 0 that share of the others a pedestal chair) the
+   robot stands at ``poses_per_world`` poses: the goal itself, then in turn a start around the
+   goal (up to ``pose_radius_m`` from it, on the side away from the chair) and a pose anywhere
+   around the chair (``near_chair_m`` from its centre, so close-ups where the chair fills a view
+   and leaves it across an edge are seen too), any heading; each pose gives the four views' RGB
+   images and the simulator's segmentation of every chair as labels (the target and
    the world's other chairs: a category segmenter).
 2. Train: random crops (after shrinking half the batches, down to ``zoom_out``), flips and colour
    jitter; binary cross-entropy plus soft Dice on the target's channel.
@@ -176,7 +177,7 @@ def next_world_with_a_pedestal(seed: int, pedestal: bool) -> int:
     every held-out world, stays as it is."""
     from sim.procedural import RandomWorld
 
-    while RandomWorld.sample(seed).geoms["pedestal"].get("hidden") is pedestal:
+    while RandomWorld.sample(seed).on_pedestal is not pedestal:
         seed += 1
     return seed
 

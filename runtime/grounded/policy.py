@@ -23,7 +23,7 @@ from runtime.grounded.detector import GroundingDinoDetector, load_tokenizer
 from configs.errors import UserError
 from runtime.grounded.features import (Detection, ObjectFeatures, choose_box, goal_reached, mask_detection, merge_overlapping,
                                object_features)
-from runtime.manifest import Manifest, sha256_file, verify_bundle
+from runtime.manifest import Manifest, check_bundle_file, verify_bundle
 from runtime.grounded.owlv2 import Owlv2Detector, load_json_tokenizer
 from runtime.policy import BundleRunner
 from runtime.sessions import open_sessions
@@ -83,8 +83,7 @@ class GroundedPolicy(BundleRunner):
         if manifest.encoder != "gsam2-head" or missing:
             raise UserError(f"{bundle} is not a complete Grounded SAM2 bundle (missing: {', '.join(missing) or 'grounding stages'}): "
                             "export it with lm-export --sam2-dir DIR --detector-dir DIR")
-        if sha256_file(bundle / info["tokenizer"]) != info["tokenizer_sha256"]:
-            raise UserError(f"{bundle / info['tokenizer']} does not match the manifest: re-export the bundle")
+        check_bundle_file(bundle, "tokenizer", info["tokenizer"], info["tokenizer_sha256"])
         grounding = grounding or GroundingConfig()
         if grounding.source == "segmenter":
             raise UserError(f"{bundle} is a Grounded SAM2 bundle: its masks come from its detector and SAM2, so use "

@@ -25,8 +25,8 @@ import numpy as np
 from configs.errors import UserError
 from configs.loader import build_dataclass
 from configs.schema import In, checked
-from runtime.manifest import (MANIFEST_NAME, TEACHER_FORMAT, GraphSchema, GraphSpec, check_sha256, read_manifest_json,
-                              verify_bundle, verify_files)
+from runtime.manifest import (MANIFEST_NAME, TEACHER_FORMAT, GraphSchema, GraphSpec, check_bundle_file,
+                              read_manifest_json, verify_bundle, verify_files)
 from runtime.settings import GroundingConfig, InferenceConfig
 
 #: A teacher's graphs, by detector: Grounding DINO is one graph, OWLv2 two towers.
@@ -111,12 +111,7 @@ def verify_teacher(bundle: str | Path) -> TeacherManifest:
     if absent:
         raise UserError(f"{bundle} lacks the teacher's {', '.join(absent)} graph{'s' * (len(absent) > 1)}: "
                         f"re-export it ({EXPORT_HINT})")
-    tokenizer = Path(manifest.grounding.tokenizer)
-    if tokenizer.is_absolute() or ".." in tokenizer.parts:
-        raise UserError(f"{source} names its tokenizer {str(tokenizer)!r}, outside the bundle: re-export it")
-    if not (bundle / tokenizer).is_file():
-        raise UserError(f"{bundle} lacks its tokenizer {tokenizer}: copy the whole bundle directory, or re-export it")
-    check_sha256(bundle / tokenizer, manifest.grounding.tokenizer_sha256)
+    check_bundle_file(bundle, "tokenizer", manifest.grounding.tokenizer, manifest.grounding.tokenizer_sha256)
     return manifest
 
 

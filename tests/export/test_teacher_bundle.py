@@ -1,7 +1,6 @@
 """``lm-export --teacher``: the detector and SAM2 alone, for lm-label; no policy loader takes it."""
 
 import json
-import shutil
 
 import numpy as np
 import pytest
@@ -10,6 +9,7 @@ from configs.errors import UserError
 from export.cli import main as export_main
 from runtime.grounded.teacher import Teacher, verify_teacher
 from runtime.settings import GroundingConfig
+from tests.conftest import edited_copy
 
 VIEWS = ["front", "left", "right", "back"]
 #: Random tiny weights score low: every box counts, so that masks are compared, not empty views.
@@ -66,18 +66,10 @@ def test_a_detector_directory_of_the_other_kind_is_one_line(capsys, tiny_teacher
 
 @pytest.fixture
 def damaged(tiny_teacher_bundle, tmp_path):
-    """A copy of the teacher bundle that a test changes."""
+    """A copy of the teacher bundle that a test changes: ``change(manifest, directory)``."""
     out = tmp_path / "teacher"
-    shutil.copytree(tiny_teacher_bundle, out)
-
-    def edit(change):
-        path = out / "manifest.json"
-        data = json.loads(path.read_text())
-        change(data, out)
-        path.write_text(json.dumps(data))
-        return out
-
-    return edit
+    edit = edited_copy(tiny_teacher_bundle, out)
+    return lambda change: edit(lambda manifest: change(manifest, out))
 
 
 @pytest.mark.parametrize("change, fragment", [

@@ -3,12 +3,10 @@
 Each case fails before a robot is reached (no driver is ever connected), so nothing can move.
 """
 
-import json
-import shutil
-
 import pytest
 
 from runtime.cli import main, prompt_credentials
+from tests.conftest import edited_copy
 from tests.runtime.test_cli import one_line_error
 
 
@@ -24,17 +22,7 @@ def goal_dir(tmp_path):
 @pytest.fixture
 def broken_bundle(tiny_bundle, tmp_path):
     """A copy of the tiny bundle whose manifest a test edits."""
-    out = tmp_path / "bundle"
-    shutil.copytree(tiny_bundle, out)
-
-    def edit(change):
-        path = out / "manifest.json"
-        data = json.loads(path.read_text())
-        change(data)
-        path.write_text(json.dumps(data))
-        return out
-
-    return edit
+    return edited_copy(tiny_bundle, tmp_path / "bundle")
 
 
 def spot(bundle, goal, *extra):

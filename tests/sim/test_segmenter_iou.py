@@ -49,7 +49,7 @@ def test_recall_by_chair_counts_each_view_that_shows_the_target_under_its_chair_
     seeds = range(4_100_000, 4_100_003)
     rows = {r["chair"]: r for r in recall_by_chair(bundle, seeds.start, len(seeds), (224, 224), 0.5, 20)}
     assert set(rows) == {"on a pedestal", "on four legs"}
-    kinds = {"on four legs" if RandomWorld.sample(s).geoms["pedestal"].get("hidden") else "on a pedestal" for s in seeds}
+    kinds = {"on a pedestal" if RandomWorld.sample(s).on_pedestal else "on four legs" for s in seeds}
     assert {kind for kind, r in rows.items() if r["views"]} == kinds  # every world's target seen, under its kind
     assert all(0 <= r["mean_recall"] <= 1 and 0 <= r["missed_views"] <= r["views"] for r in rows.values() if r["views"])
 

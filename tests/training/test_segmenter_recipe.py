@@ -48,7 +48,7 @@ def test_a_pedestal_share_picks_training_worlds_by_their_chair_and_leaves_the_de
     from sim.procedural import RandomWorld
 
     def pedestals(tasks):
-        return [not RandomWorld.sample(seed).geoms["pedestal"].get("hidden") for kind, seed, *_ in tasks if kind == "random"]
+        return [RandomWorld.sample(seed).on_pedestal for kind, seed, *_ in tasks if kind == "random"]
 
     default = world_tasks(TINY)
     assert [seed for _, seed, *_ in default] == [50_000 + i for i in range(TINY.worlds)]  # as every recipe drew them
