@@ -90,7 +90,8 @@ def input_kinds() -> list[tuple[str, str, str, str]]:
          f"{_declared(TeacherGroundingSchema)}",
          "as bundle manifests; a detector graph or SAM2 graph missing; a tokenizer outside the bundle, missing or not "
          "its sha256; a policy bundle without Grounded SAM2's stages; every policy loader refuses the teacher format "
-         "by name", "tests/export/test_teacher_bundle.py, tests/runtime/test_bad_input.py"),
+         "by name", "tests/runtime/test_teacher_manifest_fuzz.py (hypothesis: one to three edits of a valid "
+         "manifest, or any text), tests/export/test_teacher_bundle.py, tests/runtime/test_bad_input.py"),
         ("goal directories (`--goal DIR`)", f"`runtime.goal.GoalImageSchema`: a file per view, at most "
          f"{goal.GOAL_IMAGE.max_bytes:,} bytes, 8-bit, {'/'.join(map(str, goal.GOAL_IMAGE.channels))} channels, "
          f"{goal.GOAL_IMAGE.min_side} to {goal.GOAL_IMAGE.max_side} px a side",

@@ -12,7 +12,7 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from configs.errors import UserError
-from tests.wire_payloads import json_values
+from tests.json_mutations import mutated
 from training.labels import LABELS_FORMAT, FrameLabel, ViewLabel, labelled_views, read_frame, write_frame
 
 VIEWS = ("front", "left")
@@ -27,54 +27,6 @@ def a_frame() -> FrameLabel:
 def a_valid_index() -> dict:
     return {"format": LABELS_FORMAT, "teacher": {"name": "square teacher"}, "counts": {"kept": 2},
             "frames": [{"file": "frames/a-0123/000005.npz", "key": "a-0123", "kept": list(VIEWS)}]}
-
-
-def paths_of(value, prefix=()):
-    """Every place inside a JSON value, as a path of keys and indices."""
-    yield prefix
-    if isinstance(value, dict):
-        for key, item in value.items():
-            yield from paths_of(item, prefix + (key,))
-    elif isinstance(value, list):
-        for i, item in enumerate(value):
-            yield from paths_of(item, prefix + (i,))
-
-
-def alike(value):
-    """Values of ``value``'s own JSON kind, the ones a hand edit or another tool's bug would give."""
-    if isinstance(value, bool):
-        return st.booleans()
-    if isinstance(value, str):
-        return st.one_of(st.sampled_from(["", "front", "back", "frames/", "frames/a-0123", "frames/a\nb", "/etc/passwd"]), st.text(max_size=12))
-    if isinstance(value, (int, float)):
-        return st.one_of(st.integers(-3, 10**6), st.floats(allow_nan=False, allow_infinity=False, width=32))
-    if isinstance(value, list):
-        return st.lists(st.one_of(st.sampled_from(["front", "left", "back"]), st.text(max_size=6)), max_size=4)
-    return st.dictionaries(st.text(max_size=6), json_values, max_size=3)
-
-
-@st.composite
-def mutated(draw, valid: dict):
-    """``valid`` with one to three places replaced by any JSON value, or removed."""
-    value = json.loads(json.dumps(valid))
-    for _ in range(draw(st.integers(1, 3))):
-        places = [p for p in paths_of(value) if p]
-        if not places:
-            break
-        place = draw(st.sampled_from(places))
-        parent = value
-        for key in place[:-1]:
-            parent = parent[key]
-        how = draw(st.sampled_from(["any", "alike", "remove"]))
-        if how == "any":
-            parent[place[-1]] = draw(json_values)
-        elif how == "alike":  # a value of the same kind: another name, number, list of names
-            parent[place[-1]] = draw(alike(parent[place[-1]]))
-        elif isinstance(parent, dict):
-            del parent[place[-1]]
-        else:
-            parent.pop(place[-1])
-    return value
 
 
 def refused_in_one_line(error: UserError) -> None:
