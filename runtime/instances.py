@@ -4,9 +4,11 @@ The segmenter is a category segmenter: in a room with three chairs it masks thre
 together into the geometry features, a second chair pulls the policy to itself (docs/goal-views.md
 has the figures). The goal views say which chair is meant, so:
 
-- each view's mask is cut into connected components; components whose body-frame bearing spans
-  overlap or come within ``merge_deg`` are one object (a chair split by a leg, or seen twice where
-  neighbouring views overlap);
+- each view's mask is cut into connected components, specks left out; in one view, components
+  whose body-frame bearing spans lie mostly one inside the other are one object (a chair split by
+  a leg), and in neighbouring views those whose spans come within ``merge_deg`` (one chair across
+  the seam). Two chairs side by side only touch in bearing, and a string of specks between them
+  joined them into one object once (docs/results/2026-12-24-one-object.md);
 - each object carries its place (its bearing span) and its appearance (a histogram of its pixels'
   hues and lightness; on greyscale cameras of lightness only, since colour is not there to compare);
 - ``TargetIdentity.from_goal`` picks the object the goal pose faces (in the front view, nearest
@@ -45,6 +47,8 @@ HUE_BINS, DARK_BINS, GREY_BINS = 12, 4, 10
 GREY_WEIGHT = 0.3
 #: An object has the prompt's colour when at least this share of its pixels has it.
 COLOUR_WORD_SHARE = 0.3
+#: Two parts in one view are one object when the narrower's bearing span lies this much inside the other's.
+SAME_VIEW_OVERLAP = 0.5
 
 
 @dataclass(frozen=True)
@@ -245,11 +249,22 @@ def _union(parts: Sequence[Part]) -> tuple[float, float]:
     return (low + high) / 2, (high - low) / 2
 
 
+def one_object(a: Part, b: Part, merge_rad: float) -> bool:
+    """Whether two parts are of one object. In one view, where the narrower's bearing span lies at
+    least ``SAME_VIEW_OVERLAP`` inside the other's (a leg under its seat, a seat above its pedestal):
+    two chairs side by side, one behind the other, only touch. In two views, where their spans come
+    within ``merge_rad`` (one chair across the seam of neighbouring views)."""
+    if a.view != b.view:
+        return span_gap(a.centre, a.half, b.centre, b.half) <= merge_rad
+    overlap = a.half + b.half - abs(wrap_angle(a.centre - b.centre))
+    return overlap >= 0 and overlap >= SAME_VIEW_OVERLAP * 2 * min(a.half, b.half)
+
+
 def group_parts(parts: Sequence[Part], merge_rad: float) -> list[Instance]:
-    """Parts whose bearing spans overlap or come within ``merge_rad`` (transitively) -> instances."""
+    """Parts of one object (``one_object``, transitively) -> instances, largest first."""
     groups: list[list[Part]] = []
     for part in sorted(parts, key=lambda p: -p.area):
-        near = [g for g in groups if any(span_gap(part.centre, part.half, q.centre, q.half) <= merge_rad for q in g)]
+        near = [g for g in groups if any(one_object(part, q, merge_rad) for q in g)]
         if not near:
             groups.append([part])
             continue
@@ -301,6 +316,14 @@ class TargetIdentity:
     margin: float
     gate: float
     note: str = ""
+    #: The looks of the goal views' other objects: a candidate that looks more like one of them than
+    #: like the target, by ``margin``, is that object (a near twin seen while the target is not).
+    others: tuple[Appearance, ...] = ()
+
+    def another(self, look: Appearance, distance: float) -> bool:
+        """Whether an object at ``distance`` from the target looks more like one of the goal's other
+        objects, by at least ``margin``."""
+        return any(other.distance(look) + self.margin <= distance for other in self.others)
 
     @classmethod
     def from_goal(cls, instances: Sequence[Instance], front_axis: float, front_view: str, prompt: str | None,
@@ -331,17 +354,20 @@ class TargetIdentity:
                 note = f"no object in the goal views is {word}: the target is the one the goal pose faces"
         elif word:
             note = f"the prompt's colour '{word}' is not checked: the cameras are greyscale"
-        return cls(chosen.look, accept, margin, gate, note), chosen
+        others = tuple(i.look for i in measured if i is not chosen)
+        return cls(chosen.look, accept, margin, gate, note, others), chosen
 
     def choose(self, candidates: Sequence[Instance], following: bool) -> Choice:
         """This step's target among ``candidates`` (each with its appearance).
 
-        ``following``: the candidates are those where the target was last step; every one that
-        looks like it is kept (a chair the mask cuts in two is two instances), a lone candidate at
-        up to twice the usual distance (a chair's back is lit otherwise than its seat). Not
-        following: the one that looks most like it and those beside it (within the tracker's gate);
-        refused when another, elsewhere, looks as much like it (within ``margin``)."""
+        A candidate that looks more like another of the goal's objects than like the target is that
+        object, never the target. ``following``: the candidates are those where the target was last
+        step; every one that looks like it is kept (a chair the mask cuts in two is two instances), a
+        lone candidate at up to twice the usual distance (a chair's back is lit otherwise than its
+        seat). Not following: the one that looks most like it and those beside it (within the
+        tracker's gate); refused when another, elsewhere, looks as much like it (within ``margin``)."""
         scored = sorted(((self.look.distance(c.look), c) for c in candidates if c.look is not None), key=lambda t: t[0])
+        scored = [(d, c) for d, c in scored if not self.another(c.look, d)]
         if following:
             limit = self.accept * (2.0 if len(scored) == 1 else 1.0)
             return Choice(tuple(c for d, c in scored if d <= limit))

@@ -15,7 +15,7 @@ from typing import Annotated, Any
 
 from configs.errors import UserError
 from configs.loader import build_dataclass, read_text
-from configs.schema import In, checked
+from configs.schema import In, checked, shown
 
 BUNDLE_FORMAT = "lastmeter.bundle/1"
 #: A teacher bundle (``lm-export --teacher``): Grounded SAM2's detector and SAM2 without a policy
@@ -307,7 +307,7 @@ def check_bundle_file(bundle_dir: Path, what: str, file: Any, sha256: str) -> No
                         "a bundle's files lie in its own directory; re-export the bundle")
     path = bundle_dir / relative
     if not path.is_file():
-        raise UserError(f"bundle {bundle_dir} lacks its {what} {file}: re-export the bundle")
+        raise UserError(f"bundle {bundle_dir} lacks its {what} {shown(file)}: re-export the bundle")
     check_sha256(path, sha256)
 
 

@@ -62,7 +62,8 @@ class TrackingConfig:
     # Follow the goal's object among others of its category, by place and appearance (false: every
     # chair the segmenter masks near the largest blob counts as the target).
     identity: bool = True
-    # Parts whose bearing spans come within this are one object (deg).
+    # Parts in neighbouring views whose bearing spans come within this are one object: a chair
+    # across the seam (deg; in one view, parts whose spans lie mostly one inside the other are).
     merge_deg: Annotated[float, In(ge=0, le=30, unit="deg")] = 3.0
     # An object whose appearance distance from the goal's target exceeds this is another object
     # (0: the same histogram of hues and lightness, 1: nothing in common).
@@ -70,7 +71,7 @@ class TrackingConfig:
     # Two objects within this appearance distance of each other, with nothing else to tell them
     # apart, are ambiguous: the robot holds rather than guess.
     appearance_margin: Annotated[float, In(ge=0, le=1)] = 0.15
-    # Objects smaller than this share of a view's pixels are not candidates (the segmenter's specks).
+    # Parts smaller than this share of a view's pixels are not objects, nor parts of one (the segmenter's specks).
     min_object_share: Annotated[float, In(ge=0, lt=1)] = 0.001
     # An object that does not look like the target is cut to the pixels of the target's own colours
     # (the bins holding at least this share of its histogram) and looked at again: the target where
@@ -205,8 +206,9 @@ class TargetTracker:
                   images: Mapping[str, np.ndarray] | None) -> list[Instance]:
         """This frame's objects (components grouped by bearing), each with its appearance."""
         sizes = {v: lab.size for v, lab in labels.items() if lab is not None}
-        found = [i for i in group_parts([p for ps in parts.values() for p in ps], self._merge)
-                 if i.area >= self.config.min_object_share * max(sizes[v] for v in i.views)]
+        # specks are left out before grouping: a string of them would join two chairs into one object
+        found = group_parts([p for v, ps in parts.items() for p in ps
+                             if p.area >= self.config.min_object_share * sizes[v]], self._merge)
         for instance in found:
             measure(instance, labels, images)
         return found

@@ -20,35 +20,57 @@ from configs.errors import UserError, add_debug_flag, run_reporting_errors
 from configs.loader import check_output_dir, int_in, parse_image_size
 from sim.world import HELD_OUT_RANDOM_SEEDS, HELD_OUT_RANDOM_SEEDS_TEXT, RANDOM_PREFIX, RANDOM_WORLD_NAME  # --world random: each episode's world is random:<seed> (sim/procedural.py)
 from drivers.base import VIEWS, target_stream
+from sim.spot_rig import SpotCameras, spot_world_renderer
+
+
+class _Cameras:
+    """One episode's views and target masks at a pose: the mock's four cameras, or Spot's rig."""
+
+    def __init__(self, world_file: str, image_size: tuple[int, int], spot: SpotCameras | None) -> None:
+        from sim.world import load_world, random_seed
+
+        seed = random_seed(world_file)
+        world = load_world(world_file) if seed is None else None
+        self.world = world.name if world is not None else f"{RANDOM_WORLD_NAME}{seed}"
+        self.rig = spot.rig() if spot is not None else None
+        if self.rig is not None:
+            self.renderer = spot_world_renderer(self.rig, world_file)
+        elif world is None:  # a randomised world, made from its seed
+            from sim.procedural import RandomWorld, procedural_renderer
+
+            self.renderer = procedural_renderer(image_size)
+            RandomWorld.sample(seed).apply(self.renderer)
+        else:
+            self.renderer = _renderer(world, image_size)
+
+    def views(self, pose) -> dict[str, np.ndarray]:
+        return self.rig.views(self.renderer, *pose) if self.rig else self.renderer.render(*pose)
+
+    def target_masks(self, pose) -> dict[str, np.ndarray]:
+        """Each view's mask of the target alone (the simulator's segmentation)."""
+        if self.rig:
+            return self.rig.target_masks(self.renderer, *pose)
+        return {view: self.renderer.target_mask(view, *pose) for view in VIEWS}
+
 
 def collect_episode(task) -> dict:
     """Run the expert from one start and record it; returns a summary for the index."""
-    world_file, start, goal, config, out_path, image_size, max_steps, target_masks = task
+    world_file, start, goal, config, out_path, image_size, max_steps, target_masks, spot = task
     from runtime.recording import EpisodeRecorder
     from sim.expert import classes_to_logits, expert_rollout
-    from sim.world import load_world, random_seed
 
-    seed = random_seed(world_file)
-    if seed is not None:  # a randomised world, made from its seed
-        from sim.procedural import RandomWorld, procedural_renderer
-
-        renderer = procedural_renderer(image_size)
-        RandomWorld.sample(seed).apply(renderer)
-        name = f"{RANDOM_WORLD_NAME}{seed}"
-    else:
-        world = load_world(world_file)
-        renderer = _renderer(world, image_size)
-        name = world.name
+    cameras = _Cameras(world_file, image_size, spot)
     steps, reached = 0, False
-    with EpisodeRecorder(out_path, metadata={"world": name, "start": start.label, "goal": json.dumps(goal),
-                                             "source": "lm-collect expert"}) as recorder:
-        recorder.views("goal", renderer.render(*goal), 0.0)
+    rig = {"rig": "spot", "spot_cameras": spot.describe()} if spot else {"rig": "mock"}
+    with EpisodeRecorder(out_path, metadata={"world": cameras.world, "start": start.label, "goal": json.dumps(goal),
+                                             "source": "lm-collect expert", **rig}) as recorder:
+        recorder.views("goal", cameras.views(goal), 0.0)
         if target_masks:
-            record_target_masks(recorder, renderer, "goal", goal, 0.0)
+            record_target_masks(recorder, cameras, "goal", goal, 0.0)
         for step, stamp, pose, classes, command in expert_rollout(start.pose, goal, config, max_steps):
-            recorder.views("cam", renderer.render(*pose), stamp)
+            recorder.views("cam", cameras.views(pose), stamp)
             if target_masks:
-                record_target_masks(recorder, renderer, "cam", pose, stamp)
+                record_target_masks(recorder, cameras, "cam", pose, stamp)
             recorder.pose(pose, stamp)
             recorder.json("/decision", {"step": step, "logits": classes_to_logits(classes)[0].tolist(),
                                         "classes": list(classes)}, stamp)
@@ -62,11 +84,10 @@ def collect_episode(task) -> dict:
     return {"file": out_path.name, "start": start.label, "steps": steps, "reached": reached}
 
 
-def record_target_masks(recorder, renderer, prefix: str, pose, stamp: float) -> None:
+def record_target_masks(recorder, cameras: _Cameras, prefix: str, pose, stamp: float) -> None:
     """Each view's target mask (the renderer's segmentation) as the lossless stream ``<view>_target``."""
-    for view in VIEWS:
-        mask = renderer.target_mask(view, *pose).astype(np.uint8) * 255
-        recorder.image(f"/{prefix}/{target_stream(view)}", mask, stamp, view, lossless=True)
+    for view, mask in cameras.target_masks(pose).items():
+        recorder.image(f"/{prefix}/{target_stream(view)}", mask.astype(np.uint8) * 255, stamp, view, lossless=True)
 
 
 _RENDERERS: dict = {}
@@ -95,7 +116,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--grid", choices=["train", "test"], default="train")
     parser.add_argument("--episodes", type=int_in(1, 1_000_000), help="this many starts spread over the grid (default all)")
     parser.add_argument("--out", default="data/map1", help="directory for the episode MCAPs and index.json")
-    parser.add_argument("--image-size", default="224x224", help="HEIGHTxWIDTH of the recorded views")
+    parser.add_argument("--image-size", help="HEIGHTxWIDTH of the recorded views (default 224x224), or with --rig "
+                                              "spot of each body camera (default 240x320)")
+    parser.add_argument("--rig", choices=["mock", "spot"], default="mock",
+                        help="mock: the mock's four colour cameras; spot: Spot's five body cameras, greyscale, "
+                             "assembled into the four views as the Spot driver does (sim/spot_rig.py)")
+    parser.add_argument("--rgb", action="store_true", help="--rig spot: colour body cameras")
     parser.add_argument("--max-steps", type=int_in(1, 100_000), default=400)
     parser.add_argument("--workers", type=int_in(1, 256), default=1, help="parallel processes")
     parser.add_argument("--target-masks", action="store_true",
@@ -107,10 +133,13 @@ def main(argv: list[str] | None = None) -> int:
 
     def action() -> int:
         config = load_sim_config(args.config, args.overrides)
-        image_size = parse_image_size(args.image_size)
+        if args.rgb and args.rig != "spot":
+            raise UserError("--rgb chooses Spot's body cameras' kind: use it with --rig spot")
+        image_size = parse_image_size(args.image_size or ("240x320" if args.rig == "spot" else "224x224"))
+        spot = SpotCameras(image_size, greyscale=not args.rgb) if args.rig == "spot" else None
         out = check_output_dir(args.out, "--out")
         if args.world == "random":
-            tasks = random_world_tasks(args, config, image_size, out)
+            tasks = random_world_tasks(args, config, image_size, out, spot)
             world_name, goal = "random worlds", None
         else:
             world = load_world(args.world)
@@ -126,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
             goal = world.goal_pose(renderer.body_pose(world.target_body))
             starts = spread(world.starts(goal, args.grid), args.episodes)
             tasks = [(str(world.path), s, goal, config, out / f"episode_{i:04d}_{s.label}.mcap", image_size,
-                      args.max_steps, args.target_masks) for i, s in enumerate(starts)]
+                      args.max_steps, args.target_masks, spot) for i, s in enumerate(starts)]
             world_name = world.name
         out.mkdir(parents=True, exist_ok=True)
         began = time.monotonic()
@@ -142,6 +171,7 @@ def main(argv: list[str] | None = None) -> int:
                 _progress(i, len(tasks), results, began)
         sys.stderr.write("\n")
         index = {"world": world_name, "goal_pose": list(goal) if goal else None, "grid": args.grid, "image_size": list(image_size),
+                 "rig": args.rig, **({"spot_cameras": spot.describe()} if spot else {}),
                  "episodes": results, "steps": sum(r["steps"] for r in results),
                  "wall_time_s": time.monotonic() - began}
         (out / "index.json").write_text(json.dumps(index, indent=2) + "\n")
@@ -152,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     return run_reporting_errors("lm-collect", action, debug=args.debug)
 
 
-def random_world_tasks(args, config, image_size, out: Path) -> list[tuple]:
+def random_world_tasks(args, config, image_size, out: Path, spot: SpotCameras | None = None) -> list[tuple]:
     """One task per randomised world: seed ``--seed + i``, its own goal, one random start around it."""
     import numpy as np
 
@@ -170,7 +200,7 @@ def random_world_tasks(args, config, image_size, out: Path) -> list[tuple]:
         goal = RandomWorld.sample(seed).goal_pose
         start = random_start(goal, np.random.default_rng([seed, 23]))
         tasks.append((f"{RANDOM_PREFIX}{seed}", start, goal, config, out / f"episode_{i:04d}_seed{seed}.mcap",
-                      image_size, args.max_steps, args.target_masks))
+                      image_size, args.max_steps, args.target_masks, spot))
     return tasks
 
 

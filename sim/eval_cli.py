@@ -254,6 +254,7 @@ def sweep_report(worlds: list, parts: list[dict]) -> dict:
 def run(args: argparse.Namespace) -> int:
     from sim.evaluate import evaluation_report, format_loop_summary, format_table, loop_summary
     from sim.plots import plot_report
+    from sim.spot_rig import SpotCameras
 
     started = time.monotonic()
     config = eval_config(args)  # every setting checked once, here, before any worker or mock
@@ -294,8 +295,7 @@ def run(args: argparse.Namespace) -> int:
         "startup_check": head["startup_check"], "fallback": merged_fallback(parts), "workers": args.workers,
         "engine": "ray" if args.ray else "local",
         "mask_noise": args.mask_noise, "loop": loop_summary(records), "robot": args.robot, "spot_cameras": (
-            f"{'rgb' if args.rgb else 'greyscale'} {'x'.join(map(str, spot_image_size(args)))}"
-            if args.robot == "spot" else None), **others})
+            SpotCameras(spot_image_size(args), greyscale=not args.rgb).describe() if args.robot == "spot" else None), **others})
     if report.get("fallback"):
         print(f"lm-eval: int8 near ties stepped in fp32: {report['fallback']['fallback_steps']} of "
               f"{report['fallback']['steps']} steps", file=sys.stderr)

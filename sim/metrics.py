@@ -152,14 +152,15 @@ def summarise(scores: Sequence[EpisodeScore]) -> dict[str, float]:
     }
 
 
-def mask_iou(predicted: np.ndarray, truth: np.ndarray) -> dict:
-    """Masks (N, H, W) against the simulator's: mean IoU over the views where either is non-empty,
-    the IoU of all pixels pooled, and how often a view's found / not-found disagrees."""
-    predicted, truth = np.asarray(predicted, bool), np.asarray(truth, bool)
-    inter = (predicted & truth).reshape(len(truth), -1).sum(1)
-    union = (predicted | truth).reshape(len(truth), -1).sum(1)
+def mask_iou(predicted, truth) -> dict:
+    """Masks (N, H, W), or N masks each of its own size, against the simulator's: mean IoU over the
+    views where either is non-empty, the IoU of all pixels pooled, and how often a view's found /
+    not-found disagrees."""
+    pairs = [(np.asarray(p, bool), np.asarray(t, bool)) for p, t in zip(predicted, truth)]
+    inter = np.array([(p & t).sum() for p, t in pairs], np.int64)
+    union = np.array([(p | t).sum() for p, t in pairs], np.int64)
     seen = union > 0
-    found_p, found_t = predicted.reshape(len(truth), -1).any(1), truth.reshape(len(truth), -1).any(1)
+    found_p, found_t = np.array([p.any() for p, _ in pairs], bool), np.array([t.any() for _, t in pairs], bool)
     return {"mean_iou": float((inter[seen] / union[seen]).mean()) if seen.any() else 1.0,
             "pooled_iou": float(inter.sum() / max(1, union.sum())),
             "views": int(len(truth)), "views_with_target": int(found_t.sum()),

@@ -23,50 +23,68 @@ from pathlib import Path
 import numpy as np
 
 from configs.errors import UserError, run_reporting_errors
+from sim.spot_rig import SpotCameras
 
 #: Seeds of the randomised worlds measured here; the training recipes use seeds below 3,000,000.
 RANDOM_SEED_BASE = 3_000_000
 
 
-def world_renders(name: str, size: tuple[int, int], random_worlds: int, seed: int, category: bool = True):
+def world_renders(name: str, size: tuple[int, int], random_worlds: int, seed: int, category: bool = True,
+                  spot: SpotCameras | None = None):
     """(views (N, H, W, 3), masks (N, H, W), view names (N,), prompt) of one world: the masks of
-    every chair (``category``), or of the target alone."""
+    every chair (``category``), or of the target alone. With ``spot``, Spot's four views assembled
+    from its body cameras as the driver assembles them (greyscale unless asked otherwise; the
+    front view wider than the others, so lists of arrays instead of stacks)."""
     from sim.rig import MOCK_CAMERAS
 
     views = tuple(c.view for c in MOCK_CAMERAS)
     images, masks, names = [], [], []
+    rig = spot.rig() if spot is not None else None
 
     def add(renderer, pose) -> None:
-        frames, target_masks = renderer.render_with_masks(*pose, category=category)
+        if rig is not None:
+            frames, target_masks = rig.views(renderer, *pose), rig.target_masks(renderer, *pose, category=category)
+        else:
+            frames, target_masks = renderer.render_with_masks(*pose, category=category)
         images.extend(frames[v] for v in views)
         masks.extend(target_masks[v] for v in views)
         names.extend(views)
 
+    def stacked(prompt: str):
+        return (images, masks, names, prompt) if rig is not None else (np.stack(images), np.stack(masks), names, prompt)
+
     if name == "random":
         from sim.procedural import RandomWorld, procedural_renderer
+        from sim.spot_rig import spot_world_renderer
 
-        renderer = procedural_renderer(size)
+        renderer = procedural_renderer(size) if rig is None else None
         rng = np.random.default_rng([seed, 31])
         for i in range(random_worlds):
-            world = RandomWorld.sample(RANDOM_SEED_BASE + seed * 1000 + i)
-            world.apply(renderer)
+            world_seed = RANDOM_SEED_BASE + seed * 1000 + i
+            world = RandomWorld.sample(world_seed)
+            if rig is not None:
+                renderer = spot_world_renderer(rig, f"random:{world_seed}")
+            else:
+                world.apply(renderer)
             for pose in goal_and_starts(world, rng, 1.0):
                 add(renderer, pose)
-        return np.stack(images), np.stack(masks), names, "chair"
+        return stacked("chair")
     from sim.scene import SceneRenderer
     from sim.world import load_world
 
     world = load_world(name)
     placed = {world.target_body: world.target_pose} if world.target_pose else None
-    renderer = SceneRenderer(world.scene, size, views, body_poses=placed, target_body=world.target_body,
-                             others=world.others)
+    renderer = (rig.renderer(world.scene, body_poses=placed, target_body=world.target_body, others=world.others)
+                if rig is not None else
+                SceneRenderer(world.scene, size, views, body_poses=placed, target_body=world.target_body,
+                              others=world.others))
     try:
         goal = world.goal_pose(renderer.body_pose(world.target_body))
         for pose in [goal] + [s.pose for s in world.starts(goal)]:
             add(renderer, pose)
     finally:
         renderer.close()
-    return np.stack(images), np.stack(masks), names, world.prompt
+    return stacked(world.prompt)
 
 
 def goal_and_starts(world, rng: np.random.Generator, radius_m: float) -> list[tuple[float, float, float]]:
@@ -77,24 +95,27 @@ def goal_and_starts(world, rng: np.random.Generator, radius_m: float) -> list[tu
 
 
 def measure(bundle: Path, worlds: list[str], size: tuple[int, int], random_worlds: int, seed: int,
-            threshold: float, min_pixels: int) -> list[dict]:
+            threshold: float, min_pixels: int, spot: SpotCameras | None = None) -> list[dict]:
     from sim.metrics import mask_iou
+    from sim.rig import mock_geometry_spec
 
     stage = open_stage(bundle, threshold, min_pixels)
+    spec = spot.rig().spec if spot is not None else mock_geometry_spec()
     rows = []
     for name in worlds:
         began = time.monotonic()
-        images, truth, views, prompt = world_renders(name, size, random_worlds, seed)
+        images, truth, views, prompt = world_renders(name, size, random_worlds, seed, spot=spot)
         stage.set_prompt(prompt)
-        predicted = np.zeros_like(truth)
+        predicted = []
         for start in range(0, len(images), 4):  # four views a step, as the loop runs them
             chunk = {f"v{i}": images[start + i] for i in range(min(4, len(images) - start))}
             masks = stage.masks(chunk, list(chunk))
-            for i, view in enumerate(chunk):
-                predicted[start + i] = masks[view] if masks[view] is not None else False
+            predicted += [masks[v] if masks[v] is not None else np.zeros(truth[start + i].shape, bool)
+                          for i, v in enumerate(chunk)]
         score = mask_iou(predicted, truth)
-        score.update(feature_agreement(predicted, truth, views))
-        per_view = {v: mask_iou(predicted[[n == v for n in views]], truth[[n == v for n in views]])["mean_iou"]
+        score.update(feature_agreement(predicted, truth, views, spec))
+        per_view = {v: mask_iou([p for p, n in zip(predicted, views) if n == v],
+                                [t for t, n in zip(truth, views) if n == v])["mean_iou"]
                     for v in dict.fromkeys(views)}
         rows.append({"world": name, "prompt": prompt, **score, "per_view_mean_iou": per_view,
                      "seconds": time.monotonic() - began})
@@ -157,13 +178,14 @@ def fused_point(features: np.ndarray, spec) -> np.ndarray:
     return features[-6:-4] * spec.max_range_m
 
 
-def feature_agreement(predicted: np.ndarray, truth: np.ndarray, views: list[str]) -> dict:
-    """Per pose (four consecutive views): the segmenter's and the oracle's fused floor point and bearing."""
+def feature_agreement(predicted, truth, views: list[str], spec=None) -> dict:
+    """Per pose (four consecutive views): the segmenter's and the oracle's fused floor point and
+    bearing, with the cameras of ``spec`` (the mock's by default)."""
     from runtime.geometry import any_found, geometry_features
     from runtime.target_track import TargetTracker
     from sim.rig import mock_geometry_spec
 
-    spec = mock_geometry_spec()
+    spec = spec or mock_geometry_spec()
     tracker = TargetTracker(spec)
     order = tuple(dict.fromkeys(views))
     point_err, bearing_err, both, only_one = [], [], 0, 0
@@ -229,6 +251,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--by-chair", metavar="FIRST+COUNT",
                         help="instead: the target's pixels found by chair kind (pedestal, four legs) in the "
                              "randomised worlds FIRST .. FIRST+COUNT-1, e.g. 4100000+98 (held-out seeds only)")
+    parser.add_argument("--rig", choices=["mock", "spot"], default="mock",
+                        help="spot: Spot's four views from its five body cameras (sim/spot_rig.py), greyscale "
+                             "unless --rgb; not with --by-chair")
+    parser.add_argument("--rgb", action="store_true", help="--rig spot: colour body cameras")
+    parser.add_argument("--spot-image-size", default="240x320", help="--rig spot: each body camera's HEIGHTxWIDTH")
     parser.add_argument("--json", metavar="FILE", help="also write the figures here")
     return parser
 
@@ -241,6 +268,12 @@ def main(argv: list[str] | None = None) -> int:
 
         if args.random_worlds < 1:
             raise UserError("--random-worlds must be at least 1")
+        if args.rgb and args.rig != "spot":
+            raise UserError("--rgb chooses Spot's body cameras' kind: use it with --rig spot")
+        if args.by_chair and args.rig == "spot":
+            raise UserError("--by-chair measures the mock's cameras: leave out --rig spot")
+        spot = (SpotCameras(parse_image_size(args.spot_image_size, "--spot-image-size"), greyscale=not args.rgb)
+                if args.rig == "spot" else None)
         if args.by_chair:
             first, count = held_out_range(args.by_chair)
             rows = recall_by_chair(Path(args.model), first, count, parse_image_size(args.image_size), args.threshold,
@@ -252,7 +285,7 @@ def main(argv: list[str] | None = None) -> int:
                 Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
             return 0
         rows = measure(Path(args.model), args.world, parse_image_size(args.image_size), args.random_worlds, args.seed,
-                       args.threshold, args.min_pixels)
+                       args.threshold, args.min_pixels, spot)
         print(format_rows(rows))
         if args.json:
             Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")

@@ -145,3 +145,56 @@ def greyscale(image: np.ndarray) -> np.ndarray:
     """An RGB render as a greyscale body camera gives it: one channel, ITU-R BT.601 luma."""
     weights = np.array([0.299, 0.587, 0.114], dtype=np.float32)
     return np.clip(image.astype(np.float32) @ weights + 0.5, 0, 255).astype(np.uint8)
+
+
+@dataclass(frozen=True)
+class SpotCameras:
+    """``--rig spot``: Spot's five body cameras at ``size`` (rows, columns), greyscale or colour,
+    assembled into the four views as the Spot driver assembles them."""
+
+    size: tuple[int, int]
+    greyscale: bool = True
+
+    def describe(self) -> str:
+        """As the recording's metadata and lm-eval's report name them: ``greyscale 240x320``."""
+        return f"{'greyscale' if self.greyscale else 'rgb'} {self.size[0]}x{self.size[1]}"
+
+    @classmethod
+    def parse(cls, text: str) -> "SpotCameras | None":
+        """``describe``'s text back (None where it is not such a text)."""
+        kind, _, size = text.partition(" ")
+        rows, _, columns = size.partition("x")
+        if kind not in ("greyscale", "rgb") or not (rows.isdigit() and columns.isdigit()):
+            return None
+        return cls((int(rows), int(columns)), kind == "greyscale")
+
+    def rig(self) -> "SpotRig":
+        return SpotRig(greyscale=self.greyscale, image_size=self.size)
+
+
+_WORLD_RENDERERS: dict = {}
+
+
+def spot_world_renderer(rig: SpotRig, world_name: str):
+    """This process's renderer of the rig's five cameras in a world: ``random:<seed>`` or ``random
+    world <seed>`` (one renderer of the procedural scene per camera size, the world re-made in it),
+    or a world file or name (one per world). Building the GL context is the slow part."""
+    from sim.world import RANDOM_PREFIX, RANDOM_WORLD_NAME, load_world
+
+    cameras = (tuple(rig.image_size), rig.body_height_m)
+    if world_name.startswith((RANDOM_PREFIX, RANDOM_WORLD_NAME)):
+        from sim.procedural import OTHER_CHAIR_BODIES, RandomWorld, scene_path
+
+        key = ("random",) + cameras
+        if key not in _WORLD_RENDERERS:
+            _WORLD_RENDERERS[key] = rig.renderer(scene_path(), others=OTHER_CHAIR_BODIES)
+        seed = world_name[len(RANDOM_PREFIX if world_name.startswith(RANDOM_PREFIX) else RANDOM_WORLD_NAME):]
+        RandomWorld.sample(int(seed)).apply(_WORLD_RENDERERS[key])
+        return _WORLD_RENDERERS[key]
+    world = load_world(world_name)
+    key = (str(world.path),) + cameras
+    if key not in _WORLD_RENDERERS:
+        placed = {world.target_body: world.target_pose} if world.target_pose else None
+        _WORLD_RENDERERS[key] = rig.renderer(world.scene, body_poses=placed, target_body=world.target_body,
+                                             others=world.others)
+    return _WORLD_RENDERERS[key]

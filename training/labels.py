@@ -18,8 +18,10 @@ Teachers (``TeacherSpec``):
   the best box's.
 * ``stand-in``: the simulator's segmentation of every chair at the recorded pose (``/pose`` and the
   world in the recording's metadata, from ``lm-collect``), with ``--mask-noise`` (configs/sim.yaml)
-  where asked. It stands in for a real teacher where none can be downloaded, and is named as one
-  everywhere it appears. Recordings of evaluation worlds are refused.
+  where asked, rendered by the rig that recorded it (the mock's cameras, or with ``lm-collect --rig
+  spot`` Spot's body cameras through the driver's assembly). It stands in for a real teacher where
+  none can be downloaded, and is named as one everywhere it appears. Recordings of evaluation
+  worlds are refused.
 
 Layout of an output directory::
 
@@ -212,6 +214,7 @@ class SimulatorTeacher:
     def __init__(self, noise) -> None:
         self.noise = noise
         self._made: tuple[tuple[str, tuple[int, int]], object] | None = None  # the last world's renderer
+        self._rig = None  # (SpotCameras, SpotRig) of the last Spot-rig recording
 
     def _renderer(self, world_name: str, size: tuple[int, int]):
         if self._made is None or self._made[0] != (world_name, size):
@@ -220,6 +223,26 @@ class SimulatorTeacher:
             self._made = ((world_name, size), stand_in_renderer(world_name, size))
         return self._made[1]
 
+    def _masks(self, episode_info: Mapping[str, str], views: Mapping[str, np.ndarray], pose) -> dict[str, np.ndarray]:
+        """Every chair's mask in each recorded view at ``pose``, rendered by the rig that recorded it:
+        the mock's cameras, or Spot's body cameras through the driver's assembly (``--rig spot``)."""
+        spot = spot_cameras(episode_info)
+        if spot is None:
+            renderer = self._renderer(episode_info["world"], next(iter(views.values())).shape[:2])
+            return {view: renderer.target_mask(view, *pose, category=True) for view in views}
+        from sim.spot_rig import spot_world_renderer
+
+        if self._rig is None or self._rig[0] != spot:
+            self._rig = (spot, spot.rig())
+        rig = self._rig[1]
+        masks = rig.target_masks(spot_world_renderer(rig, episode_info["world"]), *pose, category=True)
+        for view, image in views.items():
+            if view not in masks or masks[view].shape != image.shape[:2]:
+                raise UserError(f"{episode_info['recording']}'s view {shown(view)} is {image.shape[1]}x{image.shape[0]}, "
+                                f"not as Spot's rig ({spot.describe()}) assembles it: record it again with lm-collect "
+                                "--rig spot")
+        return masks
+
     def label(self, episode_info: Mapping[str, str], step: RecordedStep) -> dict[str, ViewLabel]:
         from sim.mask_noise import noisy_mask
 
@@ -227,19 +250,34 @@ class SimulatorTeacher:
             raise UserError(f"{episode_info['recording']} has no /pose before step {step.index}: the stand-in "
                             "teacher renders the recorded pose, so label lm-collect recordings with it")
         views = camera_views(step)
-        size = next(iter(views.values())).shape[:2]
-        renderer = self._renderer(episode_info["world"], size)
         rng = np.random.default_rng([self.noise.seed if self.noise else 0, zlib.crc32(episode_info["key"].encode()),
                                      step.index])
+        masks = self._masks(episode_info, views, step.pose)
         labels = {}
         for view in sorted(views):
-            mask = renderer.target_mask(view, *step.pose, category=True)
+            mask = masks[view]
             if self.noise is not None:
                 mask = noisy_mask(mask, self.noise, rng)
             labels[view] = ViewLabel(mask, 1.0 if mask.any() else 0.0)
         return labels
 
 
+
+
+def spot_cameras(episode_info: Mapping[str, str]):
+    """The Spot cameras a recording was made with (``lm-collect --rig spot``'s metadata), or None
+    for the mock's; a recording whose rig the stand-in does not know is refused in one line."""
+    from sim.spot_rig import SpotCameras
+
+    rig = episode_info.get("rig", "mock")
+    if rig == "mock":
+        return None
+    spot = SpotCameras.parse(episode_info.get("spot_cameras", "")) if rig == "spot" else None
+    if spot is None:
+        raise UserError(f"{episode_info['recording']} was recorded with the rig {shown(rig)} "
+                        f"({shown(episode_info.get('spot_cameras', ''))}), which the stand-in teacher cannot render: "
+                        "it renders lm-collect's --rig mock and --rig spot")
+    return spot
 
 
 def random_world(world_name: str):
@@ -279,6 +317,7 @@ def recording_info(path: Path, spec: TeacherSpec) -> dict[str, str]:
             raise UserError(f"{path} names no world in its metadata: the stand-in teacher renders the recorded world, "
                             "so label lm-collect recordings with it (or use --teacher grounded)")
         check_stand_in_world(info["world"], path)
+        spot_cameras(info)
     return info
 
 

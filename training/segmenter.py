@@ -69,6 +69,8 @@ def _spot_rig(camera_size: tuple[int, int]):
 
 def _world_renderer(kind: str, seed: int, size: tuple[int, int], rig=None):
     """(renderer, goal pose, target pose) of one world, ready to render (with ``rig``: its cameras)."""
+    from sim.spot_rig import spot_world_renderer
+
     if kind == "map1":
         key = ("map1", rig is not None)
         if key not in _RENDER:
@@ -77,21 +79,19 @@ def _world_renderer(kind: str, seed: int, size: tuple[int, int], rig=None):
 
             world = load_world("map1")
             placed = {world.target_body: world.target_pose} if world.target_pose else None
-            renderer = (rig.renderer(world.scene, body_poses=placed, target_body=world.target_body) if rig is not None
+            renderer = (spot_world_renderer(rig, "map1") if rig is not None
                         else SceneRenderer(world.scene, size, body_poses=placed, target_body=world.target_body))
             target = renderer.body_pose(world.target_body)
             _RENDER[key] = (renderer, world.goal_pose(target), target)
         return _RENDER[key]
-    from sim.procedural import OTHER_CHAIR_BODIES, RandomWorld, procedural_renderer, scene_path
+    from sim.procedural import RandomWorld, procedural_renderer
 
+    world = RandomWorld.sample(seed)
     if rig is not None:
-        if ("random", "spot") not in _RENDER:
-            _RENDER[("random", "spot")] = rig.renderer(scene_path(), others=OTHER_CHAIR_BODIES)
-        renderer = _RENDER[("random", "spot")]
+        renderer = spot_world_renderer(rig, f"random:{seed}")
     else:
         renderer = procedural_renderer(size)
-    world = RandomWorld.sample(seed)
-    world.apply(renderer)
+        world.apply(renderer)
     return renderer, world.goal_pose, world.target_pose
 
 

@@ -174,3 +174,52 @@ def test_parts_in_one_view_with_overlapping_spans_are_one_object():
     c = Part("front", 3, 50, 0.8, 0.05)  # another chair, 40 deg away
     groups = group_parts([a, b, c], 0.05)
     assert sorted(len(g.parts) for g in groups) == [1, 2]
+
+
+def test_two_chairs_side_by_side_in_one_view_are_two_objects_though_their_spans_touch():
+    # the target at the goal's centre, and a red chair behind it whose span begins where the target's ends
+    masks, images = scene(("front", 40, 58, BLUE))
+    masks["front"][5:25, 59:75] = True
+    images["front"][5:25, 59:75] = RED
+    tracker = TargetTracker(SPEC)
+    goal = tracker.set_goal(masks, images)
+    assert kept_columns(goal, "front") == (40, 58)
+    assert tracker.identity.look.share_of("blue") > 0.5
+
+
+def test_specks_between_two_chairs_do_not_join_them_into_one_object():
+    # 5 columns apart (over merge_deg), with two 2-pixel specks of mask in the gap, a column apart
+    masks, images = scene(("front", 40, 58, BLUE), ("front", 63, 80, RED))
+    masks["front"][50:52, 59] = masks["front"][50:52, 61] = True
+    tracker = TargetTracker(SPEC)
+    goal = tracker.set_goal(masks, images)
+    assert kept_columns(goal, "front") == (40, 58)
+    labels, parts = tracker._split(masks)
+    assert sorted(i.area for i in tracker.instances(labels, parts, images)) == [740, 780]  # the specks are none
+
+
+def two_tone(masks_images, view, x0, x1):
+    """The chair drawn at (view, x0, x1) with its seat (the lowest quarter of it) red."""
+    masks, images = masks_images
+    images[view][60:70, x0:x1] = RED
+    return masks, images
+
+
+def test_a_near_twin_seen_while_the_target_is_not_is_the_goals_other_chair_not_the_target():
+    # the goal: the target (blue, a red seat) it faces, and an all-blue twin in the left view
+    tracker = TargetTracker(SPEC)
+    tracker.set_goal(*two_tone(scene(("front", 42, 58, BLUE), ("left", 40, 56, BLUE)), "front", 42, 58))
+    twin = scene(("front", 20, 36, BLUE))
+    assert tracker.identity.look.distance(appearance(twin[1]["front"], twin[0]["front"])) < TrackingConfig().appearance_accept
+    assert tracker.update(*twin) == {"front": None, "left": None}  # like the target, but more like the twin
+    assert tracker.ambiguous == ""
+    out = tracker.update(*two_tone(scene(("front", 20, 36, BLUE), ("front", 60, 76, BLUE)), "front", 60, 76))
+    assert kept_columns(out, "front") == (60, 76)
+
+
+def test_a_near_twin_beside_the_followed_target_is_left_out():
+    tracker = TargetTracker(SPEC)
+    tracker.set_goal(*two_tone(scene(("front", 42, 58, BLUE), ("left", 40, 56, BLUE)), "front", 42, 58))
+    tracker.update(*two_tone(scene(("front", 42, 58, BLUE)), "front", 42, 58))
+    out = tracker.update(*two_tone(scene(("front", 42, 58, BLUE), ("front", 64, 78, BLUE)), "front", 42, 58))
+    assert kept_columns(out, "front") == (42, 58)

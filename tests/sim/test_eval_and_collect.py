@@ -87,6 +87,7 @@ def exit_code(main, argv) -> int:
     (["--world", "random", "--seed", "4999999", "--episodes", "1"], "held out for lm-eval's sweeps"),
     (["--world", "map1", "--max-steps", "0"], "argument --max-steps: 0 is outside [1, 100,000]"),
     (["--world", "map1", "--out", __file__], "is a file: name a directory"),
+    (["--world", "map1", "--rgb"], "--rgb chooses Spot's body cameras' kind: use it with --rig spot"),
 ])
 def test_lm_collect_refuses_bad_counts_and_outputs_before_any_episode(capsys, argv, message):
     from sim.collect import main as collect_main
@@ -114,6 +115,17 @@ def test_lm_collect_records_each_episode_in_a_randomised_world_of_its_own(tmp_pa
     assert [e["file"].split("_")[-1] for e in index["episodes"]] == ["seed5.mcap", "seed6.mcap"]
     goals = [read_episode(out / e["file"]).goal for e in index["episodes"]]
     assert not all((goals[0][v] == goals[1][v]).all() for v in goals[0])  # each its own goal views
+
+
+def test_lm_collect_records_spots_four_views_from_its_five_greyscale_body_cameras(tmp_path):
+    out = tmp_path / "spot"
+    assert collect_main(["--world", "map1", "--episodes", "1", "--rig", "spot", "--image-size", "60x80",
+                         "--max-steps", "3", "--out", str(out)]) == 0
+    index = json.loads((out / "index.json").read_text())
+    assert (index["rig"], index["spot_cameras"]) == ("spot", "greyscale 60x80")
+    episode = read_episode(out / index["episodes"][0]["file"])
+    assert {v: image.ndim for v, image in episode.goal.items()} == {"front": 2, "left": 2, "right": 2, "back": 2}
+    assert episode.goal["left"].shape == (60, 80) and episode.goal["front"].shape[1] > 80  # the stitched front
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -59,3 +59,27 @@ def test_by_chair_takes_held_out_worlds_only_in_one_line(text, capsys):
     assert main(["--model", "unused", "--by-chair", text]) == 2
     err = capsys.readouterr().err.strip()
     assert "give FIRST+COUNT of held-out randomised worlds" in err and len(err.splitlines()) == 1
+
+
+def test_spots_rig_renders_its_four_assembled_greyscale_views_and_the_shipped_segmenter_is_measured_on_them(tmp_path):
+    import json
+    from pathlib import Path
+
+    from sim.spot_rig import SpotCameras
+
+    images, masks, views, _ = world_renders("random", (64, 64), 1, seed=0, spot=SpotCameras((60, 80)))
+    assert len(images) == len(masks) == 20 and views[:4] == views[4:8]
+    assert all(image.ndim == 2 and image.shape == mask.shape for image, mask in zip(images, masks))
+    assert images[views.index("front")].shape[1] > 80 and masks[:4][views.index("front")].any()  # the stitched front
+    bundle = Path(__file__).resolve().parents[2] / "runtime" / "bundled" / "object-centric"
+    assert main(["--model", str(bundle), "--world", "random", "--random-worlds", "1", "--rig", "spot",
+                 "--spot-image-size", "60x80", "--json", str(tmp_path / "iou.json")]) == 0
+    row = json.loads((tmp_path / "iou.json").read_text())[0]
+    assert row["views"] == 20 and 0 <= row["mean_iou"] <= 1 and set(row["per_view_mean_iou"]) == set(views[:4])
+
+
+def test_rig_options_are_checked_in_one_line(capsys):
+    assert main(["--model", "unused", "--rgb"]) == 2
+    assert "use it with --rig spot" in capsys.readouterr().err
+    assert main(["--model", "unused", "--rig", "spot", "--by-chair", "4100000+3"]) == 2
+    assert "leave out --rig spot" in capsys.readouterr().err

@@ -64,6 +64,49 @@ def test_stand_in_labels_are_the_simulators_masks_at_the_recorded_pose(recording
     assert any(label.mask.any() for label in frame.labels.values())
 
 
+def test_spot_rig_recordings_are_greyscale_and_labelled_through_spots_rig_at_the_recorded_pose(tmp_path):
+    from runtime.recording import iter_steps, recording_metadata
+    from sim.spot_rig import SpotCameras, spot_world_renderer
+    from training.labels import read_frame
+
+    out = tmp_path / "spot"
+    run("sim.collect", "--world", "random", "--seed", str(SEEDS + 50), "--episodes", "2", "--rig", "spot",
+        "--image-size", "120x160", "--max-steps", "20", "--out", str(out))
+    recording = sorted(out.glob("*.mcap"))[0]
+    meta = recording_metadata(recording)
+    assert (meta["rig"], meta["spot_cameras"]) == ("spot", "greyscale 120x160")
+    step = next(iter_steps(recording))
+    assert {v: im.ndim for v, im in step.views.items()} == {"front": 2, "left": 2, "right": 2, "back": 2}
+    run("training.label_cli", str(out), "--teacher", "stand-in", "--prompt", "chair", "-o", str(tmp_path / "l"),
+        "--stride", "3", "-q")
+    index = json.loads((tmp_path / "l" / "labels.json").read_text())
+    assert index["counts"]["kept_with_target"] > 0
+    rig = SpotCameras((120, 160)).rig()
+    for entry in index["frames"][:3]:
+        frame = read_frame(tmp_path / "l" / entry["file"])
+        step = next(s for s in iter_steps(entry["recording"]) if s.index == entry["index"])
+        masks = rig.target_masks(spot_world_renderer(rig, recording_metadata(entry["recording"])["world"]), *step.pose,
+                                 category=True)
+        for view, label in frame.labels.items():
+            assert label.mask.shape == frame.views[view].shape and np.array_equal(label.mask, masks[view])
+
+
+def test_a_spot_rig_recording_whose_views_are_not_the_rigs_is_refused_in_one_line(recordings, tmp_path):
+    from runtime.recording import EpisodeRecorder, iter_steps
+
+    step = next(iter_steps(sorted(recordings.glob("*.mcap"))[0]))  # the mock's 64x64 views, said to be Spot's
+    with EpisodeRecorder(tmp_path / "r.mcap", metadata={"world": f"random world {SEEDS}", "rig": "spot",
+                                                       "spot_cameras": "greyscale 120x160"}) as recorder:
+        recorder.views("cam", step.views, 0.0)
+        recorder.pose(step.pose, 0.0)
+        recorder.json("/decision", {"step": 0, "logits": None, "classes": [1, 1, 1]}, 0.0)
+    result = subprocess.run([sys.executable, "-m", "training.label_cli", str(tmp_path / "r.mcap"), "--teacher",
+                             "stand-in", "--prompt", "chair", "-o", str(tmp_path / "l"), "-q"],
+                            capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert result.returncode == 2 and "not as Spot's rig (greyscale 120x160) assembles it" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.stderr, result.stderr
+
+
 def test_a_local_ray_instance_writes_what_the_local_run_writes(recordings, tmp_path):
     pytest.importorskip("ray", reason="the [scale] extra")
     common = [str(recordings), "--teacher", "stand-in", "--mask-noise", "--prompt", "chair", "--stride", "2", "-q"]

@@ -35,8 +35,9 @@ def scene(step: int, still: bool = False) -> dict[str, np.ndarray]:
     return views
 
 
-def record(path: Path, steps: int, still_from: int | None = None, world: str = "random world 5000000") -> Path:
-    with EpisodeRecorder(path, metadata={"world": world}) as recorder:
+def record(path: Path, steps: int, still_from: int | None = None, world: str = "random world 5000000",
+           **metadata: str) -> Path:
+    with EpisodeRecorder(path, metadata={"world": world, **metadata}) as recorder:
         for step in range(steps):
             still = still_from is not None and step >= still_from
             recorder.views("cam", scene(still_from if still else step), step * 0.2)
@@ -199,6 +200,10 @@ def lm_label(capsys, *args: str) -> tuple[int, str]:
     ("a seed that is not digits int() reads", lambda d: [str(record(d / "s.mcap", 2, world="random world ²"))],
      "not 'random world <seed>'"),
     ("no world for the stand-in", lambda d: [str(record(d / "n.mcap", 2, world=""))], "names no world"),
+    ("a rig the stand-in cannot render", lambda d: [str(record(d / "r.mcap", 2, rig="stereo"))],
+     "recorded with the rig 'stereo'"),
+    ("Spot's cameras not said", lambda d: [str(record(d / "c.mcap", 2, rig="spot", spot_cameras="240 by 320"))],
+     "which the stand-in teacher cannot render"),
 ])
 def test_bad_recordings_are_refused_in_one_line(tmp_path, capsys, problem, make, expected):
     code, err = lm_label(capsys, *make(tmp_path), "--teacher", "stand-in", "--prompt", "chair", "-o", str(tmp_path / "out"))
