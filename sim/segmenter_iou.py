@@ -55,17 +55,13 @@ def world_renders(name: str, size: tuple[int, int], random_worlds: int, seed: in
 
     if name == "random":
         from sim.procedural import RandomWorld, procedural_renderer
-        from sim.spot_rig import spot_world_renderer
+        from sim.spot_rig import spot_procedural_renderer
 
-        renderer = procedural_renderer(size) if rig is None else None
+        renderer = procedural_renderer(size) if rig is None else spot_procedural_renderer(rig)
         rng = np.random.default_rng([seed, 31])
         for i in range(random_worlds):
-            world_seed = RANDOM_SEED_BASE + seed * 1000 + i
-            world = RandomWorld.sample(world_seed)
-            if rig is not None:
-                renderer = spot_world_renderer(rig, f"random:{world_seed}")
-            else:
-                world.apply(renderer)
+            world = RandomWorld.sample(RANDOM_SEED_BASE + seed * 1000 + i)
+            world.apply(renderer)
             for pose in goal_and_starts(world, rng, 1.0):
                 add(renderer, pose)
         return stacked("chair")
@@ -74,16 +70,20 @@ def world_renders(name: str, size: tuple[int, int], random_worlds: int, seed: in
 
     world = load_world(name)
     placed = {world.target_body: world.target_pose} if world.target_pose else None
-    renderer = (rig.renderer(world.scene, body_poses=placed, target_body=world.target_body, others=world.others)
-                if rig is not None else
-                SceneRenderer(world.scene, size, views, body_poses=placed, target_body=world.target_body,
-                              others=world.others))
+    if rig is not None:
+        from sim.spot_rig import spot_world_renderer
+
+        renderer = spot_world_renderer(rig, name)  # the process's, kept open
+    else:
+        renderer = SceneRenderer(world.scene, size, views, body_poses=placed, target_body=world.target_body,
+                                 others=world.others)
     try:
         goal = world.goal_pose(renderer.body_pose(world.target_body))
         for pose in [goal] + [s.pose for s in world.starts(goal)]:
             add(renderer, pose)
     finally:
-        renderer.close()
+        if rig is None:
+            renderer.close()
     return stacked(world.prompt)
 
 

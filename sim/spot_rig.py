@@ -175,24 +175,33 @@ class SpotCameras:
 _WORLD_RENDERERS: dict = {}
 
 
+def spot_procedural_renderer(rig: SpotRig):
+    """This process's renderer of the rig's five cameras in the procedural scene, one per camera
+    size (building the GL context is the slow part): ``RandomWorld.apply`` makes a world in it, as
+    ``sim.procedural.procedural_renderer`` is for the mock's cameras."""
+    from sim.procedural import OTHER_CHAIR_BODIES, scene_path
+
+    key = ("random", tuple(rig.image_size), rig.body_height_m)
+    if key not in _WORLD_RENDERERS:
+        _WORLD_RENDERERS[key] = rig.renderer(scene_path(), others=OTHER_CHAIR_BODIES)
+    return _WORLD_RENDERERS[key]
+
+
 def spot_world_renderer(rig: SpotRig, world_name: str):
-    """This process's renderer of the rig's five cameras in a world: ``random:<seed>`` or ``random
-    world <seed>`` (one renderer of the procedural scene per camera size, the world re-made in it),
-    or a world file or name (one per world). Building the GL context is the slow part."""
+    """This process's renderer of the rig's five cameras in a world named as recordings and tasks
+    name it: ``random:<seed>`` or ``random world <seed>`` (the procedural scene, the world made in
+    it), or a world file or name (one renderer per world)."""
     from sim.world import RANDOM_PREFIX, RANDOM_WORLD_NAME, load_world
 
-    cameras = (tuple(rig.image_size), rig.body_height_m)
     if world_name.startswith((RANDOM_PREFIX, RANDOM_WORLD_NAME)):
-        from sim.procedural import OTHER_CHAIR_BODIES, RandomWorld, scene_path
+        from sim.procedural import RandomWorld
 
-        key = ("random",) + cameras
-        if key not in _WORLD_RENDERERS:
-            _WORLD_RENDERERS[key] = rig.renderer(scene_path(), others=OTHER_CHAIR_BODIES)
         seed = world_name[len(RANDOM_PREFIX if world_name.startswith(RANDOM_PREFIX) else RANDOM_WORLD_NAME):]
-        RandomWorld.sample(int(seed)).apply(_WORLD_RENDERERS[key])
-        return _WORLD_RENDERERS[key]
+        renderer = spot_procedural_renderer(rig)
+        RandomWorld.sample(int(seed)).apply(renderer)
+        return renderer
     world = load_world(world_name)
-    key = (str(world.path),) + cameras
+    key = (str(world.path), tuple(rig.image_size), rig.body_height_m)
     if key not in _WORLD_RENDERERS:
         placed = {world.target_body: world.target_pose} if world.target_pose else None
         _WORLD_RENDERERS[key] = rig.renderer(world.scene, body_poses=placed, target_body=world.target_body,

@@ -69,7 +69,7 @@ def _spot_rig(camera_size: tuple[int, int]):
 
 def _world_renderer(kind: str, seed: int, size: tuple[int, int], rig=None):
     """(renderer, goal pose, target pose) of one world, ready to render (with ``rig``: its cameras)."""
-    from sim.spot_rig import spot_world_renderer
+    from sim.spot_rig import spot_procedural_renderer, spot_world_renderer
 
     if kind == "map1":
         key = ("map1", rig is not None)
@@ -87,11 +87,8 @@ def _world_renderer(kind: str, seed: int, size: tuple[int, int], rig=None):
     from sim.procedural import RandomWorld, procedural_renderer
 
     world = RandomWorld.sample(seed)
-    if rig is not None:
-        renderer = spot_world_renderer(rig, f"random:{seed}")
-    else:
-        renderer = procedural_renderer(size)
-        world.apply(renderer)
+    renderer = spot_procedural_renderer(rig) if rig is not None else procedural_renderer(size)
+    world.apply(renderer)
     return renderer, world.goal_pose, world.target_pose
 
 
