@@ -101,6 +101,11 @@ def input_kinds() -> list[tuple[str, str, str, str]]:
          f"{recording.MAX_EPISODE_BYTES:,} bytes, an MCAP whose images are 8-bit JPEGs, decisions three classes of "
          f"{'/'.join(map(str, recording.DECISION_CLASSES))} (or none), poses finite",
          "anything else: one line naming the file, before training", "tests/runtime/test_recording_inputs.py"),
+        ("a recording's rig for the stand-in teacher (`lm-label --teacher stand-in`)", "`training.labels.spot_cameras`: "
+         "metadata `rig` mock or spot; with spot, `spot_cameras` as `sim.spot_rig.SpotCameras.describe` writes it "
+         "(greyscale or rgb, each side 16 to 4096 px); the views of the sizes that rig assembles",
+         "anything else: one line naming the recording, before the first frame (the views' sizes at the first frame)",
+         "tests/training/test_labels.py (hypothesis: any rig and camera text), tests/training/test_label_end_to_end.py"),
         ("teacher labels (`lm-train --labels DIR`, an `lm-label` output)", "`training.labels.read_labels_index` "
          "(labels.json: format, a named teacher, whole-number counts, each frame's file under frames/, its recording "
          "key and kept views) and `training.labels.read_frame` (each view an 8-bit image with a mask of its size and a "

@@ -18,10 +18,12 @@ cameras are; RGB as an option.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 
 import numpy as np
 
+from configs.errors import UserError
 from drivers.spot import SpotConfig
 from drivers.spot_images import CAMERA_SOURCES, FRONT_LEFT, FRONT_RIGHT, FrontStitcher, PinholeCamera, assemble_views
 from runtime.geometry import GeometrySpec
@@ -147,6 +149,10 @@ def greyscale(image: np.ndarray) -> np.ndarray:
     return np.clip(image.astype(np.float32) @ weights + 0.5, 0, 255).astype(np.uint8)
 
 
+#: Sides (px) a simulated body camera may have: as ``spot.front_size`` allows.
+CAMERA_SIDE_PX = (16, 4096)
+
+
 @dataclass(frozen=True)
 class SpotCameras:
     """``--rig spot``: Spot's five body cameras at ``size`` (rows, columns), greyscale or colour,
@@ -155,6 +161,11 @@ class SpotCameras:
     size: tuple[int, int]
     greyscale: bool = True
 
+    def __post_init__(self) -> None:
+        if not all(CAMERA_SIDE_PX[0] <= side <= CAMERA_SIDE_PX[1] for side in self.size):
+            raise UserError(f"Spot's body cameras at {self.size[0]}x{self.size[1]}: each side must be "
+                            f"{CAMERA_SIDE_PX[0]} to {CAMERA_SIDE_PX[1]} px (a real Spot's are 480x640)")
+
     def describe(self) -> str:
         """As the recording's metadata and lm-eval's report name them: ``greyscale 240x320``."""
         return f"{'greyscale' if self.greyscale else 'rgb'} {self.size[0]}x{self.size[1]}"
@@ -162,11 +173,13 @@ class SpotCameras:
     @classmethod
     def parse(cls, text: str) -> "SpotCameras | None":
         """``describe``'s text back (None where it is not such a text)."""
-        kind, _, size = text.partition(" ")
-        rows, _, columns = size.partition("x")
-        if kind not in ("greyscale", "rgb") or not (rows.isdigit() and columns.isdigit()):
+        match = re.fullmatch(r"(greyscale|rgb) ([0-9]{1,5})x([0-9]{1,5})", text)
+        if not match:
             return None
-        return cls((int(rows), int(columns)), kind == "greyscale")
+        size = (int(match.group(2)), int(match.group(3)))
+        if not all(CAMERA_SIDE_PX[0] <= side <= CAMERA_SIDE_PX[1] for side in size):
+            return None
+        return cls(size, match.group(1) == "greyscale")
 
     def rig(self) -> "SpotRig":
         return SpotRig(greyscale=self.greyscale, image_size=self.size)

@@ -88,6 +88,7 @@ def exit_code(main, argv) -> int:
     (["--world", "map1", "--max-steps", "0"], "argument --max-steps: 0 is outside [1, 100,000]"),
     (["--world", "map1", "--out", __file__], "is a file: name a directory"),
     (["--world", "map1", "--rgb"], "--rgb chooses Spot's body cameras' kind: use it with --rig spot"),
+    (["--world", "map1", "--rig", "spot", "--image-size", "0x320"], "each side must be 16 to 4096 px"),
 ])
 def test_lm_collect_refuses_bad_counts_and_outputs_before_any_episode(capsys, argv, message):
     from sim.collect import main as collect_main

@@ -83,3 +83,5 @@ def test_rig_options_are_checked_in_one_line(capsys):
     assert "use it with --rig spot" in capsys.readouterr().err
     assert main(["--model", "unused", "--rig", "spot", "--by-chair", "4100000+3"]) == 2
     assert "leave out --rig spot" in capsys.readouterr().err
+    assert main(["--model", "unused", "--rig", "spot", "--spot-image-size", "8x8"]) == 2
+    assert "each side must be 16 to 4096 px" in capsys.readouterr().err

@@ -8,6 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from runtime.recording import EpisodeRecorder, RecordedStep, iter_steps
 from training.labels import (TeacherSpec, ViewLabel, FrameLabel, centred_iou, frame_path, label_recordings,
@@ -304,3 +305,19 @@ def test_frames_are_handed_to_the_pool_as_they_are_read_not_all_held_at_once():
         done += 1
         assert len(made) - done < 2 * POOL_BATCH_PER_WORKER  # read ahead by at most one batch
     assert done == 30 and len(made) == 30
+
+
+@settings(max_examples=300, deadline=None)
+@given(rig=st.one_of(st.just("spot"), st.just("mock"), st.text(max_size=20)),
+       cameras=st.one_of(st.from_regex(r"(greyscale|rgb) [0-9]{1,6}x[0-9]{1,6}", fullmatch=True), st.text(max_size=40)))
+def test_any_rig_metadata_is_a_rig_the_stand_in_renders_or_refused_in_one_line(rig, cameras):
+    from configs.errors import UserError
+    from training.labels import spot_cameras
+
+    try:
+        spot = spot_cameras({"recording": "r.mcap", "rig": rig, "spot_cameras": cameras})
+    except UserError as error:
+        assert str(error) and "\n" not in str(error)
+    else:
+        assert (spot is None) == (rig == "mock")
+        assert spot is None or all(16 <= side <= 4096 for side in spot.size)
