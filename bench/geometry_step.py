@@ -10,7 +10,9 @@ bundle's segmenter on the four RGB views), the median and p99 of the mask stage,
 tracking (``runtime.target_track``: with the segmenter, the objects and their appearance too),
 the features, the head (onnxruntime, CPU provider) and the whole step, in milliseconds; and the
 final alignment's measurement (``runtime.alignment``), which runs only on the steps where the head
-decides to stop near the goal, with the step it is added to there.
+decides to stop near the goal, with the step it is added to there; with the segmenter, the closer
+look and the tracking after it (``GeometryPolicy.closer_look``), which run only on steps whose masks
+give no target, with the step they are added to there.
 """
 
 from __future__ import annotations
@@ -71,6 +73,14 @@ def time_source(bundle: Path, source: str, renderer, goal, starts, steps: int, p
                             ("head", end - middle), ("step", end - began), ("alignment", aligned - end),
                             ("step at a stop", aligned - began)):
             times[name].append(value * 1e3)
+        if source == "segmenter":  # as on a step whose masks gave no target: look closer, track again
+            policy.tracker.reset()
+            looked = time.perf_counter()
+            closer = policy.closer_look(masks)
+            policy.tracker.update(closer, closer.to_identify)
+            again = time.perf_counter()
+            times.setdefault("closer look", []).append((again - looked) * 1e3)
+            times.setdefault("step looking closer", []).append((end - began + again - looked) * 1e3)
         policy.tracker.reset()  # the frames jump from start to start: each is a first step
     return times
 

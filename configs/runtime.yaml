@@ -221,6 +221,9 @@ grounding:
   # a view's mask of fewer pixels than segmenter_min_pixels counts as not found.
   segmenter_threshold: 0.5
   segmenter_min_pixels: 20
+  # When no view shows the target, the segmenter looks again at each view's horizon band magnified
+  # this many times, in 2 x zoom - 1 tiles (a chair 2 m off is a few pixels at its input size); 0 = never.
+  segmenter_zoom: 2
 
 # Geometry bundles follow the target's masks over steps (runtime/target_track.py); lm-train
 # --recipe trains with the same settings, so change them before training, not only on the robot.

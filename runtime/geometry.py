@@ -141,6 +141,14 @@ def column_bearings(spec: GeometrySpec, cam: CameraGeometry, width: int) -> np.n
     return _column_rays(spec, cam, width)[1]
 
 
+def horizon_row(cam: CameraGeometry, height: int, width: int) -> float:
+    """The image row (from the top; it may lie outside the image) where a level camera's horizon is
+    for this pitched one: rows above it see no floor. A far object standing on the floor shows
+    around this row."""
+    focal = (width / 2) / math.tan(math.radians(cam.hfov_deg) / 2)
+    return height / 2 - focal * math.tan(math.radians(cam.pitch_deg))
+
+
 def ground_point(cam: CameraGeometry, right: float, down: float, max_range_m: float) -> tuple[float, float, bool]:
     """Where the ray through image tangents (``right``, ``down``) meets the floor, in the body frame.
 

@@ -10,7 +10,9 @@ masks, from either, are followed over steps
 ``found`` says whether the step saw the target (a held view counts), for the supervisor's
 ``target_lost`` check. The tracker is given the views' images too, so that among several objects
 of the target's category it follows the one the goal views show (``runtime.instances``);
-``hold_reason`` says when it could not tell which (the loop holds the robot). When the head
+``hold_reason`` says when it could not tell which (the loop holds the robot). A step whose masks
+give no target looks closer (``closer_look``: each view's horizon band magnified), so a chair a
+few pixels tall at the start is found. When the head
 decides to stop, ``runtime.alignment`` compares the views with the goal views and turns or steps
 until they agree before the stop goes through.
 """
@@ -35,6 +37,7 @@ from runtime.geometry import (
     GeometrySpec,
     any_found,
     geometry_features,
+    horizon_row,
 )
 from runtime.manifest import Manifest, verify_bundle
 from runtime.policy import BundleRunner
@@ -196,6 +199,9 @@ class GeometryPolicy(BundleRunner):
         self.last_features = None
         images = getattr(masks, "images", None)
         self.masks = self.tracker.update(masks, getattr(masks, "to_identify", None))
+        if self._look_closer(masks):
+            masks = self.closer_look(masks)
+            self.masks = self.tracker.update(masks, masks.to_identify)  # the first update left nothing followed
         current = self.features(self.masks)
         self.last_features = current
         logits = self.run_head(current, self.goal)
@@ -209,6 +215,21 @@ class GeometryPolicy(BundleRunner):
         if chosen is None or chosen == head:
             return logits
         return decided(chosen)[None]
+
+    def _look_closer(self, masks: Mapping[str, np.ndarray | None]) -> bool:
+        """Whether this step's segmenter masks gave no target (nor an ambiguity) and a closer look is on."""
+        return (self.segmenter is not None and self.config.segmenter_zoom > 0 and isinstance(masks, ViewMasks)
+                and masks.category and not self.tracker.ambiguous and all(m is None for m in self.masks.values()))
+
+    def closer_look(self, masks: ViewMasks) -> ViewMasks:
+        """The step's masks with what the segmenter finds in each view's horizon band magnified
+        (``SegmenterStage.closer_look``) added: the tracker then chooses among both."""
+        images = masks.images
+        rows = {view: horizon_row(self.spec.camera(view), *np.asarray(images[view]).shape[:2]) for view in self.views}
+        closer = self.segmenter.closer_look(images, self.views, rows, self.config.segmenter_zoom)
+        joined = {view: closer[view] if masks.get(view) is None else
+                  (masks[view] if closer[view] is None else masks[view] | closer[view]) for view in self.views}
+        return ViewMasks(joined, images, category=True)
 
     def run_head(self, current: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """Features (F,) or (B, F) of both sides -> logits (B, 3, 3)."""

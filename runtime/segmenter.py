@@ -6,6 +6,10 @@ thresholded (``grounding.segmenter_threshold`` on its probability) and each mask
 to its view's size, so the geometry features see the masks at the resolution the simulator's
 segmentation has. Masks smaller than ``grounding.segmenter_min_pixels`` count as not found.
 
+A step that finds no target looks closer (``closer_look``, ``grounding.segmenter_zoom``): each
+view's horizon band, where a far object stands, magnified in overlapping tiles, since a small
+segmenter misses a chair a few pixels tall that it finds at twice the size.
+
 The prompt names the category through the bundle's vocabulary: "green chair" -> chair, by its
 words; a prompt none of whose words is a category or a vocabulary entry is refused in one line.
 """
@@ -64,11 +68,47 @@ class SegmenterStage:
 
     def masks(self, images: Mapping[str, np.ndarray], views: Sequence[str]) -> dict[str, np.ndarray | None]:
         logits = self.logits(images, views)
-        out: dict[str, np.ndarray | None] = {}
-        for view, logit in zip(views, logits):
-            height, width = np.asarray(images[view]).shape[:2]
-            if (height, width) != logit.shape:
-                logit = cv2.resize(logit, (width, height), interpolation=cv2.INTER_LINEAR)
-            mask = logit > self.logit_threshold
-            out[view] = mask if int(mask.sum()) >= self.min_pixels else None
-        return out
+        return {view: self._mask(sized(logit, np.asarray(images[view]).shape[:2])) for view, logit in zip(views, logits)}
+
+    def _mask(self, logit: np.ndarray) -> np.ndarray | None:
+        mask = logit > self.logit_threshold
+        return mask if int(mask.sum()) >= self.min_pixels else None
+
+    def closer_look(self, images: Mapping[str, np.ndarray], views: Sequence[str], horizon_rows: Mapping[str, float],
+                    zoom: int) -> dict[str, np.ndarray | None]:
+        """Each view's masks from its horizon band magnified ``zoom`` times (``horizon_tiles``), all
+        tiles in one session run: a chair two metres off is a few pixels tall at the graph's input
+        size, where the segmenter misses it; magnified it is the size it learnt. Where tiles overlap,
+        the larger logit counts; outside the band nothing is found."""
+        tiles: dict[str, np.ndarray] = {}
+        where: list[tuple[str, int, int, int, int]] = []
+        canvases: dict[str, np.ndarray] = {}
+        for view in views:
+            image = np.asarray(images[view])
+            canvases[view] = np.full(image.shape[:2], -np.inf, np.float32)
+            for top, left, height, width in horizon_tiles(image.shape[0], image.shape[1], horizon_rows[view], zoom):
+                tiles[f"{view}/{len(where)}"] = image[top:top + height, left:left + width]
+                where.append((view, top, left, height, width))
+        for (view, top, left, height, width), logit in zip(where, self.logits(tiles, list(tiles))):
+            region = canvases[view][top:top + height, left:left + width]
+            np.maximum(region, sized(logit, (height, width)), out=region)
+        return {view: self._mask(canvas) for view, canvas in canvases.items()}
+
+
+def sized(logit: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """A logit map at the graph's output size -> at ``shape`` (height, width), bilinear."""
+    if logit.shape == tuple(shape):
+        return logit
+    return cv2.resize(logit, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+
+
+def horizon_tiles(height: int, width: int, horizon_row: float, zoom: int) -> list[tuple[int, int, int, int]]:
+    """A closer look's tiles of a ``height`` x ``width`` view, each (top, left, height, width): a band
+    of 1/``zoom`` of the view's height centred on the horizon (inside the image), cut into
+    2 * ``zoom`` - 1 tiles of 1/``zoom`` of its width, overlapping by half, so an object on one
+    tile's seam is whole in the tile across it."""
+    tile_h, tile_w = max(1, round(height / zoom)), max(1, round(width / zoom))
+    top = int(round(min(max(horizon_row - tile_h / 2, 0), height - tile_h)))
+    count = 2 * zoom - 1
+    lefts = np.linspace(0, width - tile_w, count).round().astype(int)
+    return [(top, int(left), tile_h, tile_w) for left in lefts]

@@ -169,6 +169,9 @@ class GroundingConfig:
     # a view's mask of fewer pixels than segmenter_min_pixels counts as not found.
     segmenter_threshold: Annotated[float, In(gt=0, lt=1)] = 0.5
     segmenter_min_pixels: Annotated[int, In(ge=1)] = 20
+    # When no view shows the target, the segmenter looks again at each view's horizon band magnified
+    # this many times, in 2 x zoom - 1 tiles (a chair 2 m off is a few pixels at its input size).
+    segmenter_zoom: Annotated[int, In(choices=(0, 2, 3), zero="never")] = 2
 
 
 @dataclass(frozen=True)

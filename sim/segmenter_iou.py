@@ -129,34 +129,51 @@ MISSED_RECALL = 0.2
 
 
 def recall_by_chair(bundle: Path, first: int, count: int, size: tuple[int, int], threshold: float,
-                    min_pixels: int) -> list[dict]:
+                    min_pixels: int, zoom: int = 0, radius_m: float = 1.4) -> tuple[list[dict], dict]:
     """Randomised worlds ``first`` .. ``first + count - 1``, each at its goal and four random poses
-    within 1.4 m of it: the share of the target's own pixels the segmenter covers in each view that
+    within ``radius_m`` of it: the share of the target's own pixels the segmenter covers in each view that
     shows it (``MIN_TARGET_PIXELS`` or more), by the target's kind of chair (on a pedestal, on four
-    legs), and the views missed. A chair kind the segmenter misses more often shows here."""
+    legs), and the views missed. A chair kind the segmenter misses more often shows here. With
+    ``zoom``, also what the runtime's closer look (``SegmenterStage.closer_look``, each view's horizon
+    band magnified) finds of the views missed, and, over the views that show no chair at all, how
+    many get a mask at the input size and in a closer look (returned beside the rows)."""
+    from runtime.geometry import horizon_row
     from sim.procedural import RandomWorld, procedural_renderer
-    from sim.rig import MOCK_CAMERAS
+    from sim.rig import MOCK_CAMERAS, mock_geometry_spec
 
     stage = open_stage(bundle, threshold, min_pixels)
     stage.set_prompt("chair")
     views = [c.view for c in MOCK_CAMERAS]
+    spec = mock_geometry_spec()
+    rows = {v: horizon_row(spec.camera(v), *size) for v in views}
     renderer = procedural_renderer(size)
     rng = np.random.default_rng([first, 37])
     found: dict[str, list[float]] = {"on a pedestal": [], "on four legs": []}
+    recovered = {kind: 0 for kind in found}
+    empty = {"views": 0, "false_at_input_size": 0, "false_in_closer_look": 0}
     for seed in range(first, first + count):
         world = RandomWorld.sample(seed)
         world.apply(renderer)
         kind = "on a pedestal" if world.on_pedestal else "on four legs"
-        for pose in goal_and_starts(world, rng, 1.4):
+        for pose in goal_and_starts(world, rng, radius_m):
             frames, target = renderer.render_with_masks(*pose, category=False)
             masks = stage.masks({v: frames[v] for v in views}, views)
+            closer = stage.closer_look({v: frames[v] for v in views}, views, rows, zoom) if zoom else {}
+            every = renderer.render_with_masks(*pose, category=True)[1] if zoom else {}
             for v in views:
                 pixels = int(target[v].sum())
                 if pixels >= MIN_TARGET_PIXELS:
                     hit = masks[v] & target[v] if masks[v] is not None else np.zeros_like(target[v])
                     found[kind].append(float(hit.sum()) / pixels)
+                    if zoom and found[kind][-1] < MISSED_RECALL and closer[v] is not None:
+                        recovered[kind] += float((closer[v] & target[v]).sum()) / pixels >= MISSED_RECALL
+                if zoom and not every[v].any():
+                    empty["views"] += 1
+                    empty["false_at_input_size"] += masks[v] is not None
+                    empty["false_in_closer_look"] += closer[v] is not None
     return [{"chair": kind, "views": len(r), "mean_recall": float(np.mean(r)) if r else float("nan"),
-             "missed_views": sum(x < MISSED_RECALL for x in r)} for kind, r in found.items()]
+             "missed_views": sum(x < MISSED_RECALL for x in r), "found_by_closer_look": recovered[kind] if zoom else None}
+            for kind, r in found.items()], empty
 
 
 def open_stage(bundle: Path, threshold: float, min_pixels: int):
@@ -251,6 +268,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--by-chair", metavar="FIRST+COUNT",
                         help="instead: the target's pixels found by chair kind (pedestal, four legs) in the "
                              "randomised worlds FIRST .. FIRST+COUNT-1, e.g. 4100000+98 (held-out seeds only)")
+    parser.add_argument("--zoom", type=int, choices=[0, 2, 3], default=0,
+                        help="--by-chair: also what a closer look at this magnification finds of the views missed "
+                             "(grounding.segmenter_zoom), and the views with no chair it marks")
+    parser.add_argument("--radius", type=float, default=1.4,
+                        help="--by-chair: random poses up to this far from the goal (m, default 1.4)")
     parser.add_argument("--rig", choices=["mock", "spot"], default="mock",
                         help="spot: Spot's four views from its five body cameras (sim/spot_rig.py), greyscale "
                              "unless --rgb; not with --by-chair")
@@ -270,19 +292,29 @@ def main(argv: list[str] | None = None) -> int:
             raise UserError("--random-worlds must be at least 1")
         if args.rgb and args.rig != "spot":
             raise UserError("--rgb chooses Spot's body cameras' kind: use it with --rig spot")
+        if (args.zoom or args.radius != 1.4) and not args.by_chair:
+            raise UserError("--zoom and --radius go with --by-chair FIRST+COUNT")
+        if not 0 < args.radius <= 5:
+            raise UserError(f"--radius must be in (0, 5] m, not {args.radius:g}")
         if args.by_chair and args.rig == "spot":
             raise UserError("--by-chair measures the mock's cameras: leave out --rig spot")
         spot = (SpotCameras(parse_image_size(args.spot_image_size, "--spot-image-size"), greyscale=not args.rgb)
                 if args.rig == "spot" else None)
         if args.by_chair:
             first, count = held_out_range(args.by_chair)
-            rows = recall_by_chair(Path(args.model), first, count, parse_image_size(args.image_size), args.threshold,
-                                   args.min_pixels)
-            print("| chair | views showing it | mean recall of its pixels | views missed (recall < 0.2) |\n|---|---|---|---|")
+            rows, empty = recall_by_chair(Path(args.model), first, count, parse_image_size(args.image_size),
+                                          args.threshold, args.min_pixels, args.zoom, args.radius)
+            closer = f" | of them, found by a {args.zoom}x closer look" if args.zoom else ""
+            print(f"| chair | views showing it | mean recall of its pixels | views missed (recall < 0.2){closer} |\n"
+                  f"|---|---|---|---|{'---|' if args.zoom else ''}")
             for r in rows:
-                print(f"| {r['chair']} | {r['views']} | {r['mean_recall']:.3f} | {r['missed_views']} |")
+                print(f"| {r['chair']} | {r['views']} | {r['mean_recall']:.3f} | {r['missed_views']} |"
+                      + (f" {r['found_by_closer_look']} |" if args.zoom else ""))
+            if args.zoom:
+                print(f"views showing no chair: {empty['views']}; with a mask at the input size "
+                      f"{empty['false_at_input_size']}, in a closer look {empty['false_in_closer_look']}")
             if args.json:
-                Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
+                Path(args.json).write_text(json.dumps({"rows": rows, "no_chair": empty} if args.zoom else rows, indent=2) + "\n")
             return 0
         rows = measure(Path(args.model), args.world, parse_image_size(args.image_size), args.random_worlds, args.seed,
                        args.threshold, args.min_pixels, spot)

@@ -122,6 +122,49 @@ def test_masks_come_back_at_each_views_own_size(bundles):
     assert all(m is None or m.shape == (96, 128) for m in masks.values())
 
 
+def _spied(policy, monkeypatch, tracker_out):
+    """The policy with its tracker giving ``tracker_out`` to the first update (then what it is given)
+    and its segmenter's closer look recorded."""
+    updates, looked = [], []
+    front = np.zeros(SIZE, bool)
+    front[20:30, 20:30] = True
+
+    def update(masks, images=None):
+        updates.append(dict(masks))
+        return tracker_out if len(updates) == 1 else dict(masks)
+
+    def closer_look(images, order, rows, zoom):
+        looked.append((tuple(order), zoom, rows))
+        return {v: front if v == "front" else None for v in order}
+
+    monkeypatch.setattr(policy.tracker, "update", update)
+    monkeypatch.setattr(policy.segmenter, "closer_look", closer_look)
+    return updates, looked, front
+
+
+@pytest.mark.parametrize("case", ["nothing found", "target found", "ambiguous", "zoom off"])
+def test_only_a_step_whose_masks_give_no_target_looks_closer(bundles, monkeypatch, case):
+    from runtime.geometry_policy import GeometryPolicy, ViewMasks
+
+    grounding = GroundingConfig(segmenter_zoom=0 if case == "zoom off" else 2)
+    policy = GeometryPolicy.load(bundles[1], grounding=grounding)
+    policy.set_goal(views(1), "chair")
+    seen = {v: None for v in SPEC.views}
+    if case == "target found":
+        seen["back"] = np.ones(SIZE, bool)
+    updates, looked, front = _spied(policy, monkeypatch, seen)
+    if case == "ambiguous":
+        policy.tracker.ambiguous = "2 objects 40 deg apart look like the target"
+    policy.infer(ViewMasks({v: None for v in SPEC.views}, views(2), category=True))
+    if case != "nothing found":
+        assert not looked and len(updates) == 1
+        return
+    assert [order for order, _, _ in looked] == [SPEC.views] and looked[0][1] == 2
+    assert set(looked[0][2]) == set(SPEC.views)  # each view's horizon row, from its camera
+    assert len(updates) == 2 and updates[1]["front"] is front and updates[1]["back"] is None
+    assert policy.found  # the closer look's chair reached the features
+
+
 def test_a_prompt_outside_the_vocabulary_is_refused_in_one_line(bundles):
     from runtime.geometry_policy import GeometryPolicy
 

@@ -47,11 +47,30 @@ def test_recall_by_chair_counts_each_view_that_shows_the_target_under_its_chair_
 
     bundle = Path(__file__).resolve().parents[2] / "runtime" / "bundled" / "object-centric"
     seeds = range(4_100_000, 4_100_003)
-    rows = {r["chair"]: r for r in recall_by_chair(bundle, seeds.start, len(seeds), (224, 224), 0.5, 20)}
-    assert set(rows) == {"on a pedestal", "on four legs"}
+    found, empty = recall_by_chair(bundle, seeds.start, len(seeds), (224, 224), 0.5, 20)
+    rows = {r["chair"]: r for r in found}
+    assert set(rows) == {"on a pedestal", "on four legs"} and empty["views"] == 0  # no closer look asked for
     kinds = {"on a pedestal" if RandomWorld.sample(s).on_pedestal else "on four legs" for s in seeds}
     assert {kind for kind, r in rows.items() if r["views"]} == kinds  # every world's target seen, under its kind
     assert all(0 <= r["mean_recall"] <= 1 and 0 <= r["missed_views"] <= r["views"] for r in rows.values() if r["views"])
+
+
+def test_a_closer_look_is_counted_among_the_views_missed_and_the_views_that_show_no_chair(tmp_path, capsys):
+    import json
+    from pathlib import Path
+
+    bundle = Path(__file__).resolve().parents[2] / "runtime" / "bundled" / "object-centric"
+    out = tmp_path / "recall.json"
+    assert main(["--model", str(bundle), "--by-chair", "4100000+2", "--zoom", "2", "--radius", "2.2",
+                 "--json", str(out)]) == 0
+    figures = json.loads(out.read_text())
+    assert all(0 <= r["found_by_closer_look"] <= r["missed_views"] for r in figures["rows"])
+    empty = figures["no_chair"]
+    assert empty["views"] > 0 and 0 <= empty["false_at_input_size"] <= empty["views"]
+    assert 0 <= empty["false_in_closer_look"] <= empty["views"]
+    assert "found by a 2x closer look" in capsys.readouterr().out
+    assert main(["--model", str(bundle), "--zoom", "2"]) == 2
+    assert "go with --by-chair" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("text", ["50000+3", "4100000+0", "4999999+2", "4100000", "x+1"])
