@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 
 from configs.schema import In, checked
-from runtime.geometry import GeometrySpec, column_bearings, front_camera, wrap_angle
+from runtime.geometry import GeometrySpec, column_bearings, front_camera, horizon_row, wrap_angle
 
 #: Edge profiles are taken at most this wide (px): finer is no better for a heading of degrees.
 PROFILE_WIDTH = 320
@@ -89,9 +89,8 @@ def edge_profile(image: np.ndarray, exclude: np.ndarray | None = None, rows: flo
 def horizon_share(cam, height: int, width: int) -> float:
     """The share of a view's rows above its horizon: the floor is near, and moves in the view as the
     robot moves, so the panorama reads only above it. A camera pitched down by p sees the horizon
-    tan(p) * focal pixels above its centre row (the focal in pixels, from the horizontal field)."""
-    focal_px = (width / 2) / math.tan(math.radians(cam.hfov_deg) / 2)
-    return min(1.0, max(0.05, 0.5 - math.tan(math.radians(cam.pitch_deg)) * focal_px / height))
+    tan(p) * focal pixels above its centre row (``runtime.geometry.horizon_row``)."""
+    return min(1.0, max(0.05, horizon_row(cam, height, width) / height))
 
 
 def panorama(spec: GeometrySpec, images: Mapping[str, np.ndarray], masks: Mapping[str, np.ndarray | None]) -> np.ndarray:

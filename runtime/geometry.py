@@ -128,7 +128,7 @@ def _column_rays(spec: GeometrySpec, cam: CameraGeometry, width: int) -> tuple[n
     left to right, not wrapped) and the histogram bin of that bearing."""
     key = (cam.view, width)
     if key not in spec._columns_cache:
-        focal = (width / 2) / math.tan(math.radians(cam.hfov_deg) / 2)
+        focal = focal_px(cam, width)
         right = (np.arange(width) + 0.5 - width / 2) / focal
         bearing = math.radians(cam.yaw_deg) - np.arctan(right)
         bins = np.floor(np.mod(bearing, 2 * math.pi) / (2 * math.pi) * spec.bearing_bins).astype(np.int64)
@@ -141,11 +141,16 @@ def column_bearings(spec: GeometrySpec, cam: CameraGeometry, width: int) -> np.n
     return _column_rays(spec, cam, width)[1]
 
 
+def focal_px(cam: CameraGeometry, width: int) -> float:
+    """The camera's focal length in pixels of an image ``width`` wide (pinhole, square pixels)."""
+    return (width / 2) / math.tan(math.radians(cam.hfov_deg) / 2)
+
+
 def horizon_row(cam: CameraGeometry, height: int, width: int) -> float:
     """The image row (from the top; it may lie outside the image) where a level camera's horizon is
     for this pitched one: rows above it see no floor. A far object standing on the floor shows
     around this row."""
-    focal = (width / 2) / math.tan(math.radians(cam.hfov_deg) / 2)
+    focal = focal_px(cam, width)
     return height / 2 - focal * math.tan(math.radians(cam.pitch_deg))
 
 
@@ -203,7 +208,7 @@ def view_features(mask: np.ndarray | None, cam: CameraGeometry, spec: GeometrySp
             profile[0, k] = (tops[lo:hi][seen].min() - y0) / box_h
             profile[1, k] = (bottoms[lo:hi][seen].max() + 1 - y0) / box_h
             profile[2, k] = col_counts[lo:hi].sum() / ((hi - lo) * box_h)
-    focal = (width / 2) / math.tan(math.radians(cam.hfov_deg) / 2)
+    focal = focal_px(cam, width)
     centre_right = (cu - width / 2) / focal
     gx, gy, hit = ground_point(cam, centre_right, (y1 - height / 2) / focal, spec.max_range_m)
     bearing = math.radians(cam.yaw_deg) - math.atan(centre_right)

@@ -159,7 +159,7 @@ def recall_by_chair(bundle: Path, first: int, count: int, size: tuple[int, int],
             frames, target = renderer.render_with_masks(*pose, category=False)
             masks = stage.masks({v: frames[v] for v in views}, views)
             closer = stage.closer_look({v: frames[v] for v in views}, views, rows, zoom) if zoom else {}
-            every = renderer.render_with_masks(*pose, category=True)[1] if zoom else {}
+            every = {v: renderer.target_mask(v, *pose, True) for v in views} if zoom else {}
             for v in views:
                 pixels = int(target[v].sum())
                 if pixels >= MIN_TARGET_PIXELS:
