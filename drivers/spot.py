@@ -480,6 +480,9 @@ class SpotRobot(RobotDriver):
                 log.warning("e-stop shutdown failed: %s", _first_line(exc))
             self._estop_keepalive = None
         self._command_client = None
+        if self.robot is not None:  # the SDK's time-sync and token threads, then the channels
+            self.robot.__exit__(None, None, None)
+            self.robot.shutdown()
 
 
 def read_calibration(responses) -> dict[str, PinholeCamera]:

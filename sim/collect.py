@@ -113,6 +113,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="map1, a world YAML, or random: each episode in a randomised world of its own "
                              "(sim/procedural.py; MAPs 2-5 are for evaluation only) (default map1)")
     parser.add_argument("--seed", type=int_in(0, 2**32 - 1), default=0, help="--world random: seed of the first world (then +1 each)")
+    parser.add_argument("--per-world", type=int_in(1, 10_000), default=1, metavar="K",
+                        help="--world random: K episodes in each world, from starts of their own (the recordings a "
+                             "robot makes in the rooms it will work in; default 1)")
     parser.add_argument("--grid", choices=["train", "test"], default="train")
     parser.add_argument("--episodes", type=int_in(1, 1_000_000), help="this many starts spread over the grid (default all)")
     parser.add_argument("--out", default="data/map1", help="directory for the episode MCAPs and index.json")
@@ -138,6 +141,8 @@ def main(argv: list[str] | None = None) -> int:
         image_size = parse_image_size(args.image_size or ("240x320" if args.rig == "spot" else "224x224"))
         spot = SpotCameras(image_size, greyscale=not args.rgb) if args.rig == "spot" else None
         out = check_output_dir(args.out, "--out")
+        if args.per_world > 1 and args.world != "random":
+            raise UserError("--per-world deals episodes out among randomised worlds: use it with --world random")
         if args.world == "random":
             tasks = random_world_tasks(args, config, image_size, out, spot)
             world_name, goal = "random worlds", None
@@ -183,24 +188,29 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def random_world_tasks(args, config, image_size, out: Path, spot: SpotCameras | None = None) -> list[tuple]:
-    """One task per randomised world: seed ``--seed + i``, its own goal, one random start around it."""
+    """One task per episode: ``--per-world`` episodes in each randomised world (seed ``--seed + w``,
+    its own goal), each from a random start around the goal, the world's starts drawn in turn from
+    one generator of its seed (so a world's first start is the same whatever ``--per-world`` is)."""
     import numpy as np
 
     from sim.procedural import RandomWorld, random_start
 
     if not args.episodes:
-        raise UserError("--world random needs --episodes N (one randomised world per episode)")
+        raise UserError("--world random needs --episodes N (one randomised world per episode, or per --per-world)")
+    worlds = -(-args.episodes // args.per_world)
     held = HELD_OUT_RANDOM_SEEDS
-    if args.seed < held.stop and args.seed + args.episodes > held.start:
-        raise UserError(f"--seed {args.seed} with --episodes {args.episodes} reaches seeds {HELD_OUT_RANDOM_SEEDS_TEXT}, "
+    if args.seed < held.stop and args.seed + worlds > held.start:
+        raise UserError(f"--seed {args.seed} with {worlds} worlds reaches seeds {HELD_OUT_RANDOM_SEEDS_TEXT}, "
                         "held out for lm-eval's sweeps: collect below or above them")
     tasks = []
-    for i in range(args.episodes):
-        seed = args.seed + i
+    for w in range(worlds):
+        seed = args.seed + w
         goal = RandomWorld.sample(seed).goal_pose
-        start = random_start(goal, np.random.default_rng([seed, 23]))
-        tasks.append((f"{RANDOM_PREFIX}{seed}", start, goal, config, out / f"episode_{i:04d}_seed{seed}.mcap",
-                      image_size, args.max_steps, args.target_masks, spot))
+        rng = np.random.default_rng([seed, 23])
+        for _ in range(min(args.per_world, args.episodes - len(tasks))):
+            i = len(tasks)
+            tasks.append((f"{RANDOM_PREFIX}{seed}", random_start(goal, rng), goal, config,
+                          out / f"episode_{i:04d}_seed{seed}.mcap", image_size, args.max_steps, args.target_masks, spot))
     return tasks
 
 

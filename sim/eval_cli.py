@@ -197,6 +197,25 @@ def _worker(job: tuple) -> dict:
     return evaluate_share(args, config, world, worker, workers)
 
 
+def _indexed(job: tuple) -> tuple:
+    function, index, item = job
+    return index, function(item)
+
+
+def local_map(function, jobs: list, workers: int) -> list:
+    """``[function(job) for job in jobs]`` in ``workers`` spawned processes, in the jobs' order.
+    The first job to fail ends the whole map at once (the pool's other robots stopped) instead of
+    after every other share has run: a sweep's world whose start-up check refuses the bundle
+    says so in its first minute, not at the end of the run."""
+    import multiprocessing
+
+    parts: dict[int, object] = {}
+    with multiprocessing.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
+        for index, part in pool.imap_unordered(_indexed, [(function, i, job) for i, job in enumerate(jobs)]):
+            parts[index] = part
+    return [parts[i] for i in range(len(jobs))]
+
+
 def merged_fallback(parts: list[dict]) -> dict | None:
     counts = [p["fallback"] for p in parts if p["fallback"]]
     if not counts:
@@ -265,8 +284,6 @@ def run(args: argparse.Namespace) -> int:
     grid_starts = grid_size(args.grid or "test")
     worlds = eval_worlds(args.world, min(args.episodes or grid_starts, grid_starts))
     world, sweep = worlds[0], len(worlds) > 1
-    if args.robot == "spot" and world.seed is not None:
-        raise UserError("--robot spot drives the world files' scenes: evaluate randomised worlds on the mock")
     model_name = "expert" if args.expert else str(Path(args.model))
     slug = f"random-{world.seed}+{len(worlds)}" if sweep else world.slug
     out_dir = Path(args.out) if args.out else Path("eval") / f"{slug}-{Path(model_name).name}"
@@ -281,10 +298,7 @@ def run(args: argparse.Namespace) -> int:
     elif len(jobs) == 1:
         parts = [evaluate_share(args, config, world)]
     else:
-        import multiprocessing
-
-        with multiprocessing.get_context("spawn").Pool(min(args.workers, len(jobs))) as pool:
-            parts = pool.map(_worker, jobs, chunksize=1)
+        parts = local_map(_worker, jobs, args.workers)
     records = [record for _, record in sorted((pair for part in parts for pair in part["records"]), key=lambda p: p[0])]
     head = parts[0]
     others = sweep_report(worlds, parts) if sweep else ended_at_others(world, records, head["goal"])

@@ -541,11 +541,16 @@ class SimulatedSpot:
         self.rig = SpotRig(image_size=self.state.image_size)
         self.world = world
         placed = {world.target_body: world.target_pose} if world is not None and world.target_pose else None
-        scene_args = dict(body_poses=placed, target_body=world.target_body) if world is not None else {}
+        scene_args = (dict(body_poses=placed, target_body=world.target_body, others=world.others)
+                      if world is not None else {})
         # MuJoCo's GL context belongs to the thread that made it: one thread renders everything.
         self._render_pool = futures.ThreadPoolExecutor(max_workers=1)
         self.renderer = self._render_pool.submit(self.rig.renderer, world.scene if world is not None else None,
                                                  **scene_args).result()
+        if world is not None and world.seed is not None:  # a randomised world: its room, chairs and clutter
+            from sim.procedural import RandomWorld
+
+            self.on_render_thread(RandomWorld.sample(world.seed).apply, self.renderer)
         # Where the world's target stands and its goal pose (None without a world), read once.
         self.target_pose = self.on_render_thread(self.renderer.body_pose, world.target_body) if world is not None else None
         self.goal_pose = world.goal_pose(self.target_pose) if world is not None else None
@@ -639,7 +644,7 @@ def build_parser():
 
     parser = argparse.ArgumentParser(prog="lm-mock-robot --spot",
                                      description="A simulated Spot on 127.0.0.1 for lm-run --robot spot.")
-    parser.add_argument("--world", help="map1 ... map5, or a world YAML file (default mock.world)")
+    parser.add_argument("--world", help="map1 ... map5, random:<seed>, or a world YAML file (default mock.world)")
     parser.add_argument("--start", metavar="R,A,O", help="where the body starts around the goal pose (default mock.start)")
     parser.add_argument("--port", type=int_in(0, 65535), default=0, help="TCP port on 127.0.0.1 (0: a free one)")
     parser.add_argument("--certs", metavar="DIR", help="write the CA and server certificate here (default: a temporary "

@@ -62,7 +62,7 @@ def test_the_loop_summary_counts_misses_over_the_run_and_what_the_robot_recorded
     (["--world", "random:x", "--expert"], "a randomised world is random:<seed>"),
     (["--world", "random:4000000+0", "--expert"], "a sweep is random:<first seed>+<count of worlds>"),
     (["--world", "random:4000000+5", "--expert", "--episodes", "4"], "at most one world per start (4 here)"),
-    (["--world", "random:4000000", "--expert", "--robot", "spot"], "evaluate randomised worlds on the mock"),
+    (["--world", "random:4000000+5", "--expert", "--robot", "spot", "--episodes", "4"], "at most one world per start"),
 ])
 def test_lm_eval_refuses_bad_input_before_starting_a_mock(capsys, argv, message):
     assert exit_code(eval_main, argv) == 2
@@ -85,6 +85,9 @@ def exit_code(main, argv) -> int:
     (["--world", "random:4000000"], "lm-collect draws its randomised worlds itself"),
     (["--world", "random", "--seed", "3999999", "--episodes", "2"], "held out for lm-eval's sweeps"),
     (["--world", "random", "--seed", "4999999", "--episodes", "1"], "held out for lm-eval's sweeps"),
+    (["--world", "random", "--seed", "3999999", "--episodes", "4", "--per-world", "2"], "with 2 worlds reaches seeds"),
+    (["--world", "map1", "--per-world", "2"], "--per-world deals episodes out among randomised worlds"),
+    (["--world", "random", "--episodes", "2", "--per-world", "0"], "argument --per-world: 0 is outside [1, 10,000]"),
     (["--world", "map1", "--max-steps", "0"], "argument --max-steps: 0 is outside [1, 100,000]"),
     (["--world", "map1", "--out", __file__], "is a file: name a directory"),
     (["--world", "map1", "--rgb"], "--rgb chooses Spot's body cameras' kind: use it with --rig spot"),
@@ -118,6 +121,23 @@ def test_lm_collect_records_each_episode_in_a_randomised_world_of_its_own(tmp_pa
     assert not all((goals[0][v] == goals[1][v]).all() for v in goals[0])  # each its own goal views
 
 
+def test_per_world_records_several_episodes_in_each_randomised_world_from_starts_of_their_own(tmp_path):
+    import argparse
+
+    from sim.collect import random_world_tasks
+
+    def tasks(per_world: int, episodes: int) -> list:
+        args = argparse.Namespace(episodes=episodes, per_world=per_world, seed=7, max_steps=5, target_masks=False)
+        return random_world_tasks(args, None, (32, 32), tmp_path)
+
+    dealt = tasks(2, 5)
+    assert [t[0] for t in dealt] == ["random:7", "random:7", "random:8", "random:8", "random:9"]
+    assert len({t[1].pose for t in dealt}) == 5 and len({t[4] for t in dealt}) == 5  # own starts, own files
+    assert dealt[0][2] == dealt[1][2] != dealt[2][2]  # one goal a world
+    one_each = tasks(1, 3)  # a world's first start does not depend on --per-world
+    assert [t[1].pose for t in one_each] == [dealt[0][1].pose, dealt[2][1].pose, dealt[4][1].pose]
+
+
 def test_lm_collect_records_spots_four_views_from_its_five_greyscale_body_cameras(tmp_path):
     out = tmp_path / "spot"
     assert collect_main(["--world", "map1", "--episodes", "1", "--rig", "spot", "--image-size", "60x80",
@@ -137,3 +157,41 @@ def test_lm_collect_refuses_evaluation_worlds_and_an_unbounded_random_run(tmp_pa
     assert collect_main([*argv, "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
+
+
+def _share(job):
+    kind, marker = job
+    if kind == "fail":
+        from configs.errors import UserError
+
+        raise UserError("this share's robot refused the bundle")
+    import time
+    from pathlib import Path
+
+    time.sleep(6)
+    Path(marker).write_text("finished")
+    return kind
+
+
+def test_a_failing_share_ends_the_evaluation_at_once_not_after_the_other_shares(tmp_path):
+    from configs.errors import UserError
+    from sim.eval_cli import local_map
+
+    marker = tmp_path / "the-slow-share-finished"
+    with pytest.raises(UserError, match="refused the bundle"):
+        local_map(_share, [("slow", str(marker)), ("fail", str(marker))], 2)
+    assert not marker.exists()  # its robot was stopped, not waited for
+
+
+def _wait(seconds: float) -> float:
+    import time
+
+    time.sleep(seconds)
+    return seconds
+
+
+def test_shares_come_back_in_the_jobs_order_whichever_ends_first():
+    from sim.eval_cli import local_map
+
+    assert local_map(_wait, [0.5, 0.0, 0.2], 3) == [0.5, 0.0, 0.2]
+

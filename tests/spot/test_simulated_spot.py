@@ -97,3 +97,27 @@ def test_lm_eval_through_spot_refuses_the_simulators_masks(capsys, tmp_path):
                     "grounding.source=oracle", "--out", str(tmp_path / "e"), "-q"]) == 2
     err = capsys.readouterr().err
     assert "--robot spot has no simulator masks" in err and "Traceback" not in err
+
+
+def test_a_simulated_spot_in_a_randomised_world_shows_the_room_lm_collect_records_there(certs):
+    """lm-eval --robot spot --world random:SEED drives the same room, chair and clutter that
+    lm-collect --rig spot recorded in that world (and lm-label's stand-in renders)."""
+    import numpy as np
+
+    from sim.procedural import RandomWorld
+    from sim.spot_rig import SpotCameras, spot_world_renderer
+    from sim.spot_robot import SimulatedSpot, SpotState
+    from sim.world import load_world
+
+    seed = 5_400_007
+    with SimulatedSpot(certs, SpotState(image_size=(48, 64)), load_world(f"random:{seed}")) as spot:
+        assert np.allclose(spot.target_pose, RandomWorld.sample(seed).target_pose, atol=1e-6)
+        pose = spot.goal_pose
+        seen = spot.views_at(pose)
+    rig = SpotCameras((48, 64), greyscale=False).rig()
+    recorded = rig.views(spot_world_renderer(rig, f"random:{seed}"), *pose)
+    assert sorted(seen) == sorted(recorded)
+    for view in seen:
+        np.testing.assert_array_equal(seen[view], recorded[view])
+    elsewhere = rig.views(spot_world_renderer(rig, f"random:{seed + 1}"), *pose)
+    assert any(not np.array_equal(seen[view], elsewhere[view]) for view in seen)

@@ -30,6 +30,27 @@ def test_start_up_authenticates_syncs_time_registers_estop_takes_lease_and_stand
     assert not fake_spot.state.powered
 
 
+def test_closing_leaves_no_thread_or_channel_behind(fake_spot, certs, credentials):
+    # lm-eval connects a driver to a fresh simulated Spot for each randomised world in one process:
+    # a time-sync thread left running would go on syncing with a port another robot then holds
+    import threading
+
+    before = set(threading.enumerate())
+    robot = SpotRobot(spot_config(fake_spot, certs))
+    robot.connect()
+    # the driver's and the SDK's threads: not the fake robot's own server threads (its pool's
+    # workers and gRPC's, which its requests start)
+    started = {t for t in set(threading.enumerate()) - before if not t.name.startswith(("ThreadPoolExecutor-", "Dummy-"))}
+    assert {"spot-images", "token_manager"} <= {t.name for t in started}
+    assert any("timesync" in t.name for t in started) and sum("check_in" in t.name for t in started) >= 1
+    robot.stop()
+    robot.close()
+    deadline = time.monotonic() + 5
+    while any(t.is_alive() for t in started) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not {t.name for t in started if t.is_alive()}
+
+
 def test_velocity_commands_carry_robot_time_end_times_within_the_ttl(fake_spot, certs, credentials):
     robot = SpotRobot(spot_config(fake_spot, certs))
     robot.connect()
