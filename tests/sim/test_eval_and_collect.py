@@ -195,3 +195,27 @@ def test_shares_come_back_in_the_jobs_order_whichever_ends_first():
 
     assert local_map(_wait, [0.5, 0.0, 0.2], 3) == [0.5, 0.0, 0.2]
 
+
+
+def test_any_per_world_text_is_refused_in_one_line_or_taken_as_its_count(capsys):
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    from sim.collect import main as collect_main
+
+    @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+    @given(st.one_of(st.integers(-10**6, 10**6).map(str), st.text(max_size=12)))
+    def check(text):
+        # map3 is an evaluation world: whatever --per-world parses to, nothing is ever collected
+        code = exit_code(collect_main, ["--world", "map3", "--episodes", "1", f"--per-world={text}"])
+        err = capsys.readouterr().err
+        lines = [line for line in err.splitlines() if "error:" in line]
+        assert code == 2 and len(lines) == 1 and "Traceback" not in err, err
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        parsed = value is not None and 1 <= value <= 10_000
+        assert ("--per-world" in lines[0]) == (not parsed or value > 1), err
+
+    check()
